@@ -188,6 +188,8 @@ class PfcConfig(_Model):
     uniform_points: int = Field(10, ge=0, le=1000)
     max_points: int = Field(16, ge=1, le=1000)
     min_spacing_s: float = Field(0.20, ge=0.0, le=60.0)
+    stability_prediction: Literal["dynamic", "static"] = "dynamic"
+    height_scale_m: float = Field(0.10, gt=0.0, le=10.0)
 
 
 class ControllersConfig(_Model):

@@ -126,12 +126,15 @@ def test_closed_form_static_stability_matches_the_force_angle_measure():
     from aamr_pipeline.robot.model import pose, static_wrench, tipover_angles
 
     ctx, _ = step_terrain()
-    pfc = PFC("stability", CCFG)
+    static = CCFG.model_copy(
+        update={"pfc": CCFG.pfc.model_copy(update={"stability_prediction": "static"})}
+    )
+    pfc = PFC("stability", static)
     pfc.reset(ctx, np.array([0.6, 0.6]))
     rng = np.random.default_rng(3)
     d1, d2 = rng.uniform(0.3, 0.9, (2, 50))
     roll, pitch = rng.uniform(-0.4, 0.4, (2, 50))
-    _, dg, beta = pfc._outputs(d1, d2, roll, pitch)
+    _, dg, beta = pfc._outputs(d1, d2, {"roll": roll, "pitch": pitch})
     _, R = pose(np.zeros(50), np.zeros(50), np.zeros(50), np.zeros(50), roll, pitch, d1, d2, 1.0)
     f, eta = static_wrench(R, 100.0)
     _, _, dg_ref, beta_ref = tipover_angles(f, eta, d1, d2, 1.0)

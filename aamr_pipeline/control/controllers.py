@@ -38,6 +38,15 @@ class Context:
     preview_roll: np.ndarray
     preview_pitch: np.ndarray
     preview_observed_at: np.ndarray | None = None  # time each plane was first seen
+    x: np.ndarray | None = None  # (K,) planar path (E^I); integrated from l, yaw if absent
+    y: np.ndarray | None = None
+
+    def path_xy(self):
+        """The planar path at the steps: (x, y) as given, else integrated from l and yaw."""
+        if self.x is not None and self.y is not None:
+            return np.asarray(self.x, float), np.asarray(self.y, float)
+        dl = np.diff(self.l, prepend=self.l[0])
+        return np.cumsum(dl * np.cos(self.yaw)), np.cumsum(dl * np.sin(self.yaw))
 
     def terrain_at(self, l):
         return (

@@ -14,8 +14,13 @@ At step k, over the horizon t_h (N = t_h / T steps):
   lambda u^2 (eq 23); minimised by projected Gauss-Newton, warm-started with the rest of
   the previous solution; the first segment's value is applied (mu(0)).
 
-The stability output uses the static wrench (gravity) in the prediction: the robot's own
-accelerations over the horizon are what the optimisation is deciding.
+The stability output (eq 26) is predicted with the wrench the terrain itself imposes along
+the horizon (``stability_prediction = "dynamic"``, the default): the CM rides at h_R on the
+terrain's normal, so the previewed terrain's accelerations (a roll onto a bank swings the
+CM sideways at h_R times the roll acceleration) enter the force-angle measure, computed as
+the simulator computes it (robot.model.terrain_motion). The legs' own accelerations are
+left out (|h_R'| <= u_max, and their effect is what the optimisation decides).
+``"static"`` predicts with gravity alone, the closed form of the paper's static case.
 """
 
 from __future__ import annotations
@@ -23,8 +28,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import ControllersConfig
-from ..robot.model import clearance, relative_roll
+from ..robot.model import clearance, relative_roll, terrain_motion, terrain_tipover
 from .controllers import Context, Controller
+
+
+STEP_TOL = 1e-4  # m/s: over a 3 s horizon, 0.3 mm of leg travel
+COST_RTOL = 1e-3
 
 
 def coincident_points(
@@ -42,15 +51,18 @@ def coincident_points(
         ext = np.flatnonzero(dw[1:] * dw[:-1] <= 0) + 1
         # Strongest extrema first, when the cap bites.
         order = np.argsort(-np.abs(free[ext] - free[0]))
-        pts.extend(int(e) for e in ext[order])
+        pts.extend(ext[order].tolist())
     if policy in ("uniform", "extrema+uniform") and n_uniform > 0:
-        pts.extend(int(v) for v in np.unique(np.linspace(n / n_uniform, n, n_uniform).round()))
+        pts.extend(np.unique(np.linspace(n / n_uniform, n, n_uniform).round()).astype(int).tolist())
     chosen: list[int] = [n]  # the end of the horizon always closes the last segment
+    taken = np.zeros(n + 1 + min_spacing, dtype=bool)  # within min_spacing of a chosen point
+    taken[max(0, n - min_spacing + 1) :] = True
     for p in pts:
-        if 1 <= p <= n and all(abs(p - c) >= min_spacing for c in chosen):
-            chosen.append(p)
         if len(chosen) >= max_points:
             break
+        if 1 <= p <= n and not taken[p]:
+            chosen.append(p)
+            taken[max(0, p - min_spacing + 1) : p + min_spacing] = True
     return np.array(sorted(chosen), dtype=int)
 
 
@@ -69,38 +81,94 @@ class PFC(Controller):
         self.N = max(2, int(round(th / ctx.T)))
         self.prev_u = None  # previous solution as a per-step profile (N, 2)
         self.coincident = []
+        self._mass = ctx.robot.mass_kg
+        if self.dynamic:
+            self._x, self._y = ctx.path_xy()
+            self._pad = 8  # half the derivative window, so the horizon's ends are smoothed alike
+            self._motion_all = self._motion(np.arange(ctx.t.size), ctx.l)
 
     # ------------------------------------------------------------------ prediction
-    def _terrain(self, k: int):
-        """Previewed terrain at steps k..k+N (roll, pitch); the plant's path is known
+    @property
+    def dynamic(self) -> bool:
+        return self.objective == "stability" and self.cfg.stability_prediction == "dynamic"
+
+    def _motion(self, idx: np.ndarray, l_steps: np.ndarray) -> dict:
+        """terrain_motion along the path at steps ``idx``, the terrain previewed at
+        ``l_steps``."""
+        ctx = self.ctx
+        h, roll, pitch = ctx.terrain_at(l_steps)
+        return terrain_motion(
+            self._x[idx],
+            self._y[idx],
+            ctx.yaw[idx],
+            h,
+            roll,
+            pitch,
+            ctx.T,
+            ctx.robot.inertia_kg_m2,
+        )
+
+    def _previewed_l(self, k: int, l: np.ndarray) -> np.ndarray:
+        """Travelled distances ``l`` as the preview of step k sees them: unchanged for the
+        oracle; for the sensor, only the planes seen by t(k), contiguously ahead of the
+        robot; beyond the first unseen one, the last seen plane is held (the robot's own,
+        if none is seen yet)."""
+        ctx = self.ctx
+        if self.preview != "sensor" or ctx.preview_observed_at is None:
+            return l
+        seen = ctx.preview_observed_at <= ctx.t[k]
+        start = int(np.searchsorted(ctx.preview_l, ctx.l[k]))
+        ahead = np.flatnonzero(~seen[start:])
+        stop = start + (int(ahead[0]) if ahead.size else seen.size - start)
+        l_seen = ctx.preview_l[stop - 1] if stop > start else ctx.l[k]
+        return np.minimum(l, l_seen)
+
+    def _terrain(self, k: int) -> dict:
+        """Previewed terrain at steps k..k+N: roll, pitch and, for the dynamic stability
+        prediction, the terrain's wrench terms (g0, nn, eta_x); the plant's path is known
         (l(t) given a priori, as the paper assumes)."""
         ctx = self.ctx
-        idx = np.minimum(np.arange(k, k + self.N + 1), ctx.t.size - 1)
-        l = ctx.l[idx]
-        if self.preview == "sensor" and ctx.preview_observed_at is not None:
-            # Only the planes seen by now, contiguously ahead of the robot; beyond the first
-            # unseen one, hold the last seen plane (the robot's own, if none is seen yet).
-            seen = ctx.preview_observed_at <= ctx.t[k]
-            start = int(np.searchsorted(ctx.preview_l, l[0]))
-            ahead = np.flatnonzero(~seen[start:])
-            stop = start + (int(ahead[0]) if ahead.size else seen.size - start)
-            l_seen = ctx.preview_l[stop - 1] if stop > start else l[0]
-            l = np.minimum(l, l_seen)
+        K = ctx.t.size
+        idx = np.minimum(np.arange(k, k + self.N + 1), K - 1)
+        l = self._previewed_l(k, ctx.l[idx])
         _, roll, pitch = ctx.terrain_at(l)
-        return roll, pitch
+        out = {"roll": roll, "pitch": pitch}
+        if not self.dynamic:
+            return out
+        pad = self._pad
+        wide = np.clip(np.arange(k - pad, k + self.N + 1 + pad), 0, K - 1)
+        l_wide = self._previewed_l(k, ctx.l[wide])
+        if np.array_equal(l_wide, ctx.l[wide]):
+            mot = {key: v[idx] for key, v in self._motion_all.items()}
+        else:  # the sensor preview holds a plane inside the window: its own motion
+            m = self._motion(wide, l_wide)
+            mot = {key: v[pad : pad + self.N + 1] for key, v in m.items()}
+        out.update(
+            gy=mot["g0"][:, 1],
+            gz=mot["g0"][:, 2],
+            ny=mot["nn"][:, 1],
+            nz=mot["nn"][:, 2],
+            eta_x=mot["eta_x"],
+        )
+        return out
 
-    def _outputs(self, d1, d2, roll_t, pitch_t):
-        """(h_R, controlled output, beta) for configurations and terrain angles (arrays).
+    def _outputs(self, d1, d2, terr: dict):
+        """(h_R, controlled output, beta) for configurations and previewed terrain (arrays).
 
-        Under gravity alone the force-angle measure has a closed form: with
-        R = Ry(theta) Rx(alpha), alpha = phi_t + rho, gravity in E^R less its x component
-        points along (0, -sin alpha, -cos alpha), whatever the pitch, so
-        gamma1 = atan(L / 2 d1) + alpha and gamma2 = atan(L / 2 d2) - alpha
-        (as robot.model.tipover_angles gives for the static wrench).
+        Orientation: the body roll alpha = phi_t + rho. Stability: gamma_1, gamma_2 of the
+        force-angle measure with tip-over axes along x, from the specific force
+        g0 - nn h_R and the moment eta_x in the terrain frame, rolled by rho into the body
+        (robot.model.terrain_tipover). Static prediction: with R = Ry(theta) Rx(alpha)
+        gravity in E^R less its x component points along (0, -sin alpha, -cos alpha)
+        whatever the pitch, so gamma1 = atan(L / 2 d1) + alpha, gamma2 = atan(L / 2 d2) - alpha.
         """
         L = self.ctx.robot.width_m
+        if "gy" in terr:
+            return terrain_tipover(
+            d1, d2, terr["gy"], terr["gz"], terr["ny"], terr["nz"], terr["eta_x"], L, self._mass
+            )
         h = clearance(d1, d2, L)
-        alpha = roll_t + relative_roll(d1, d2, L)
+        alpha = terr["roll"] + relative_roll(d1, d2, L)
         if self.objective == "orientation":
             return h, alpha, None
         g1 = np.arctan(0.5 * L / d1) + alpha
@@ -113,9 +181,9 @@ class PFC(Controller):
         segment controls to leg lengths at the points, terrain and reference there."""
         ctx, c = self.ctx, self.cfg
         T, N = ctx.T, self.N
-        roll_t, pitch_t = self._terrain(k)
+        terr = self._terrain(k)
         # Free response: the legs stop now.
-        _, y_free, _ = self._outputs(np.full(N + 1, d[0]), np.full(N + 1, d[1]), roll_t, pitch_t)
+        _, y_free, _ = self._outputs(np.full(N + 1, d[0]), np.full(N + 1, d[1]), terr)
         pts = coincident_points(
             y_free,
             c.coincident_policy,
@@ -134,26 +202,28 @@ class PFC(Controller):
             "starts": starts,
             "lengths": lengths,
             "A": A,
-            "rt": roll_t[pts],
-            "pt": pitch_t[pts],
+            "terr": {key: v[pts] for key, v in terr.items()},
             "w_ref": -(c.alpha**pts) * (0.0 - y_free[0]),  # eq 20 with r = 0
             "lam": float(np.sqrt(c.lambda_u)),
         }
 
     def cost(self, prob: dict, u: np.ndarray) -> float:
-        res, _ = self._residuals(
-            u, prob["d"], prob["A"], prob["rt"], prob["pt"], prob["w_ref"], prob["lam"], None
-        )
+        res, _ = self._residuals(u, prob["d"], prob["A"], prob["terr"], prob["w_ref"], prob["lam"], None)
         return float(res @ res)
 
     def solve(self, prob: dict, u0: np.ndarray | None = None) -> np.ndarray:
         """Projected Gauss-Newton from ``u0`` (segments x 2); returns the segment controls."""
         d, A, lengths = prob["d"], prob["A"], prob["lengths"]
-        args = (d, A, prob["rt"], prob["pt"], prob["w_ref"], prob["lam"])
+        args = (d, A, prob["terr"], prob["w_ref"], prob["lam"])
+        # The terrain and reference three times over, for the stacked Jacobian evaluation.
+        terr3 = (
+            {key: np.concatenate([v, v, v]) for key, v in prob["terr"].items()},
+            np.tile(prob["w_ref"], 3),
+        )
         u = self._project(np.zeros((lengths.size, 2)) if u0 is None else u0, d, lengths)
         umax = self.ctx.robot.u_max_m_s
         for _ in range(10):
-            res, J = self._residuals(u, *args, 1e-6)
+            res, J = self._residuals(u, *args, 1e-6, terr3)
             g = J.T @ res
             flat = u.T.ravel()
             # Projected Gauss-Newton: variables held at a speed bound by a gradient that
@@ -162,18 +232,28 @@ class PFC(Controller):
             free = ~fixed
             step_flat = np.zeros_like(flat)
             if free.any():
-                H = J[:, free].T @ J[:, free] + 1e-9 * np.eye(int(free.sum()))
+                Jf = J[:, free]
+                H = Jf.T @ Jf
+                H.flat[:: H.shape[0] + 1] += 1e-9
                 step_flat[free] = np.linalg.solve(H, -g[free])
             step = step_flat.reshape(2, lengths.size).T
             cost0 = float(res @ res)
+            # Converged when the Gauss-Newton model promises (almost) nothing more.
+            js = J @ step_flat
+            predicted = -(2.0 * float(g @ step_flat) + float(js @ js))
+            if np.abs(step).max() < STEP_TOL or predicted < COST_RTOL * cost0:
+                break
             for scale in (1.0, 0.5, 0.25, 0.1):
                 cand = self._project(u + scale * step, d, lengths)
                 r2, _ = self._residuals(cand, *args, None)
-                if float(r2 @ r2) < cost0:
+                cost1 = float(r2 @ r2)
+                if cost1 < cost0:
                     break
             else:
                 break
-            done = np.abs(cand - u).max() < 1e-7
+            # Converged: the legs' speeds move by less than STEP_TOL, or the cost by less
+            # than COST_RTOL of itself.
+            done = np.abs(cand - u).max() < STEP_TOL or cost0 - cost1 < COST_RTOL * cost0
             u = cand
             if done:
                 break
@@ -185,12 +265,7 @@ class PFC(Controller):
         if self.prev_u is None:
             return None
         prof = np.vstack([self.prev_u[1:], self.prev_u[-1:]])
-        return np.stack(
-            [
-                prof[s : s + n].mean(axis=0)
-                for s, n in zip(prob["starts"], prob["lengths"], strict=True)
-            ]
-        )
+        return np.add.reduceat(prof, prob["starts"], axis=0) / prob["lengths"][:, None]
 
     def step(self, k: int, d: np.ndarray) -> np.ndarray:
         prob = self.problem(k, d)
@@ -199,48 +274,51 @@ class PFC(Controller):
         self.prev_u = np.repeat(u, prob["lengths"], axis=0)
         return u[0]
 
-    def _residuals(self, u, d, A, rt, pt, w_ref, lam, eps):
-        """Residuals (h - h*, y - w [/ beta], lambda u) and, if eps, their Jacobian in u
-        (columns: leg 1 segments, then leg 2 segments)."""
+    def _residuals(self, u, d, A, terr, w_ref, lam, eps, terr3=None):
+        """Residuals ((h - h*) / height_scale, y - w [/ beta], lambda u) and, if eps, their
+        Jacobian in u (columns: leg 1 segments, then leg 2 segments). The outputs at d,
+        d + eps e_1 and d + eps e_2 are evaluated in one vectorised call."""
         r = self.ctx.robot
+        m = u.shape[0]
         d1 = d[0] + A @ u[:, 0]
         d2 = d[1] + A @ u[:, 1]
-        h, y, beta = self._outputs(d1, d2, rt, pt)
+        if eps is not None:
+            d1 = np.concatenate([d1, d1 + eps, d1])
+            d2 = np.concatenate([d2, d2, d2 + eps])
+            terr, w_ref = terr3
+        h, y, beta = self._outputs(d1, d2, terr)
         e_y = y - w_ref
         if beta is not None:
             e_y = e_y / np.where(np.abs(beta) > 1e-3, beta, 1e-3)
-        res = np.concatenate([h - r.h_star_m, e_y, lam * u[:, 0], lam * u[:, 1]])
+        hs = self.cfg.height_scale_m
+        e_h = (h - r.h_star_m) / hs
+        res = np.concatenate([e_h[:m], e_y[:m], lam * u[:, 0], lam * u[:, 1]])
         if eps is None:
             return res, None
-        m = u.shape[0]
-        cols = []
+        J = np.zeros((4 * m, 2 * m))
         for leg in (0, 1):
-            dp1 = d1 + (eps if leg == 0 else 0.0)
-            dp2 = d2 + (eps if leg == 1 else 0.0)
-            hp, yp, bp = self._outputs(dp1, dp2, rt, pt)
-            ep = yp - w_ref
-            if bp is not None:
-                ep = ep / np.where(np.abs(bp) > 1e-3, bp, 1e-3)
-            dh = (hp - h) / eps
-            de = (ep - e_y) / eps
+            sl = slice((leg + 1) * m, (leg + 2) * m)
+            cols = slice(leg * m, (leg + 1) * m)
             # d(output_i)/d(u_j) = d(output_i)/d(d_leg,i) * A[i, j]
-            block = np.vstack([dh[:, None] * A, de[:, None] * A])
-            reg = np.zeros((2 * m, m))
-            reg[leg * m : (leg + 1) * m] = lam * np.eye(m)
-            cols.append(np.vstack([block, reg]))
-        return res, np.hstack(cols)
+            J[:m, cols] = ((e_h[sl] - e_h[:m]) / eps)[:, None] * A
+            J[m : 2 * m, cols] = ((e_y[sl] - e_y[:m]) / eps)[:, None] * A
+            if lam:
+                J[(2 + leg) * m : (3 + leg) * m, cols] = lam * np.eye(m)
+        return res, J
 
     def _project(self, u, d, lengths):
         """|u| <= u_max and, segment by segment, the leg stroke (a feasible point)."""
         r, T = self.ctx.robot, self.ctx.T
         umax, lo_s, hi_s = r.u_max_m_s, r.stroke_min_m, r.stroke_max_m
-        out = np.empty_like(u)
+        out = np.clip(u, -umax, umax)
+        span = T * np.asarray(lengths, dtype=float)
+        ends = np.asarray(d, dtype=float)[None, :] + np.cumsum(span[:, None] * out, axis=0)
+        if ends.min() >= lo_s and ends.max() <= hi_s:
+            return out  # the stroke does not bind: the speed bound is the projection
         for leg in (0, 1):
             pos = float(d[leg])
-            for j, ln in enumerate(lengths):
-                span = T * float(ln)
-                v = min(max(float(u[j, leg]), -umax), umax)
-                v = min(max(v, (lo_s - pos) / span), (hi_s - pos) / span)
+            for j, sp in enumerate(span):
+                v = min(max(float(out[j, leg]), (lo_s - pos) / sp), (hi_s - pos) / sp)
                 out[j, leg] = v
-                pos += span * v
+                pos += sp * v
         return out

@@ -13,10 +13,15 @@ over time (shape (N,)).
 from __future__ import annotations
 
 import numpy as np
+from scipy.signal import savgol_filter
 
 from ..frames import euler_to_matrix, rot_x
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
+
+# Window of the Savitzky-Golay derivatives of a simulated motion: plain finite differences
+# of a measured terrain would turn millimetre noise at 50 Hz into metres per second squared.
+SMOOTH_S = 0.3
 
 
 def clearance(d1, d2, L: float):
@@ -72,6 +77,91 @@ def body_rates(R, dt: float):
     omega from R_dot R^T (central differences), omega_dot from omega."""
     omega = angular_velocity(R, np.gradient(R, dt, axis=0))
     return omega, np.gradient(omega, dt, axis=0)
+
+
+def smoothed_derivatives(p, R, dt: float, smooth_s: float = SMOOTH_S):
+    """a = p'' (E^I) and omega, omega_dot (E^I) of poses sampled every ``dt``, by
+    Savitzky-Golay derivatives over ``smooth_s`` (cubic); central differences when the
+    series is shorter than five samples."""
+    n = len(p)
+    win = min(int(round(smooth_s / dt)) | 1, n - (1 - n % 2))
+    if win < 5:
+        a = np.gradient(np.gradient(p, dt, axis=0), dt, axis=0)
+        omega, omega_dot = body_rates(R, dt)
+        return a, omega, omega_dot
+    a = savgol_filter(p, win, 3, deriv=2, delta=dt, axis=0)
+    omega = angular_velocity(R, savgol_filter(R, win, 3, deriv=1, delta=dt, axis=0))
+    return a, omega, savgol_filter(omega, win, 3, deriv=1, delta=dt, axis=0)
+
+
+def terrain_motion(x, y, yaw, h_t, roll_t, pitch_t, dt: float, inertia_diag):
+    """What the terrain alone does to a robot carried along it, for a prediction.
+
+    The CM is at p = (x, y, h_t) + n h_R with n = R_t e_z, so
+    p'' = (x, y, h_t)'' + n'' h_R + 2 n' h_R' + n h_R''. The first two terms are the
+    terrain's; the last two are the legs' own (small: |h_R'| <= u_max). Returns, in the
+    terrain frame E^T = R_t^T, per sample:
+      ``g0`` (N, 3) = R_t^T (g - (x, y, h_t)''), ``nn`` (N, 3) = R_t^T n'' (so that the
+      specific force is g0 - nn h_R), and ``eta_x`` (N,) = the x component of
+      -(I omega_dot + omega x I omega) for the terrain's rotation (unchanged by a roll of
+      the body about x). Derivatives as :func:`smoothed_derivatives`.
+    """
+    x = np.asarray(x, dtype=float)
+    R_t = euler_to_matrix(roll_t, pitch_t, yaw)
+    ref = np.stack([x, np.asarray(y, float), np.asarray(h_t, float)], axis=-1)
+    n = R_t[:, :, 2]
+    # One smoothing pass over the reference point and the normal (as positions) gives
+    # both second derivatives; the rotation's rates come from R_t.
+    acc, omega, omega_dot = smoothed_derivatives(np.hstack([ref, n]), R_t, dt)
+    Rt = np.transpose(R_t, (0, 2, 1))
+    g0 = np.einsum("nij,nj->ni", Rt, GRAVITY - acc[:, :3])
+    nn = np.einsum("nij,nj->ni", Rt, acc[:, 3:])
+    w_t = np.einsum("nij,nj->ni", Rt, omega)
+    wd_t = np.einsum("nij,nj->ni", Rt, omega_dot)
+    I = np.asarray(inertia_diag, dtype=float)
+    eta_x = -(I[0] * wd_t[:, 0] + (I[2] - I[1]) * w_t[:, 1] * w_t[:, 2])
+    return {"g0": g0, "nn": nn, "eta_x": eta_x}
+
+
+def tipover_angles_planar(f_y, f_z, eta_x, d1, d2, L: float):
+    """:func:`tipover_angles` for tip-over axes along x, from the body-frame force's y and
+    z components and the moment about x (the only parts eq 9-12 use when a_t = +-x):
+    gamma_i is the signed angle from f*_i to p_c_i about a_t_i. Arrays broadcast."""
+    # Both legs at once: row 0 is leg 1 (a = +x, p_y = +L/2), row 1 leg 2 (a = -x, -L/2).
+    pz = -np.stack(np.broadcast_arrays(np.asarray(d1, dtype=float), np.asarray(d2, dtype=float)))
+    py = np.array([0.5 * L, -0.5 * L]).reshape((2,) + (1,) * (pz.ndim - 1))
+    ax = np.array([1.0, -1.0]).reshape(py.shape)
+    k = eta_x / (py**2 + pz**2)
+    # f* = (I - a a^T) f + p_hat x (a a^T eta) / |p|, and p_hat x (eta e_x) = eta (0, pz, -py)/|p|
+    fy = f_y + k * pz
+    fz = f_z - k * py
+    g = np.arctan2(ax * (fy * pz - fz * py), fy * py + fz * pz)
+    return g[0], g[1], g[0] - g[1], np.minimum(g[0], g[1])
+
+
+def terrain_tipover(d1, d2, gy, gz, ny, nz, eta_x, L: float, mass: float):
+    """Clearance, dgamma and beta of configurations (d1, d2) under the terrain's wrench
+    (:func:`terrain_motion`: specific force (gy, gz) - (ny, nz) h_R in the terrain frame,
+    moment eta_x), rolled by rho into the body: :func:`tipover_angles_planar` written out
+    for speed (cos rho = L / r, sin rho = -dd / r with r = sqrt(dd^2 + L^2)).
+    Returns (h_R, dgamma, beta)."""
+    dd = d2 - d1
+    r = np.sqrt(dd * dd + L * L)
+    h = 0.5 * L * (d1 + d2) / r
+    fy_t = gy - ny * h
+    fz_t = gz - nz * h
+    c = mass * L / r
+    s = -mass * dd / r
+    fy = c * fy_t + s * fz_t
+    fz = c * fz_t - s * fy_t
+    a = 0.5 * L
+    k1 = eta_x / (a * a + d1 * d1)
+    k2 = eta_x / (a * a + d2 * d2)
+    fy1, fz1 = fy - k1 * d1, fz - k1 * a  # f*_1 (p_c1 = (0, a, -d1), axis +x)
+    fy2, fz2 = fy - k2 * d2, fz + k2 * a  # f*_2 (p_c2 = (0, -a, -d2), axis -x)
+    g1 = np.arctan2(-fy1 * d1 - fz1 * a, fy1 * a - fz1 * d1)
+    g2 = np.arctan2(fy2 * d2 - fz2 * a, -fy2 * a - fz2 * d2)
+    return h, g1 - g2, np.minimum(g1, g2)
 
 
 def motion_wrench(R, a, omega, omega_dot, mass: float, inertia_diag):

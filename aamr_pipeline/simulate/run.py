@@ -7,8 +7,9 @@ the dataset's true planes for the plant while the controllers still preview the
 estimate). Plant d(k+1) = d(k) + T u(k), |u| <= u_max, d within the stroke.
 
 Dynamics for the metrics are differentiated from the simulated pose with
-Savitzky-Golay derivatives (0.3 s window): plain finite differences of a measured
-terrain would turn millimetre noise at 50 Hz into metres per second squared.
+Savitzky-Golay derivatives (0.3 s window, robot.model.smoothed_derivatives): plain finite
+differences of a measured terrain would turn millimetre noise at 50 Hz into metres per
+second squared.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.signal import savgol_filter
 
 from ..config import AamrConfig, ControllersConfig, to_plain
 from ..control.controllers import CONTROLLERS, Context, make_controller
@@ -27,14 +27,12 @@ from ..errors import DataError
 from ..frames import matrix_to_euler
 from ..io import atomic_dir, package_versions, sha256_file, write_json, write_parquet
 from ..robot.model import (
-    angular_velocity,
     clearance,
     motion_wrench,
     pose,
+    smoothed_derivatives,
     tipover_angles,
 )
-
-SMOOTH_S = 0.3
 
 # Table 1's rows: label, summary.json key, scale to the label's unit.
 TABLE1_ROWS = (
@@ -75,30 +73,11 @@ def _load(run_dir: Path, plant: str):
     return traj, planes, truth, man
 
 
-def _derivatives(p, R, dt: float):
-    """v, a (E^I) and omega, omega_dot (E^I) by Savitzky-Golay derivatives."""
-    n = len(p)
-    win = min(int(round(SMOOTH_S / dt)) | 1, n - (1 - n % 2))
-    if win < 5:
-        a = np.gradient(np.gradient(p, dt, axis=0), dt, axis=0)
-        R_dot = np.gradient(R, dt, axis=0)
-    else:
-        a = savgol_filter(p, win, 3, deriv=2, delta=dt, axis=0)
-        R_dot = savgol_filter(R, win, 3, deriv=1, delta=dt, axis=0)
-    omega = angular_velocity(R, R_dot)
-    omega_dot = (
-        savgol_filter(omega, win, 3, deriv=1, delta=dt, axis=0)
-        if win >= 5
-        else np.gradient(omega, dt, axis=0)
-    )
-    return a, omega, omega_dot
-
-
 def evaluate(t, l, x, y, yaw, h_t, roll_t, pitch_t, d1, d2, robot, dt: float):
     """Pose, metrics and the wrench-based stability of a configuration history."""
     L = robot.width_m
     p, R = pose(x, y, yaw, h_t, roll_t, pitch_t, d1, d2, L)
-    a, omega, omega_dot = _derivatives(p, R, dt)
+    a, omega, omega_dot = smoothed_derivatives(p, R, dt)
     f_r, eta_r = motion_wrench(R, a, omega, omega_dot, robot.mass_kg, robot.inertia_kg_m2)
     g1, g2, dg, beta = tipover_angles(f_r, eta_r, d1, d2, L)
     roll, pitch, _ = matrix_to_euler(R)
@@ -263,6 +242,8 @@ def run_simulate(
         preview_roll=planes.roll[planes.valid].to_numpy(),
         preview_pitch=planes.pitch[planes.valid].to_numpy(),
         preview_observed_at=planes.observed_at[planes.valid].to_numpy(),
+        x=seen["x"],
+        y=seen["y"],
     )
     series = {}
     timings = {}

@@ -1,0 +1,110 @@
+"""The best stability any controller could reach on a run: an upper bound on beta_min.
+
+Every controller of the simulator moves the legs at |u| <= u_max inside the stroke,
+starting from d0. Over the lattice of leg lengths spaced by T u_max / cells_per_step,
+the largest achievable min_k beta_k (the bottleneck) is a dynamic programme:
+
+    V_0 = beta_0 at d0 (elsewhere -inf),
+    V_k(d) = min(beta_k(d), max over d' within one step of d of V_{k-1}(d')),
+
+and the ceiling is max_d V_K(d). beta_k(d) is the force-angle measure under the wrench
+the terrain imposes at step k (robot.model.terrain_motion, the simulator's derivatives),
+with the clearance held within ``dh_max_m`` of h*. The legs' own accelerations are left
+out (|h_R'| <= u_max); :func:`predicted_beta` against the simulator's beta on a run
+measures what that leaves out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import grey_dilation
+
+from ..robot.model import clearance, terrain_motion, terrain_tipover
+
+
+def _beta_on(motion: dict, k, d1, d2, robot) -> np.ndarray:
+    g0, nn = motion["g0"][k], motion["nn"][k]
+    return terrain_tipover(
+        d1,
+        d2,
+        g0[..., 1],
+        g0[..., 2],
+        nn[..., 1],
+        nn[..., 2],
+        motion["eta_x"][k],
+        robot.width_m,
+        robot.mass_kg,
+    )[2]
+
+
+def stability_ceiling(
+    terrain: dict, T: float, robot, dh_max_m: float = 0.02, cells_per_step: int = 1
+) -> dict:
+    """Upper bound on beta_min (rad) for the terrain seen by the plant.
+
+    terrain: arrays at the steps: x, y, yaw, h, roll, pitch (as the simulator's plant).
+    Returns ``beta_min_rad`` (the ceiling), ``k`` (the step of the bottleneck),
+    ``grid_m`` (the lattice spacing) and ``steps``.
+    """
+    motion = terrain_motion(
+        terrain["x"],
+        terrain["y"],
+        terrain["yaw"],
+        terrain["h"],
+        terrain["roll"],
+        terrain["pitch"],
+        T,
+        robot.inertia_kg_m2,
+    )
+    step = T * robot.u_max_m_s / cells_per_step
+    n = int(np.floor((robot.stroke_max_m - robot.stroke_min_m) / step + 1e-9)) + 1
+    # Put d0 on the lattice: the lattice is anchored at d0 and clipped to the stroke.
+    d0 = np.asarray(robot.d0_m, dtype=float)
+    axes = []
+    for leg in (0, 1):
+        lo = d0[leg] - step * np.floor((d0[leg] - robot.stroke_min_m) / step + 1e-9)
+        axes.append(lo + step * np.arange(n))
+        axes[leg] = axes[leg][axes[leg] <= robot.stroke_max_m + 1e-12]
+    D1, D2 = np.meshgrid(axes[0], axes[1], indexing="ij")
+    band = np.abs(clearance(D1, D2, robot.width_m) - robot.h_star_m) <= dh_max_m
+    i0 = int(np.argmin(np.abs(axes[0] - d0[0])))
+    j0 = int(np.argmin(np.abs(axes[1] - d0[1])))
+    cells = np.flatnonzero(band)
+    d1c, d2c = D1.ravel()[cells], D2.ravel()[cells]
+    neg = -np.inf
+    V = np.full(D1.shape, neg)
+    K = len(terrain["x"])
+    V[i0, j0] = _beta_on(motion, 0, D1[i0, j0], D2[i0, j0], robot)
+    size = 2 * cells_per_step + 1
+    best_k = np.empty(K)  # max_d V_k: non-increasing; it reaches the ceiling at the bottleneck
+    best_k[0] = V[i0, j0]
+    beta = np.full(D1.size, neg)
+    for k in range(1, K):
+        reach = grey_dilation(V, size=(size, size), mode="constant", cval=neg)
+        beta[cells] = _beta_on(motion, k, d1c, d2c, robot)
+        V = np.minimum(reach, beta.reshape(D1.shape))
+        best_k[k] = V.max()
+    ceiling = float(best_k[-1])
+    return {
+        "beta_min_rad": ceiling,
+        "k": int(np.flatnonzero(best_k <= ceiling + 1e-12)[0]),
+        "grid_m": step,
+        "steps": K,
+        "dh_max_m": dh_max_m,
+    }
+
+
+def predicted_beta(terrain: dict, T: float, robot, d1, d2) -> np.ndarray:
+    """beta along a configuration history under the terrain's wrench alone (what the
+    ceiling and the PFC's dynamic prediction use)."""
+    motion = terrain_motion(
+        terrain["x"],
+        terrain["y"],
+        terrain["yaw"],
+        terrain["h"],
+        terrain["roll"],
+        terrain["pitch"],
+        T,
+        robot.inertia_kg_m2,
+    )
+    return _beta_on(motion, np.arange(len(d1)), np.asarray(d1), np.asarray(d2), robot)
