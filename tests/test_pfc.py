@@ -93,7 +93,7 @@ def test_coincident_points_policies():
 
 
 @pytest.fixture(scope="module")
-def table(tmp_path_factory):
+def bundled(tmp_path_factory):
     from aamr_pipeline.ingest.run import run_ingest
     from aamr_pipeline.model.run import run_model
     from tests.conftest import BUNDLED
@@ -102,7 +102,12 @@ def table(tmp_path_factory):
     run_ingest(BUNDLED, run, CFG)
     run_model(run, CFG)
     run_simulate(run, CFG, CCFG)
-    return json.loads((run / "simulate" / "summary.json").read_text())["controllers"]
+    return run, json.loads((run / "simulate" / "summary.json").read_text())["controllers"]
+
+
+@pytest.fixture(scope="module")
+def table(bundled):
+    return bundled[1]
 
 
 def test_soergel_pfc_beats_p_on_orientation(table):
@@ -112,13 +117,111 @@ def test_soergel_pfc_beats_p_on_orientation(table):
     assert f["dh_max_m"] <= 0.02
 
 
-def test_soergel_pfc_stability_improves_on_std(table):
-    # Measured: std 18.1 deg, p-stability 28.2, pfc-stability 27.6: the PFC does not yet
-    # beat the P controller on stability (open work, see docs/control.md).
-    assert table["pfc-stability"]["beta_min_deg"] > 1.4 * table["std"]["beta_min_deg"]
-    assert table["pfc-stability"]["dgamma_max_deg"] < table["std"]["dgamma_max_deg"]
+def test_soergel_pfc_beats_p_on_stability(table):
+    # Measured: std 18.1 deg, p-stability 28.2, pfc-stability 29.4 (dh 1.4 cm); the
+    # ceiling for any controller with these legs and |dh| <= 2 cm is 29.9 (test below).
+    f = table["pfc-stability"]
+    assert f["beta_min_deg"] > table["p-stability"]["beta_min_deg"]
+    assert f["beta_min_deg"] > 1.5 * table["std"]["beta_min_deg"]
+    assert f["dgamma_max_deg"] < table["p-stability"]["dgamma_max_deg"]
+    assert f["dh_max_m"] <= 0.02
     for name in ("pfc-orientation", "pfc-stability"):
         assert table[name]["u_max_abs_m_s"] <= 0.10 + 1e-12
+
+
+def _plant(run):
+    import pandas as pd
+
+    from aamr_pipeline.simulate import run as sim
+
+    traj, planes, _, _ = sim._load(run, "estimate")
+    ts = pd.read_parquet(run / "simulate" / "timeseries.parquet")
+    return ts, sim._along(ts[ts.controller == "std"].t.to_numpy(), traj, planes)
+
+
+def test_soergel_stability_ceiling_bounds_every_controller(bundled):
+    """The ceiling is reached by no controller that keeps |dh| <= 2 cm, the standard
+    configuration (a lattice path) is below it, and the PFC comes within 1 deg of it."""
+    from aamr_pipeline.simulate.ceiling import predicted_beta, stability_ceiling
+
+    run, table = bundled
+    ts, plant = _plant(run)
+    ceil = np.degrees(
+        stability_ceiling(plant, CFG.simulation.step_s, CFG.robot, 0.02)["beta_min_rad"]
+    )
+    assert 2.0 * table["std"]["beta_min_deg"] > ceil  # why "2 x std" cannot be met here
+    for name, g in ts.groupby("controller"):
+        if np.abs(g.h - CFG.robot.h_star_m).max() > 0.02:
+            continue  # p-stability lowers the body by more than the band
+        pred = predicted_beta(
+            plant, CFG.simulation.step_s, CFG.robot, g.d1.to_numpy(), g.d2.to_numpy()
+        )
+        assert np.degrees(pred.min()) <= ceil + 0.1, name
+    assert table["pfc-stability"]["beta_min_deg"] >= ceil - 1.0
+
+
+def test_stability_ceiling_equals_brute_force_over_lattice_paths():
+    """The bottleneck programme against every path from d0 over six steps, each leg
+    moving -1, 0 or +1 lattice cell (T u_max) per step; the rate limit binds (the best
+    configuration of each step alone would do better)."""
+    import itertools
+
+    from aamr_pipeline.robot.model import terrain_motion, terrain_tipover
+    from aamr_pipeline.simulate.ceiling import stability_ceiling
+
+    T = CFG.simulation.step_s
+    robot = CFG.robot.model_copy(update={"stroke_min_m": 0.5, "stroke_max_m": 0.7})
+    rng = np.random.default_rng(11)
+    K = 6
+    z = np.zeros(K)
+    terrain = {
+        "x": np.arange(K) * 0.02,
+        "y": z,
+        "yaw": z,
+        "h": z,
+        "roll": rng.uniform(0.15, 0.2, K),
+        "pitch": z,
+    }
+    dh = 0.02
+    got = stability_ceiling(terrain, T, robot, dh)["beta_min_rad"]
+    axis = 0.6 + 0.002 * np.arange(-50, 51)
+    D1, D2 = np.meshgrid(axis, axis, indexing="ij")
+    m = terrain_motion(
+        *(terrain[k] for k in ("x", "y", "yaw", "h", "roll", "pitch")), T, robot.inertia_kg_m2
+    )
+    beta = np.empty((K,) + D1.shape)
+    for k in range(K):
+        h, _, b = terrain_tipover(
+            D1,
+            D2,
+            m["g0"][k, 1],
+            m["g0"][k, 2],
+            m["nn"][k, 1],
+            m["nn"][k, 2],
+            m["eta_x"][k],
+            robot.width_m,
+            robot.mass_kg,
+        )
+        beta[k] = np.where(np.abs(h - robot.h_star_m) <= dh, b, -np.inf)
+    moves = np.array(list(itertools.product((-1, 0, 1), repeat=2)))
+    seqs = np.array(list(itertools.product(range(9), repeat=K - 1)))  # (9^5, K - 1)
+    pos = 50 + np.concatenate(
+        [np.zeros((len(seqs), 1, 2), int), np.cumsum(moves[seqs], axis=1)], axis=1
+    )
+    per_path = beta[np.arange(K)[None, :], pos[..., 0], pos[..., 1]].min(axis=1)
+    assert np.isclose(got, per_path.max(), atol=1e-12)
+    unlimited = min(beta[k].max() for k in range(K))
+    assert unlimited > got + np.radians(1.0)
+
+
+def test_dynamic_prediction_beats_gravity_alone(bundled):
+    run, table = bundled
+    static = CCFG.model_copy(
+        update={"pfc": CCFG.pfc.model_copy(update={"stability_prediction": "static"})}
+    )
+    out = run_simulate(run, CFG, static, ["pfc-stability"])["controllers"]["pfc-stability"]
+    # Measured: 27.6 deg with gravity alone against 29.4 with the terrain's wrench.
+    assert table["pfc-stability"]["beta_min_deg"] > out["beta_min_deg"] + 1.0
 
 
 def test_closed_form_static_stability_matches_the_force_angle_measure():

@@ -15,8 +15,13 @@ from aamr_pipeline.robot.model import (
     contact_points,
     pose,
     relative_roll,
+    smoothed_derivatives,
     static_wrench,
+    terrain_motion,
+    terrain_tipover,
     tipover_angles,
+    tipover_angles_planar,
+    motion_wrench,
     wrench,
 )
 from aamr_pipeline.simulate.run import evaluate
@@ -132,3 +137,88 @@ def test_stable_configuration_balances_the_tipover_angles(roll_t, pitch_t):
     _, _, dg, _ = tipover_angles(f, eta, d[0], d[1], L)
     assert abs(dg[0]) < 1e-6
     assert np.isclose(clearance(*d, L), 0.6)
+
+
+def test_planar_tipover_angles_equal_the_force_angle_measure():
+    """Eq 9-12 with axes along x from (f_y, f_z, eta_x) alone, and the fused form under a
+    terrain wrench, against the general implementation (random wrenches)."""
+    rng = np.random.default_rng(5)
+    n = 400
+    f = rng.normal(size=(n, 3)) * 60 + np.array([0.0, 0.0, -981.0])
+    eta = rng.normal(size=(n, 3)) * 40
+    d1, d2 = rng.uniform(0.2, 1.1, (2, n))
+    ref = tipover_angles(f, eta, d1, d2, L)
+    got = tipover_angles_planar(f[:, 1], f[:, 2], eta[:, 0], d1, d2, L)
+    for a, b in zip(ref, got, strict=True):
+        assert np.abs(a - b).max() < 1e-12
+    # The fused form: specific force g - n'' h_R in the terrain frame, rolled by rho.
+    g0 = rng.normal(size=(n, 3)) * 2 + np.array([0.0, 0.0, -9.81])
+    nn = rng.normal(size=(n, 3))
+    h, dg, beta = terrain_tipover(
+        d1, d2, g0[:, 1], g0[:, 2], nn[:, 1], nn[:, 2], eta[:, 0], L, 100.0
+    )
+    hr, rho = clearance(d1, d2, L), relative_roll(d1, d2, L)
+    fy, fz = g0[:, 1] - nn[:, 1] * hr, g0[:, 2] - nn[:, 2] * hr
+    c, s = np.cos(rho), np.sin(rho)
+    _, _, dg_ref, beta_ref = tipover_angles(
+        100.0 * np.stack([g0[:, 0], c * fy + s * fz, c * fz - s * fy], axis=-1), eta, d1, d2, L
+    )
+    assert np.abs(h - hr).max() < 1e-15
+    assert np.abs(dg - dg_ref).max() < 1e-12 and np.abs(beta - beta_ref).max() < 1e-12
+
+
+def test_terrain_motion_of_a_rolling_plane_and_a_turn():
+    """Analytic: a plane rolling at constant acceleration a (phi = a t^2 / 2) gives
+    n'' = (0, -a, -phi_dot^2) in the terrain frame and eta_x = -I_xx a; a constant-speed
+    turn on flat ground gives the centripetal v^2 / R to the left and nothing else."""
+    T = 0.02
+    t = np.arange(0.0, 2.0, T)
+    acc = 0.2
+    phi = 0.5 * acc * t**2
+    z = np.zeros_like(t)
+    m = terrain_motion(t, z, z, z, phi, z, T, ROBOT.inertia_kg_m2)
+    inner = slice(10, -10)
+    assert np.allclose(m["g0"][inner, 1], -9.81 * np.sin(phi[inner]), atol=1e-9)
+    assert np.allclose(m["g0"][inner, 2], -9.81 * np.cos(phi[inner]), atol=1e-9)
+    assert np.allclose(m["nn"][inner, 1], -acc, atol=1e-3)
+    assert np.allclose(m["nn"][inner, 2], -((acc * t[inner]) ** 2), atol=1e-3)
+    assert np.allclose(m["eta_x"][inner], -ROBOT.inertia_kg_m2[0] * acc, rtol=1e-3)
+    v, R = 1.5, 6.0
+    yaw = v * t / R
+    m = terrain_motion(R * np.sin(yaw), R - R * np.cos(yaw), yaw, z, z, z, T, ROBOT.inertia_kg_m2)
+    assert np.allclose(m["g0"][inner], [0.0, -(v**2) / R, -9.81], atol=1e-4)
+    assert np.abs(m["nn"][inner]).max() < 1e-12 and np.abs(m["eta_x"][inner]).max() < 1e-9
+
+
+def test_terrain_wrench_predicts_the_simulated_stability_for_fixed_legs():
+    """With the legs fixed the only motion is the terrain's: the prediction the PFC and the
+    stability ceiling use equals the simulator's beta (away from the series' ends)."""
+    T = 0.02
+    t = np.arange(0.0, 6.0, T)
+    l = 1.2 * t
+    x, y, yaw = 5 * np.sin(l / 5), 5 - 5 * np.cos(l / 5), l / 5
+    roll, pitch, h = 0.2 * np.sin(2 * l), 0.1 * np.cos(1.3 * l), 0.1 * np.sin(l)
+    d1, d2 = np.full_like(t, 0.5), np.full_like(t, 0.7)
+    p, Rm = pose(x, y, yaw, h, roll, pitch, d1, d2, L)
+    a, om, omd = smoothed_derivatives(p, Rm, T)
+    f, eta = motion_wrench(Rm, a, om, omd, ROBOT.mass_kg, ROBOT.inertia_kg_m2)
+    _, _, dg_sim, beta_sim = tipover_angles(f, eta, d1, d2, L)
+    m = terrain_motion(x, y, yaw, h, roll, pitch, T, ROBOT.inertia_kg_m2)
+    _, dg, beta = terrain_tipover(
+        d1,
+        d2,
+        m["g0"][:, 1],
+        m["g0"][:, 2],
+        m["nn"][:, 1],
+        m["nn"][:, 2],
+        m["eta_x"],
+        L,
+        ROBOT.mass_kg,
+    )
+    inner = slice(10, -10)
+    assert np.degrees(np.abs(beta - beta_sim)[inner]).max() < 0.02
+    assert np.degrees(np.abs(dg - dg_sim)[inner]).max() < 0.02
+    # ... and the terrain's motion matters: gravity alone would be off by degrees.
+    g1s = np.arctan(0.5 / d1) + roll + relative_roll(d1, d2, L)
+    g2s = np.arctan(0.5 / d2) - roll - relative_roll(d1, d2, L)
+    assert np.degrees(np.abs(np.minimum(g1s, g2s) - beta_sim)[inner]).max() > 1.0

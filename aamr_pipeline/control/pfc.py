@@ -165,7 +165,7 @@ class PFC(Controller):
         L = self.ctx.robot.width_m
         if "gy" in terr:
             return terrain_tipover(
-            d1, d2, terr["gy"], terr["gz"], terr["ny"], terr["nz"], terr["eta_x"], L, self._mass
+                d1, d2, terr["gy"], terr["gz"], terr["ny"], terr["nz"], terr["eta_x"], L, self._mass
             )
         h = clearance(d1, d2, L)
         alpha = terr["roll"] + relative_roll(d1, d2, L)
@@ -208,7 +208,9 @@ class PFC(Controller):
         }
 
     def cost(self, prob: dict, u: np.ndarray) -> float:
-        res, _ = self._residuals(u, prob["d"], prob["A"], prob["terr"], prob["w_ref"], prob["lam"], None)
+        res, _ = self._residuals(
+            u, prob["d"], prob["A"], prob["terr"], prob["w_ref"], prob["lam"], None
+        )
         return float(res @ res)
 
     def solve(self, prob: dict, u0: np.ndarray | None = None) -> np.ndarray:
