@@ -10,6 +10,7 @@ Usage: python bench/bench_pfc_nmpc.py
 
 from __future__ import annotations
 
+import json
 import sys
 import tempfile
 import time
@@ -36,17 +37,32 @@ def ipopt_solve(pfc: PFC, prob: dict, u0: np.ndarray):
     d1 = prob["d"][0] + ca.mtimes(A, U[:, 0])
     d2 = prob["d"][1] + ca.mtimes(A, U[:, 1])
     dd = d2 - d1
-    h = 0.5 * L * (d1 + d2) / ca.sqrt(dd**2 + L**2)
-    alpha = ca.DM(prob["rt"]) - ca.atan(dd / L)
+    r_ = ca.sqrt(dd**2 + L**2)
+    h = 0.5 * L * (d1 + d2) / r_
+    terr = prob["terr"]
     if pfc.objective == "orientation":
-        e = alpha - ca.DM(prob["w_ref"])
+        e = ca.DM(terr["roll"]) - ca.atan(dd / L) - ca.DM(prob["w_ref"])
     else:
-        g1 = ca.atan(0.5 * L / d1) + alpha
-        g2 = ca.atan(0.5 * L / d2) - alpha
+        if "gy" in terr:  # the terrain's wrench (robot.model.terrain_tipover)
+            gy, gz, ny, nz, eta = (ca.DM(terr[k]) for k in ("gy", "gz", "ny", "nz", "eta_x"))
+            fy_t, fz_t = gy - ny * h, gz - nz * h
+            c, s = r.mass_kg * L / r_, -r.mass_kg * dd / r_
+            fy, fz = c * fy_t + s * fz_t, c * fz_t - s * fy_t
+            a = 0.5 * L
+            k1, k2 = eta / (a**2 + d1**2), eta / (a**2 + d2**2)
+            fy1, fz1 = fy - k1 * d1, fz - k1 * a
+            fy2, fz2 = fy - k2 * d2, fz + k2 * a
+            g1 = ca.atan2(-fy1 * d1 - fz1 * a, fy1 * a - fz1 * d1)
+            g2 = ca.atan2(fy2 * d2 - fz2 * a, -fy2 * a - fz2 * d2)
+        else:
+            alpha = ca.DM(terr["roll"]) - ca.atan(dd / L)
+            g1 = ca.atan(0.5 * L / d1) + alpha
+            g2 = ca.atan(0.5 * L / d2) - alpha
         beta = ca.fmin(g1, g2)
         e = (g1 - g2 - ca.DM(prob["w_ref"])) / beta
     lam = prob["lam"]
-    J = ca.sumsqr(h - r.h_star_m) + ca.sumsqr(e) + lam**2 * ca.sumsqr(U)
+    hs = pfc.cfg.height_scale_m
+    J = ca.sumsqr((h - r.h_star_m) / hs) + ca.sumsqr(e) + lam**2 * ca.sumsqr(U)
     # Leg lengths at every segment end inside the stroke.
     g = ca.vertcat(d1, d2)
     nlp = {"x": ca.vec(U), "f": J, "g": g}
@@ -55,7 +71,7 @@ def ipopt_solve(pfc: PFC, prob: dict, u0: np.ndarray):
     )
     t0 = time.perf_counter()
     sol = solver(
-        x0=ca.DM(u0.T.ravel()).reshape((2 * m, 1)) if False else ca.vec(ca.DM(u0)),
+        x0=ca.vec(ca.DM(u0)),
         lbx=-r.u_max_m_s,
         ubx=r.u_max_m_s,
         lbg=r.stroke_min_m,
@@ -72,6 +88,8 @@ def main() -> None:
     except ImportError:
         sys.exit("casadi is not installed: pip install -e '.[bench]'")
     cfg, ccfg = load_named("aamr"), load_named("controllers")
+    if len(sys.argv) > 1:  # PFC settings to try, as JSON: '{"height_scale_m": 1.0}'
+        ccfg = ccfg.model_copy(update={"pfc": ccfg.pfc.model_copy(update=json.loads(sys.argv[1]))})
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp)
         run_ingest(ROOT / "data" / "soergel-sim", run, cfg)
@@ -98,6 +116,8 @@ def main() -> None:
             preview_h=planes.h[v].to_numpy(),
             preview_roll=planes.roll[v].to_numpy(),
             preview_pitch=planes.pitch[v].to_numpy(),
+            x=seen["x"],
+            y=seen["y"],
         )
         r = cfg.robot
         for objective in ("orientation", "stability"):
@@ -105,7 +125,7 @@ def main() -> None:
                 pfc = PFC(objective, ccfg)
                 pfc.reset(ctx, np.asarray(r.d0_m))
                 d = np.asarray(r.d0_m, dtype=float)
-                ratios, t_pfc, t_ip = [], [], []
+                ratios, t_pfc, t_ip, costs = [], [], [], []
                 for k in range(t_grid.size):
                     prob = pfc.problem(k, d)
                     u0 = pfc.warm_start(prob)
@@ -117,17 +137,21 @@ def main() -> None:
                     if k % 10 == 0:
                         _, c_ip, dt = ipopt_solve(pfc, prob, u0)
                         t_ip.append(dt)
-                        ratios.append((pfc.cost(prob, u) + 1e-12) / (c_ip + 1e-12))
+                        c_pfc = pfc.cost(prob, u)
+                        ratios.append((c_pfc + 1e-12) / (c_ip + 1e-12))
+                        costs.append((c_pfc, c_ip))
                     pfc.prev_u = np.repeat(u, prob["lengths"], axis=0)
                     cmd = np.clip(u[0], -r.u_max_m_s, r.u_max_m_s)
                     d = np.clip(d + T * cmd, r.stroke_min_m, r.stroke_max_m)
                 rc = np.array(ratios)
+                cc = np.array(costs)
                 print(
                     f"pfc-{objective} ({'warm start, as in closed loop' if warm else 'cold start'})"
                     f": {rc.size} problems; cost PFC / IPOPT median {np.median(rc):.3f}, 90th "
                     f"pct {np.quantile(rc, 0.9):.3f}, max {rc.max():.3f}; time per solve PFC "
                     f"{np.median(t_pfc) * 1e3:.2f} ms, IPOPT {np.median(t_ip) * 1e3:.2f} ms "
-                    f"(PFC / IPOPT {np.median(t_pfc) / np.median(t_ip):.3f})"
+                    f"(PFC / IPOPT {np.median(t_pfc) / np.median(t_ip):.3f}); summed cost PFC "
+                    f"{cc[:, 0].sum():.4g}, IPOPT {cc[:, 1].sum():.4g}"
                 )
 
 

@@ -32,7 +32,7 @@ from ..robot.model import clearance, relative_roll, terrain_motion, terrain_tipo
 from .controllers import Context, Controller
 
 
-STEP_TOL = 1e-4  # m/s: over a 3 s horizon, 0.3 mm of leg travel
+STEP_TOL = 1e-6  # m/s: over a 3 s horizon, 3 micrometres of leg travel
 COST_RTOL = 1e-3
 
 
