@@ -136,3 +136,19 @@ def test_plant_truth_and_cli(soergel_sim):
 def test_missing_model_is_refused(tmp_path):
     proc = aamr("simulate", str(tmp_path), check=False)
     assert proc.returncode == 2 and "missing" in proc.stderr and "aamr ingest" in proc.stderr
+
+
+def test_stability_ceiling_from_the_cli(soergel_sim):
+    proc = aamr(
+        "simulate", str(soergel_sim), "--controllers", "std,p-stability", "--ceiling-cm", "5"
+    )
+    assert "stability ceiling" in proc.stderr
+    s = json.loads((soergel_sim / "simulate" / "summary.json").read_text())
+    c = s["ceiling"]
+    assert c["dh_max_m"] == 0.05 and 0.0 <= c["l_m"] <= 13.4
+    # std is one of the controllers the ceiling bounds; p-stability stays within 5 cm here.
+    assert s["controllers"]["std"]["beta_min_deg"] <= c["beta_min_deg"] + 1e-9
+    assert s["controllers"]["p-stability"]["dh_max_m"] <= 0.05
+    assert s["controllers"]["p-stability"]["beta_min_deg"] <= c["beta_min_deg"] + 1.0
+    bad = aamr("simulate", str(soergel_sim), "--ceiling-cm", "-1", check=False)
+    assert bad.returncode == 2 and "--ceiling-cm" in bad.stderr

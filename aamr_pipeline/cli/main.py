@@ -325,6 +325,13 @@ def simulate(
             "the laser had seen)."
         ),
     ] = "oracle",
+    ceiling_cm: Annotated[
+        float | None,
+        typer.Option(
+            help="Also compute the stability ceiling: the best beta_min any controller with "
+            "these legs could keep with |dh| <= this many cm (summary.json: ceiling)."
+        ),
+    ] = None,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
 ) -> None:
@@ -342,11 +349,26 @@ def simulate(
     try:
         cfg = load_named("aamr", robot_config)
         ccfg = load_named("controllers", controllers_config)
-        out = run_simulate(run, cfg, ccfg, names, plant, preview=preview)
+        out = run_simulate(
+            run,
+            cfg,
+            ccfg,
+            names,
+            plant,
+            preview=preview,
+            ceiling_dh_m=None if ceiling_cm is None else ceiling_cm / 100.0,
+        )
     except AamrError as err:
         _fail(str(err))
     table = _table1(out["controllers"], f"Table 1 — {run} (plant: {plant}, preview: {preview})")
-    Console(stderr=True).print(table)
+    console = Console(stderr=True)
+    console.print(table)
+    if "ceiling" in out:
+        c = out["ceiling"]
+        console.print(
+            f"stability ceiling (|dh| <= {c['dh_max_m'] * 100:g} cm): beta min "
+            f"{c['beta_min_deg']:.2f} deg, bottleneck at l = {c['l_m']:.2f} m"
+        )
 
 
 @app.command(rich_help_panel="Pipeline")

@@ -31,7 +31,6 @@ from ..config import ControllersConfig
 from ..robot.model import clearance, relative_roll, terrain_motion, terrain_tipover
 from .controllers import Context, Controller
 
-
 STEP_TOL = 1e-6  # m/s: over a 3 s horizon, 3 micrometres of leg travel
 COST_RTOL = 1e-3
 

@@ -66,6 +66,19 @@ def check_run(run: Path) -> None:
         )
 
 
+def _ceiling_lines(summary: dict) -> list[str]:
+    c = summary.get("ceiling")
+    if not c:
+        return []
+    return [
+        f"Stability ceiling (`aamr simulate --ceiling-cm`): no controller with these legs "
+        f"(|u| <= u_max, the stroke, from d0) and |dh| <= {c['dh_max_m'] * 100:g} cm can keep "
+        f"beta above {c['beta_min_deg']:.1f} deg on this run; the bottleneck is at "
+        f"l = {c['l_m']:.2f} m.",
+        "",
+    ]
+
+
 def table1_markdown(summary: dict) -> str:
     names = list(summary["controllers"])
     head = "| | " + " | ".join(f"{n} (ours / paper)" for n in names) + " |"
@@ -172,6 +185,7 @@ def run_report(run: Path | str) -> dict:
             "",
             "The paper's values come from its field log and robot; ours from this run.",
             "",
+            *_ceiling_lines(summary),
             "## Figures",
             "",
         ]

@@ -33,6 +33,7 @@ from ..robot.model import (
     smoothed_derivatives,
     tipover_angles,
 )
+from .ceiling import stability_ceiling
 
 # Table 1's rows: label, summary.json key, scale to the label's unit.
 TABLE1_ROWS = (
@@ -199,7 +200,12 @@ def run_simulate(
     plant: str = "estimate",
     window: tuple[float, float] | None = None,
     preview: str = "oracle",
+    ceiling_dh_m: float | None = None,
 ) -> dict:
+    """Simulate ``controllers`` (default: all) over the window; write RUN/simulate/.
+
+    ``ceiling_dh_m``: also compute the stability ceiling (simulate.ceiling) for clearance
+    errors up to that bound, stored in summary.json as ``ceiling``."""
     t_start = time.perf_counter()
     run_dir = Path(run_dir)
     names = list(controllers or CONTROLLERS)
@@ -208,6 +214,8 @@ def run_simulate(
             raise DataError(
                 f"--controllers: unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}"
             )
+    if ceiling_dh_m is not None and not 0.0 < ceiling_dh_m < 1.0:
+        raise DataError(f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_dh_m * 100:g}")
     traj, planes, truth, model_man = _load(run_dir, plant)
     win = window or tuple(
         model_man.get("config", {}).get("window_l_m") or cfg.simulation.window_l_m
@@ -252,6 +260,22 @@ def run_simulate(
         series[n] = simulate_one(n, ctx, plant_terrain, cfg.robot, ccfg, preview)
         timings[f"{n}_s"] = time.perf_counter() - ts
     summary = summarise(series, cfg.robot)
+    ceiling = None
+    if ceiling_dh_m is not None:
+        if not 0.0 < ceiling_dh_m < 1.0:
+            raise DataError(
+                f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_dh_m * 100:g}"
+            )
+        ts = time.perf_counter()
+        c = stability_ceiling(plant_terrain, T, cfg.robot, ceiling_dh_m)
+        timings["ceiling_s"] = time.perf_counter() - ts
+        ceiling = {
+            "beta_min_deg": float(np.degrees(c["beta_min_rad"])),
+            "dh_max_m": ceiling_dh_m,
+            "l_m": float(plant_terrain["l"][c["k"]]),
+            "t_s": float(t_grid[c["k"]]),
+            "lattice_m": c["grid_m"],
+        }
     rows = []
     for n, s in series.items():
         df = pd.DataFrame(
@@ -296,6 +320,8 @@ def run_simulate(
             "step_s": T,
             "timings": timings,
         }
+        if ceiling is not None:
+            out["ceiling"] = ceiling
         write_json(tmp / "summary.json", out)
         write_json(
             tmp / "manifest.json",
