@@ -1,6 +1,8 @@
 """The PFC's coincident-point policies on the bundled sample: peak robot roll of
 pfc-orientation, minimum stability angle of pfc-stability, the clearance error and the
-solve time per step, beside the P controllers (the baseline run in the same call).
+solve time per step, beside the P controllers (the baseline run in the same call); then
+the same for the clearance term's scale (height_scale_m) and the stability prediction
+(the terrain's wrench or gravity alone) with the default policy.
 
 Usage: python bench/bench_pfc_policies.py
 """
@@ -25,6 +27,31 @@ POLICIES = [
     ("uniform", 15, 16, 0.1),
     ("uniform", 20, 24, 0.1),
 ]
+SCALES = [
+    (1.0, "dynamic"),
+    (0.3, "dynamic"),
+    (0.1, "dynamic"),
+    (0.05, "dynamic"),
+    (0.01, "dynamic"),
+    (1.0, "static"),
+    (0.1, "static"),
+]
+
+
+def _row(o: dict, ref: dict) -> str:
+    po, ps = o["pfc-orientation"], o["pfc-stability"]
+    r_o = po["roll_max_deg"] / ref["p-orientation"]["roll_max_deg"]
+    r_s = ps["beta_min_deg"] / ref["p-stability"]["beta_min_deg"]
+    return (
+        f"{po['roll_max_deg']:8.2f} {r_o:5.2f} "
+        f"{po['dh_max_m'] * 100:6.2f} {po['solve_s_mean'] * 1e3:7.2f} | "
+        f"{ps['beta_min_deg']:8.2f} {r_s:5.2f} "
+        f"{ps['dh_max_m'] * 100:6.2f} {ps['solve_s_mean'] * 1e3:7.2f}"
+    )
+
+
+def _with(base, **update):
+    return base.model_copy(update={"pfc": base.pfc.model_copy(update=update)})
 
 
 def main() -> None:
@@ -46,28 +73,16 @@ def main() -> None:
             f"{'ms/step':>7}"
         )
         for pol, nu, cap, sp in POLICIES:
-            c = base.model_copy(
-                update={
-                    "pfc": base.pfc.model_copy(
-                        update=dict(
-                            coincident_policy=pol,
-                            uniform_points=nu,
-                            max_points=cap,
-                            min_spacing_s=sp,
-                        )
-                    )
-                }
+            c = _with(
+                base, coincident_policy=pol, uniform_points=nu, max_points=cap, min_spacing_s=sp
             )
             o = run_simulate(run, cfg, c, ["pfc-orientation", "pfc-stability"])["controllers"]
-            po, ps = o["pfc-orientation"], o["pfc-stability"]
-            print(
-                f"{pol:<16} {nu:>4} {cap:>4} {sp:>7.2f} | {po['roll_max_deg']:8.2f} "
-                f"{po['roll_max_deg'] / ref['p-orientation']['roll_max_deg']:5.2f} "
-                f"{po['dh_max_m'] * 100:6.2f} {po['solve_s_mean'] * 1e3:7.2f} | "
-                f"{ps['beta_min_deg']:8.2f} "
-                f"{ps['beta_min_deg'] / ref['p-stability']['beta_min_deg']:5.2f} "
-                f"{ps['dh_max_m'] * 100:6.2f} {ps['solve_s_mean'] * 1e3:7.2f}"
-            )
+            print(f"{pol:<16} {nu:>4} {cap:>4} {sp:>7.2f} | {_row(o, ref)}")
+        print(f"\n{'height scale m':>14} {'prediction':>18} | (columns as above)")
+        for hs, pred in SCALES:
+            c = _with(base, height_scale_m=hs, stability_prediction=pred)
+            o = run_simulate(run, cfg, c, ["pfc-orientation", "pfc-stability"])["controllers"]
+            print(f"{hs:>14.2f} {pred:>18} | {_row(o, ref)}")
 
 
 if __name__ == "__main__":

@@ -44,8 +44,9 @@ def main() -> None:
                 pred = predicted_beta(terrain, T, cfg.robot, g.d1.to_numpy(), g.d2.to_numpy())
                 gap = np.degrees(np.abs(pred - g.beta.to_numpy())[8:-8])
                 print(
-                    f"  {name:<16} beta min {s['beta_min_deg']:6.2f} deg, dh {s['dh_max_m'] * 100:5.2f}"
-                    f" cm; terrain-wrench beta min {np.degrees(pred.min()):6.2f} (legs' own"
+                    f"  {name:<16} beta min {s['beta_min_deg']:6.2f} deg, dh "
+                    f"{s['dh_max_m'] * 100:5.2f} cm; terrain-wrench beta min "
+                    f"{np.degrees(pred.min()):6.2f} (legs' own"
                     f" accelerations: |diff| median {np.median(gap):.2f}, max {gap.max():.2f} deg)"
                 )
             print(f"  2 x std = {2 * out['std']['beta_min_deg']:.2f} deg")
