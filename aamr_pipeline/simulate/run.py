@@ -74,8 +74,12 @@ def _load(run_dir: Path, plant: str):
     return traj, planes, truth, man
 
 
-def evaluate(t, l, x, y, yaw, h_t, roll_t, pitch_t, d1, d2, robot, dt: float):
-    """Pose, metrics and the wrench-based stability of a configuration history."""
+def evaluate(
+    t, l, x, y, yaw, h_t, roll_t, pitch_t, d1, d2, robot, dt: float, height_scale_m: float = 1.0
+):
+    """Pose, metrics and the wrench-based stability of a configuration history; the
+    costs of eq 25 and eq 26 per step, the clearance error divided by ``height_scale_m``
+    as the PFC weighs it."""
     L = robot.width_m
     p, R = pose(x, y, yaw, h_t, roll_t, pitch_t, d1, d2, L)
     a, omega, omega_dot = smoothed_derivatives(p, R, dt)
@@ -83,7 +87,7 @@ def evaluate(t, l, x, y, yaw, h_t, roll_t, pitch_t, d1, d2, robot, dt: float):
     g1, g2, dg, beta = tipover_angles(f_r, eta_r, d1, d2, L)
     roll, pitch, _ = matrix_to_euler(R)
     h = clearance(d1, d2, L)
-    dh = h - robot.h_star_m
+    dh = (h - robot.h_star_m) / height_scale_m
     cost_o = dh**2 + roll**2
     cost_s = dh**2 + (dg / np.where(np.abs(beta) > 1e-6, beta, 1e-6)) ** 2
     return {
@@ -137,6 +141,7 @@ def simulate_one(
         d[:, 1],
         robot,
         ctx.T,
+        ccfg.pfc.height_scale_m,
     )
     cost = ev["cost_orientation"] if ctrl.objective == "orientation" else ev["cost_stability"]
     pts = getattr(ctrl, "coincident", None)
