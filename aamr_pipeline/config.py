@@ -189,7 +189,7 @@ class PfcConfig(_Model):
     max_points: int = Field(16, ge=1, le=1000)
     min_spacing_s: float = Field(0.20, ge=0.0, le=60.0)
     stability_prediction: Literal["dynamic", "static"] = "dynamic"
-    height_scale_m: float = Field(0.10, gt=0.0, le=10.0)
+    height_scale_m: float = Field(0.02, gt=0.0, le=10.0)
 
 
 class ControllersConfig(_Model):

@@ -13,6 +13,7 @@ from aamr_pipeline.robot.model import (
     clearance,
     configuration_for,
     contact_points,
+    motion_wrench,
     pose,
     relative_roll,
     smoothed_derivatives,
@@ -21,7 +22,6 @@ from aamr_pipeline.robot.model import (
     terrain_tipover,
     tipover_angles,
     tipover_angles_planar,
-    motion_wrench,
     wrench,
 )
 from aamr_pipeline.simulate.run import evaluate
