@@ -4,11 +4,13 @@ bands of 1, 2 and 5 cm, with the assumed leg stroke and a longer one, for the mo
 estimate and for the true terrain; each controller's beta_min beside it, and what the
 ceiling's model leaves out (the legs' own accelerations) on the simulated runs.
 
-Usage: python bench/bench_stability_ceiling.py
+Usage: python bench/bench_stability_ceiling.py [SPEED_M_S]
+(with a speed, the bundled lane is generated again at that speed, same seed)
 """
 
 from __future__ import annotations
 
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -29,8 +31,16 @@ def main() -> None:
     cfg, ccfg = load_named("aamr"), load_named("controllers")
     T = cfg.simulation.step_s
     with tempfile.TemporaryDirectory() as tmp:
-        run = Path(tmp)
-        run_ingest(ROOT / "data" / "soergel-sim", run, cfg)
+        run = Path(tmp) / "run"
+        dataset = ROOT / "data" / "soergel-sim"
+        if len(sys.argv) > 1:
+            from aamr_pipeline.synth.generate import run_synth
+            from aamr_pipeline.synth.scenarios import SynthOptions
+
+            dataset = Path(tmp) / "ds"
+            opts = SynthOptions(scenario="soergel", seed=7, speed_m_s=float(sys.argv[1]))
+            run_synth(dataset, opts, load_named("laurel"), cfg)
+        run_ingest(dataset, run, cfg)
         run_model(run, cfg)
         for plant in ("estimate", "truth"):
             out = sim.run_simulate(run, cfg, ccfg, plant=plant)["controllers"]

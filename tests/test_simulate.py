@@ -150,5 +150,8 @@ def test_stability_ceiling_from_the_cli(soergel_sim):
     assert s["controllers"]["std"]["beta_min_deg"] <= c["beta_min_deg"] + 1e-9
     assert s["controllers"]["p-stability"]["dh_max_m"] <= 0.05
     assert s["controllers"]["p-stability"]["beta_min_deg"] <= c["beta_min_deg"] + 1.0
+    aamr("report", str(soergel_sim))
+    md = (soergel_sim / "report" / "report.md").read_text()
+    assert f"beta above {c['beta_min_deg']:.1f} deg" in md
     bad = aamr("simulate", str(soergel_sim), "--ceiling-cm", "-1", check=False)
     assert bad.returncode == 2 and "--ceiling-cm" in bad.stderr

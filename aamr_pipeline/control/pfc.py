@@ -25,6 +25,8 @@ left out (|h_R'| <= u_max, and their effect is what the optimisation decides).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..config import ControllersConfig
@@ -35,24 +37,34 @@ STEP_TOL = 1e-6  # m/s: over a 3 s horizon, 3 micrometres of leg travel
 COST_RTOL = 1e-3
 
 
+@functools.lru_cache(maxsize=64)
+def _uniform_points(n: int, n_uniform: int) -> tuple[int, ...]:
+    return tuple(np.unique(np.linspace(n / n_uniform, n, n_uniform).round()).astype(int).tolist())
+
+
 def coincident_points(
     free: np.ndarray, policy: str, n_uniform: int, max_points: int, min_spacing: int
 ) -> np.ndarray:
     """Step offsets n_i in [1, N] of the coincident points (sorted, unique).
 
     free: (N + 1,) predicted free response y(k + i), i = 0..N. Extrema (eq 21): where
-    the increments change sign. Always includes the end of the horizon.
+    the increments change sign (a plateau counts once, where it begins). Always includes
+    the end of the horizon.
     """
     n = free.size - 1
     pts = []
     if policy in ("extrema", "extrema+uniform"):
-        dw = np.diff(free)
-        ext = np.flatnonzero(dw[1:] * dw[:-1] <= 0) + 1
+        # Where the increments change sign, zero increments (a plateau) skipped: the
+        # extremum is where the last run of one sign ends.
+        sgn = np.sign(np.diff(free))
+        nz = np.flatnonzero(sgn)
+        turn = sgn[nz[1:]] != sgn[nz[:-1]]
+        ext = nz[:-1][turn] + 1
         # Strongest extrema first, when the cap bites.
         order = np.argsort(-np.abs(free[ext] - free[0]))
         pts.extend(ext[order].tolist())
     if policy in ("uniform", "extrema+uniform") and n_uniform > 0:
-        pts.extend(np.unique(np.linspace(n / n_uniform, n, n_uniform).round()).astype(int).tolist())
+        pts.extend(_uniform_points(n, n_uniform))
     chosen: list[int] = [n]  # the end of the horizon always closes the last segment
     taken = np.zeros(n + 1 + min_spacing, dtype=bool)  # within min_spacing of a chosen point
     taken[max(0, n - min_spacing + 1) :] = True
@@ -63,6 +75,58 @@ def coincident_points(
             chosen.append(p)
             taken[max(0, p - min_spacing + 1) : p + min_spacing] = True
     return np.array(sorted(chosen), dtype=int)
+
+
+def _qp_step(J, r, x, G, b) -> np.ndarray:
+    """The Gauss-Newton step: s minimising |J s + r|^2 subject to G (x + s) <= b, from a
+    feasible x, by the primal active-set method (Nocedal & Wright, Algorithm 16.3): solve
+    the problem with the working set's constraints as equalities, step to the first
+    constraint that blocks and add it, or drop the one whose multiplier is negative."""
+    n = x.size
+    H = J.T @ J
+    H.flat[:: n + 1] += 1e-9
+    g = J.T @ r
+    # The unconstrained minimiser, when feasible, is the answer (the problem is convex).
+    s = np.linalg.solve(H, -g)
+    if (G @ (x + s) <= b + 1e-12).all():
+        return s
+    s = np.zeros(n)
+    # Start from the constraints active at x that the descent direction -g pushes into.
+    work = [int(i) for i in np.flatnonzero((b - G @ x <= 1e-10) & (G @ g < 0))]
+    for _ in range(4 * n + 4):
+        q = g + H @ s
+        k = len(work)
+        C = G[work]
+        K = np.zeros((n + k, n + k))
+        K[:n, :n] = H
+        K[:n, n:] = C.T
+        K[n:, :n] = C
+        rhs = np.concatenate([-q, np.zeros(k)])
+        try:
+            sol = np.linalg.solve(K, rhs)
+        except np.linalg.LinAlgError:  # dependent constraints in the working set
+            sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        p, lam = sol[:n], sol[n:]
+        if np.abs(p).max() < 1e-13:
+            if k == 0 or lam.min() >= -1e-12:
+                break
+            work.pop(int(np.argmin(lam)))
+            continue
+        Gp = G @ p
+        room = b - G @ (x + s)
+        cand = Gp > 1e-15
+        cand[work] = False
+        alpha, block = 1.0, -1
+        if cand.any():
+            idx = np.flatnonzero(cand)
+            ratios = np.maximum(room[idx], 0.0) / Gp[idx]
+            j = int(np.argmin(ratios))
+            if ratios[j] < 1.0:
+                alpha, block = float(ratios[j]), int(idx[j])
+        s += alpha * p
+        if block >= 0:
+            work.append(block)
+    return s
 
 
 class PFC(Controller):
@@ -213,7 +277,8 @@ class PFC(Controller):
         return float(res @ res)
 
     def solve(self, prob: dict, u0: np.ndarray | None = None) -> np.ndarray:
-        """Projected Gauss-Newton from ``u0`` (segments x 2); returns the segment controls."""
+        """Gauss-Newton from ``u0`` (segments x 2), each step the constrained least-squares
+        step of :func:`_qp_step` (speed bounds and stroke); returns the segment controls."""
         d, A, lengths = prob["d"], prob["A"], prob["lengths"]
         args = (d, A, prob["terr"], prob["w_ref"], prob["lam"])
         # The terrain and reference three times over, for the stacked Jacobian evaluation.
@@ -222,21 +287,11 @@ class PFC(Controller):
             np.tile(prob["w_ref"], 3),
         )
         u = self._project(np.zeros((lengths.size, 2)) if u0 is None else u0, d, lengths)
-        umax = self.ctx.robot.u_max_m_s
+        G, bounds = self._constraints(d, A)
         for _ in range(10):
             res, J = self._residuals(u, *args, 1e-6, terr3)
             g = J.T @ res
-            flat = u.T.ravel()
-            # Projected Gauss-Newton: variables held at a speed bound by a gradient that
-            # pushes them outwards are fixed; the step is solved for the others.
-            fixed = ((flat <= -umax + 1e-9) & (g > 0)) | ((flat >= umax - 1e-9) & (g < 0))
-            free = ~fixed
-            step_flat = np.zeros_like(flat)
-            if free.any():
-                Jf = J[:, free]
-                H = Jf.T @ Jf
-                H.flat[:: H.shape[0] + 1] += 1e-9
-                step_flat[free] = np.linalg.solve(H, -g[free])
+            step_flat = _qp_step(J, res, u.T.ravel(), G, bounds)
             step = step_flat.reshape(2, lengths.size).T
             cost0 = float(res @ res)
             # Converged when the Gauss-Newton model promises (almost) nothing more.
@@ -306,6 +361,27 @@ class PFC(Controller):
             if lam:
                 J[(2 + leg) * m : (3 + leg) * m, cols] = lam * np.eye(m)
         return res, J
+
+    def _constraints(self, d, A):
+        """The feasible set as G flat(u) <= b, flat(u) = (leg 1 segments, leg 2 segments):
+        |u| <= u_max, and each leg's length at every coincident point inside the stroke."""
+        r = self.ctx.robot
+        m = A.shape[0]
+        eye = np.eye(2 * m)
+        stroke = np.zeros((2 * m, 2 * m))
+        stroke[:m, :m] = A
+        stroke[m:, m:] = A
+        ends = np.repeat(np.asarray(d, dtype=float), m)
+        G = np.vstack([eye, -eye, stroke, -stroke])
+        b = np.concatenate(
+            [
+                np.full(2 * m, r.u_max_m_s),
+                np.full(2 * m, r.u_max_m_s),
+                r.stroke_max_m - ends,
+                ends - r.stroke_min_m,
+            ]
+        )
+        return G, b
 
     def _project(self, u, d, lengths):
         """|u| <= u_max and, segment by segment, the leg stroke (a feasible point)."""

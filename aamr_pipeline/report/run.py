@@ -73,8 +73,9 @@ def _ceiling_lines(summary: dict) -> list[str]:
     return [
         f"Stability ceiling (`aamr simulate --ceiling-cm`): no controller with these legs "
         f"(|u| <= u_max, the stroke, from d0) and |dh| <= {c['dh_max_m'] * 100:g} cm can keep "
-        f"beta above {c['beta_min_deg']:.1f} deg on this run; the bottleneck is at "
-        f"l = {c['l_m']:.2f} m.",
+        f"beta above {c['beta_min_deg']:.1f} deg on this run (under the terrain's wrench; "
+        f"the legs' own accelerations, left out, move beta by a few tenths of a degree); "
+        f"the bottleneck is at l = {c['l_m']:.2f} m.",
         "",
     ]
 

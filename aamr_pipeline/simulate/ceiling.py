@@ -22,6 +22,11 @@ from scipy.ndimage import grey_dilation
 from ..robot.model import clearance, terrain_motion, terrain_tipover
 
 
+def _motion(terrain: dict, T: float, robot) -> dict:
+    keys = ("x", "y", "yaw", "h", "roll", "pitch")
+    return terrain_motion(*(terrain[k] for k in keys), T, robot.inertia_kg_m2)
+
+
 def _beta_on(motion: dict, k, d1, d2, robot) -> np.ndarray:
     g0, nn = motion["g0"][k], motion["nn"][k]
     return terrain_tipover(
@@ -46,16 +51,7 @@ def stability_ceiling(
     Returns ``beta_min_rad`` (the ceiling), ``k`` (the step of the bottleneck),
     ``grid_m`` (the lattice spacing) and ``steps``.
     """
-    motion = terrain_motion(
-        terrain["x"],
-        terrain["y"],
-        terrain["yaw"],
-        terrain["h"],
-        terrain["roll"],
-        terrain["pitch"],
-        T,
-        robot.inertia_kg_m2,
-    )
+    motion = _motion(terrain, T, robot)
     step = T * robot.u_max_m_s / cells_per_step
     n = int(np.floor((robot.stroke_max_m - robot.stroke_min_m) / step + 1e-9)) + 1
     # Put d0 on the lattice: the lattice is anchored at d0 and clipped to the stroke.
@@ -97,14 +93,5 @@ def stability_ceiling(
 def predicted_beta(terrain: dict, T: float, robot, d1, d2) -> np.ndarray:
     """beta along a configuration history under the terrain's wrench alone (what the
     ceiling and the PFC's dynamic prediction use)."""
-    motion = terrain_motion(
-        terrain["x"],
-        terrain["y"],
-        terrain["yaw"],
-        terrain["h"],
-        terrain["roll"],
-        terrain["pitch"],
-        T,
-        robot.inertia_kg_m2,
-    )
+    motion = _motion(terrain, T, robot)
     return _beta_on(motion, np.arange(len(d1)), np.asarray(d1), np.asarray(d2), robot)
