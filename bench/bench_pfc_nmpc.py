@@ -145,13 +145,18 @@ def main() -> None:
                     d = np.clip(d + T * cmd, r.stroke_min_m, r.stroke_max_m)
                 rc = np.array(ratios)
                 cc = np.array(costs)
+                # Ratios of near-zero costs say nothing: the excess over IPOPT is also
+                # given against the mean cost of the problems.
+                excess = (cc[:, 0] - cc[:, 1]) / cc[:, 1].mean()
                 print(
                     f"pfc-{objective} ({'warm start, as in closed loop' if warm else 'cold start'})"
-                    f": {rc.size} problems; cost PFC / IPOPT median {np.median(rc):.3f}, 90th "
-                    f"pct {np.quantile(rc, 0.9):.3f}, max {rc.max():.3f}; time per solve PFC "
-                    f"{np.median(t_pfc) * 1e3:.2f} ms, IPOPT {np.median(t_ip) * 1e3:.2f} ms "
-                    f"(PFC / IPOPT {np.median(t_pfc) / np.median(t_ip):.3f}); summed cost PFC "
-                    f"{cc[:, 0].sum():.4g}, IPOPT {cc[:, 1].sum():.4g}"
+                    f": {rc.size} problems; summed cost PFC / IPOPT "
+                    f"{cc[:, 0].sum() / cc[:, 1].sum():.4f}; per problem, cost ratio median "
+                    f"{np.median(rc):.3f}, 90th pct {np.quantile(rc, 0.9):.3f}; excess over "
+                    f"IPOPT / mean cost: median {np.median(excess):+.2e}, max {excess.max():+.2e}"
+                    f"; time per solve PFC {np.median(t_pfc) * 1e3:.2f} ms, IPOPT "
+                    f"{np.median(t_ip) * 1e3:.2f} ms (PFC / IPOPT "
+                    f"{np.median(t_pfc) / np.median(t_ip):.3f})"
                 )
 
 

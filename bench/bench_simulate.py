@@ -1,6 +1,8 @@
-"""Benchmark of `aamr simulate` on the bundled sample: the whole simulation of std and
-both P controllers over the analysed window, and the per-step cost (controller + model
-+ metrics) against the 20 ms real-time budget of one step.
+"""Benchmark of `aamr simulate` on the bundled sample: the whole simulation of every
+controller over the analysed window, and the per-step cost (controller + model
++ metrics) against the 20 ms real-time budget of one step; the PFCs' solve time per
+step (median, 99th percentile) over three repeats, and against p-stability's controller
+time in the same process (this machine's timings drift by up to 2x between runs).
 
 Usage: python bench/bench_simulate.py
 """
@@ -31,16 +33,34 @@ def main() -> None:
         wall = time.perf_counter() - t0
     steps = out["steps"]
     print(
-        f"simulate std + p-orientation + p-stability over l in {out['window_l_m']} m: "
+        f"simulate all controllers over l in {out['window_l_m']} m: "
         f"{steps} steps of {out['step_s'] * 1e3:.0f} ms, {wall:.2f} s in all"
     )
     for name, s in out["controllers"].items():
         per = out["timings"][f"{name}_s"] / steps
         print(
             f"  {name:<14} {per * 1e3:7.3f} ms per step ({per / 0.02:.4f} x the 20 ms budget);"
-            f" controller alone mean {s['solve_s_mean'] * 1e3:.3f} ms, max "
+            f" controller alone mean {s['solve_s_mean'] * 1e3:.3f} ms, median "
+            f"{s['solve_s_median'] * 1e3:.3f} ms, p99 {s['solve_s_p99'] * 1e3:.3f} ms, max "
             f"{s['solve_s_max'] * 1e3:.3f} ms"
         )
+    with tempfile.TemporaryDirectory() as tmp:
+        run = Path(tmp)
+        run_ingest(ROOT / "data" / "soergel-sim", run, cfg)
+        run_model(run, cfg)
+        for rep in range(3):
+            c = run_simulate(run, cfg, ccfg, ["p-stability", "pfc-orientation", "pfc-stability"])
+            c = c["controllers"]
+            base = c["p-stability"]["solve_s_median"]
+            print(
+                f"  repeat {rep + 1}: "
+                + "; ".join(
+                    f"{n} median {c[n]['solve_s_median'] * 1e3:.2f} ms "
+                    f"({c[n]['solve_s_median'] / base:.2f} x p-stability), p99 "
+                    f"{c[n]['solve_s_p99'] * 1e3:.2f} ms"
+                    for n in ("pfc-orientation", "pfc-stability")
+                )
+            )
     # One step of the model + metrics on its own (pose, static wrench, tip-over angles).
     n = 2000
     t0 = time.perf_counter()
