@@ -77,6 +77,41 @@ def coincident_points(
     return np.array(sorted(chosen), dtype=int)
 
 
+def _eqp(H, q, G, work: list[int], n: int):
+    """min 1/2 p' H p + q' p with the working set's rows of G as equalities (G p = 0 on
+    them) and their multipliers. G's first 2n rows are the box (+e_j, then -e_j): those
+    fix p_j = 0 and are eliminated; the others enter a KKT system."""
+    box = [i for i in work if i < 2 * n]
+    gen = [i for i in work if i >= 2 * n]
+    free = np.ones(n, dtype=bool)
+    free[[i % n for i in box]] = False
+    p = np.zeros(n)
+    Hf = H[np.ix_(free, free)]
+    if gen:
+        C = G[gen][:, free]
+        k, nf = len(gen), int(free.sum())
+        K = np.zeros((nf + k, nf + k))
+        K[:nf, :nf] = Hf
+        K[:nf, nf:] = C.T
+        K[nf:, :nf] = C
+        rhs = np.concatenate([-q[free], np.zeros(k)])
+        try:
+            sol = np.linalg.solve(K, rhs)
+        except np.linalg.LinAlgError:  # dependent constraints in the working set
+            sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        p[free], lam_gen = sol[:nf], sol[nf:]
+        grad = H @ p + q + G[gen].T @ lam_gen
+    else:
+        if free.any():
+            p[free] = np.linalg.solve(Hf, -q[free])
+        lam_gen = np.zeros(0)
+        grad = H @ p + q
+    # Box multipliers from stationarity: grad_j + lam_i a_j = 0 with a_j = +1 or -1.
+    lam = {i: -grad[i % n] * (1.0 if i < n else -1.0) for i in box}
+    lam.update(zip(gen, lam_gen, strict=True))
+    return p, np.array([lam[i] for i in work])
+
+
 def _qp_step(J, r, x, G, b) -> np.ndarray:
     """The Gauss-Newton step: s minimising |J s + r|^2 subject to G (x + s) <= b, from a
     feasible x, by the primal active-set method (Nocedal & Wright, Algorithm 16.3): solve
@@ -95,20 +130,9 @@ def _qp_step(J, r, x, G, b) -> np.ndarray:
     work = [int(i) for i in np.flatnonzero((b - G @ x <= 1e-10) & (G @ g < 0))]
     for _ in range(4 * n + 4):
         q = g + H @ s
-        k = len(work)
-        C = G[work]
-        K = np.zeros((n + k, n + k))
-        K[:n, :n] = H
-        K[:n, n:] = C.T
-        K[n:, :n] = C
-        rhs = np.concatenate([-q, np.zeros(k)])
-        try:
-            sol = np.linalg.solve(K, rhs)
-        except np.linalg.LinAlgError:  # dependent constraints in the working set
-            sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
-        p, lam = sol[:n], sol[n:]
+        p, lam = _eqp(H, q, G, work, n)
         if np.abs(p).max() < 1e-13:
-            if k == 0 or lam.min() >= -1e-12:
+            if not work or lam.min() >= -1e-12:
                 break
             work.pop(int(np.argmin(lam)))
             continue
@@ -126,6 +150,12 @@ def _qp_step(J, r, x, G, b) -> np.ndarray:
         s += alpha * p
         if block >= 0:
             work.append(block)
+            continue
+        # A full step with the working set unchanged: s + p is that problem's minimiser
+        # and lam its multipliers, so the next solve would return p = 0 with the same lam.
+        if not work or lam.min() >= -1e-12:
+            break
+        work.pop(int(np.argmin(lam)))
     return s
 
 
