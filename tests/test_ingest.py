@@ -354,3 +354,50 @@ def test_interlaced_scans_register_exactly(tmp_path):
     ingest(ds, tmp_path / "wrong")
     wrong = registration_error(ds, tmp_path / "wrong")
     assert np.quantile(wrong, 0.75) > 5e-3
+
+
+def test_a_run_across_a_gps_week_boundary(small, tmp_path):
+    """INS and laser both in GPS seconds of week, the run crossing Sunday 00:00: the
+    times after the boundary restart at 0 in both files; the cloud is the same as the
+    same run inside one week."""
+    week_s = 604800.0
+    ds = corrupt(small, tmp_path, "week")
+    ins = pd.read_csv(ds / "ins.csv")
+    doc = tomllib.loads((ds / "dataset.toml").read_text())
+    t0 = ins.time_sow_s.iloc[0]
+    span = ins.time_sow_s.iloc[-1] - t0
+    shift = week_s - span / 2 - t0  # the boundary falls in the middle of the run
+    from aamr_pipeline.timebase import unix_to_gps_sow
+
+    scans = pq.read_table(ds / "scans.parquet")
+    stamps = unix_to_gps_sow(
+        scans.column("stamp").to_numpy(), doc["time"]["gps_week"], doc["time"]["leap_seconds_s"]
+    )
+    # The same run shifted into one week (reference) and across the boundary (wrapped).
+    ref = corrupt(small, tmp_path, "ref")
+    for target, wrap in ((ref, False), (ds, True)):
+        ti = ins.time_sow_s + shift - (span if not wrap else 0.0)
+        ts = stamps + shift - (span if not wrap else 0.0)
+        if wrap:
+            ti, ts = np.mod(ti, week_s), np.mod(ts, week_s)
+        ins.assign(time_sow_s=ti).to_csv(target / "ins.csv", index=False)
+        pq.write_table(
+            scans.set_column(scans.schema.get_field_index("stamp"), "stamp", pa.array(ts)),
+            target / "scans.parquet",
+        )
+        l0 = doc["analysis"]["l_origin_time_s"] + shift - (span if not wrap else 0.0)
+
+        def to_sow(d, l0=l0):
+            d["laser"]["time_base"] = "gps_sow"
+            d["analysis"]["l_origin_time_s"] = l0  # in the unwrapped INS time
+
+        edit_toml(target, to_sow)
+    assert (np.diff(np.mod(ins.time_sow_s + shift, week_s)) < 0).any()  # it does wrap
+    m = ingest(ds, tmp_path / "a")
+    assert any("week boundary" in w for w in m["warnings"])
+    ingest(ref, tmp_path / "b")
+    a = pd.read_parquet(tmp_path / "a" / "ingest" / "points.parquet")
+    b = pd.read_parquet(tmp_path / "b" / "ingest" / "points.parquet")
+    assert len(a) == len(b) > 0
+    assert np.allclose(a[["x", "y", "z"]], b[["x", "y", "z"]], atol=1e-6)
+    assert np.allclose(a.t - b.t, span, atol=1e-6)

@@ -67,10 +67,20 @@ class IngestOptions:
 
 
 def _laser_to_ins_time(
-    t, laser_base: str, ins_base: str, week: int | None, leap: float, toml: Path
+    t, laser_base: str, ins_base: str, week: int | None, leap: float, toml: Path, ins_t0: float
 ):
+    """Laser stamps in the INS's time base. Stamps in GPS seconds of week restart at 0
+    after a week boundary: those more than half a week before the INS's first record
+    belong to the next week (as the INS's own times, unwrapped by _unwrap_week)."""
+    t = np.asarray(t, dtype=float)
+    if laser_base == "gps_sow":
+        ref = ins_t0 if ins_base == "gps_sow" else None
+        if ref is None and week is not None:
+            ref = float(unix_to_gps_sow(ins_t0, week, leap))
+        if ref is not None:
+            t = np.where(t < ref - SECONDS_PER_WEEK / 2, t + SECONDS_PER_WEEK, t)
     if laser_base == ins_base:
-        return np.asarray(t, dtype=float)
+        return t
     if week is None:
         raise DataError(
             f"{toml}: time.gps_week is needed to relate the laser's {laser_base} "
@@ -165,6 +175,7 @@ def run_ingest(
                             week,
                             leap,
                             ds.toml,
+                            float(poses.t[0]),
                         )
                         + offset
                     )
