@@ -11,8 +11,10 @@ At step k, over the horizon t_h (N = t_h / T steps):
 - control piecewise constant between coincident points (eq 24), one value per leg and
   segment, |u| <= u_max and the leg stroke as constraints of the optimisation;
 - cost eq 25 (height & orientation) or eq 26 (height & stability, divided by beta), plus
-  lambda u^2 (eq 23); minimised by projected Gauss-Newton, warm-started with the rest of
-  the previous solution; the first segment's value is applied (mu(0)).
+  lambda u^2 (eq 23), the clearance error divided by height_scale_m; minimised by
+  Gauss-Newton whose every step is the constrained least-squares step (speed bounds and
+  stroke, primal active set), warm-started with the rest of the previous solution; the
+  first segment's value is applied (mu(0)).
 
 The stability output (eq 26) is predicted with the wrench the terrain itself imposes along
 the horizon (``stability_prediction = "dynamic"``, the default): the CM rides at h_R on the
@@ -209,10 +211,15 @@ class PFC(Controller):
         ctx = self.ctx
         if self.preview != "sensor" or ctx.preview_observed_at is None:
             return l
-        seen = ctx.preview_observed_at <= ctx.t[k]
         start = int(np.searchsorted(ctx.preview_l, ctx.l[k]))
-        ahead = np.flatnonzero(~seen[start:])
-        stop = start + (int(ahead[0]) if ahead.size else seen.size - start)
+        # Only the planes up to the farthest requested l matter (a long run has many).
+        end = min(
+            int(np.searchsorted(ctx.preview_l, l.max(), side="right")) + 1, ctx.preview_l.size
+        )
+        unseen = np.flatnonzero(ctx.preview_observed_at[start:end] > ctx.t[k])
+        stop = start + int(unseen[0]) if unseen.size else end
+        if stop >= end:
+            return l  # everything requested was seen
         l_seen = ctx.preview_l[stop - 1] if stop > start else ctx.l[k]
         return np.minimum(l, l_seen)
 
