@@ -44,7 +44,9 @@ def ipopt_solve(pfc: PFC, prob: dict, u0: np.ndarray):
         e = ca.DM(terr["roll"]) - ca.atan(dd / L) - ca.DM(prob["w_ref"])
     else:
         if "gy" in terr:  # the terrain's wrench (robot.model.terrain_tipover)
-            gy, gz, ny, nz, eta = (ca.DM(terr[k]) for k in ("gy", "gz", "ny", "nz", "eta_x"))
+            keys = ("gy", "gz", "ny", "nz", "eta0", "spin", "spin2")
+            gy, gz, ny, nz, eta0, spin, spin2 = (ca.DM(terr[k]) for k in keys)
+            eta = eta0 - (spin * (L**2 - dd**2) + spin2 * 2 * L * dd) / r_**2
             fy_t, fz_t = gy - ny * h, gz - nz * h
             c, s = r.mass_kg * L / r_, -r.mass_kg * dd / r_
             fy, fz = c * fy_t + s * fz_t, c * fz_t - s * fy_t

@@ -177,7 +177,7 @@ def test_stability_ceiling_equals_brute_force_over_lattice_paths():
     configuration of each step alone would do better)."""
     import itertools
 
-    from aamr_pipeline.robot.model import terrain_motion, terrain_tipover
+    from aamr_pipeline.robot.model import terrain_motion, terrain_terms, terrain_tipover
     from aamr_pipeline.simulate.ceiling import stability_ceiling
 
     T = CFG.simulation.step_s
@@ -202,17 +202,7 @@ def test_stability_ceiling_equals_brute_force_over_lattice_paths():
     )
     beta = np.empty((K,) + D1.shape)
     for k in range(K):
-        h, _, b = terrain_tipover(
-            D1,
-            D2,
-            m["g0"][k, 1],
-            m["g0"][k, 2],
-            m["nn"][k, 1],
-            m["nn"][k, 2],
-            m["eta_x"][k],
-            robot.width_m,
-            robot.mass_kg,
-        )
+        h, _, b = terrain_tipover(D1, D2, terrain_terms(m, k), robot.width_m, robot.mass_kg)
         beta[k] = np.where(np.abs(h - robot.h_star_m) <= dh, b, -np.inf)
     moves = np.array(list(itertools.product((-1, 0, 1), repeat=2)))
     seqs = np.array(list(itertools.product(range(9), repeat=K - 1)))  # (9^5, K - 1)
@@ -287,3 +277,45 @@ def test_closed_form_static_stability_matches_the_force_angle_measure():
     f, eta = static_wrench(R, 100.0)
     _, _, dg_ref, beta_ref = tipover_angles(f, eta, d1, d2, 1.0)
     assert np.allclose(dg, dg_ref, atol=1e-12) and np.allclose(beta, beta_ref, atol=1e-12)
+
+
+def test_constrained_gauss_newton_step_meets_the_kkt_conditions():
+    """The PFC's step on random problems with the PFC's constraint layout (speed bounds,
+    then the stroke at every segment end), from feasible points, degenerate ones included
+    (a leg at its stroke end and its speed bound at once): feasible, and stationary with
+    non-negative multipliers on the active constraints (checked by NNLS)."""
+    from scipy.optimize import nnls
+
+    from aamr_pipeline.control.pfc import _qp_step
+
+    rng = np.random.default_rng(5)
+    T, umax, lo, hi = 0.02, 0.1, 0.3, 0.9
+    worst_viol, worst_kkt = 0.0, 0.0
+    for trial in range(600):
+        m = int(rng.integers(1, 13))
+        n = 2 * m
+        lengths = rng.integers(1, 20, m)
+        A = np.tril(np.ones((m, m))) * lengths[None, :] * T
+        S = np.zeros((n, n))
+        S[:m, :m] = A
+        S[m:, m:] = A
+        if trial % 2:  # degenerate: leg 1 reaches its top, leg 2 its bottom, at full speed
+            d = np.array([hi - T * lengths[0] * umax, lo + T * lengths[0] * umax])
+            x = np.zeros(n)
+            x[0], x[m] = umax, -umax
+        else:
+            d = rng.uniform(lo + 0.05, hi - 0.05, 2)
+            x = rng.uniform(-umax, umax, n) * 0.2
+        G = np.vstack([np.eye(n), -np.eye(n), S, -S])
+        b = np.concatenate([np.full(2 * n, umax), hi - np.repeat(d, m), np.repeat(d, m) - lo])
+        assert (G @ x <= b + 1e-12).all()
+        J = rng.normal(size=(int(rng.integers(n, 3 * n)), n)) * rng.choice([1.0, 100.0])
+        r = rng.normal(size=J.shape[0]) + J @ (rng.normal(size=n) * 0.5)
+        s = _qp_step(J, r, x, G, b)
+        worst_viol = max(worst_viol, float((G @ (x + s) - b).max()))
+        grad = 2 * J.T @ (J @ s + r)
+        active = np.flatnonzero(b - G @ (x + s) <= 1e-9)
+        res = nnls(G[active].T, -grad)[1] if active.size else np.linalg.norm(grad)
+        worst_kkt = max(worst_kkt, res / np.linalg.norm(2 * J.T @ r))
+    assert worst_viol <= 1e-10
+    assert worst_kkt <= 1e-6

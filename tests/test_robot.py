@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.control.controllers import level_configuration, stable_configuration
-from aamr_pipeline.frames import euler_to_matrix, matrix_to_euler
+from aamr_pipeline.frames import euler_to_matrix, matrix_to_euler, rot_x
 from aamr_pipeline.robot.model import (
     clearance,
     configuration_for,
@@ -19,6 +19,7 @@ from aamr_pipeline.robot.model import (
     smoothed_derivatives,
     static_wrench,
     terrain_motion,
+    terrain_terms,
     terrain_tipover,
     tipover_angles,
     tipover_angles_planar,
@@ -154,10 +155,26 @@ def test_planar_tipover_angles_equal_the_force_angle_measure():
     # The fused form: specific force g - n'' h_R in the terrain frame, rolled by rho.
     g0 = rng.normal(size=(n, 3)) * 2 + np.array([0.0, 0.0, -9.81])
     nn = rng.normal(size=(n, 3))
-    h, dg, beta = terrain_tipover(
-        d1, d2, g0[:, 1], g0[:, 2], nn[:, 1], nn[:, 2], eta[:, 0], L, 100.0
-    )
+    # The moment about x of a body rolled by rho relative to the terrain frame, for
+    # terrain rates w, w_dot (terrain frame): -(I w_dot_b + w_b x I w_b)_x, w_b = Rx(rho)^T w.
+    w, wd = rng.normal(size=(2, n, 3))
+    inertia = np.array(ROBOT.inertia_kg_m2)
+    dI = inertia[2] - inertia[1]
+    terms = {
+        "gy": g0[:, 1],
+        "gz": g0[:, 2],
+        "ny": nn[:, 1],
+        "nz": nn[:, 2],
+        "eta0": -inertia[0] * wd[:, 0],
+        "spin": dI * w[:, 1] * w[:, 2],
+        "spin2": 0.5 * dI * (w[:, 1] ** 2 - w[:, 2] ** 2),
+    }
+    h, dg, beta = terrain_tipover(d1, d2, terms, L, 100.0)
     hr, rho = clearance(d1, d2, L), relative_roll(d1, d2, L)
+    Rr = rot_x(rho)
+    w_b = np.einsum("nji,nj->ni", Rr, w)
+    wd_b = np.einsum("nji,nj->ni", Rr, wd)
+    eta = -(wd_b * inertia + np.cross(w_b, w_b * inertia))
     fy, fz = g0[:, 1] - nn[:, 1] * hr, g0[:, 2] - nn[:, 2] * hr
     c, s = np.cos(rho), np.sin(rho)
     _, _, dg_ref, beta_ref = tipover_angles(
@@ -182,17 +199,23 @@ def test_terrain_motion_of_a_rolling_plane_and_a_turn():
     assert np.allclose(m["g0"][inner, 2], -9.81 * np.cos(phi[inner]), atol=1e-9)
     assert np.allclose(m["nn"][inner, 1], -acc, atol=1e-3)
     assert np.allclose(m["nn"][inner, 2], -((acc * t[inner]) ** 2), atol=1e-3)
-    assert np.allclose(m["eta_x"][inner], -ROBOT.inertia_kg_m2[0] * acc, rtol=1e-3)
+    assert np.allclose(m["eta0"][inner], -ROBOT.inertia_kg_m2[0] * acc, rtol=1e-3)
+    assert np.abs(m["spin"]).max() < 1e-12 and np.abs(m["spin2"]).max() < 1e-12
     v, R = 1.5, 6.0
     yaw = v * t / R
     m = terrain_motion(R * np.sin(yaw), R - R * np.cos(yaw), yaw, z, z, z, T, ROBOT.inertia_kg_m2)
     assert np.allclose(m["g0"][inner], [0.0, -(v**2) / R, -9.81], atol=1e-4)
-    assert np.abs(m["nn"][inner]).max() < 1e-12 and np.abs(m["eta_x"][inner]).max() < 1e-9
+    assert np.abs(m["nn"][inner]).max() < 1e-12 and np.abs(m["eta0"][inner]).max() < 1e-9
+    # Yawing at v / R: no moment about x for a level body, a gyroscopic one once rolled.
+    dI = ROBOT.inertia_kg_m2[2] - ROBOT.inertia_kg_m2[1]
+    assert np.abs(m["spin"]).max() < 1e-12
+    assert np.allclose(m["spin2"][inner], -0.5 * dI * (v / R) ** 2, rtol=1e-3)
 
 
 def test_terrain_wrench_predicts_the_simulated_stability_for_fixed_legs():
     """With the legs fixed the only motion is the terrain's: the prediction the PFC and the
-    stability ceiling use equals the simulator's beta (away from the series' ends)."""
+    stability ceiling use equals the simulator's beta (unequal legs: the body's roll
+    relative to the terrain enters the gyroscopic moment)."""
     T = 0.02
     t = np.arange(0.0, 6.0, T)
     l = 1.2 * t
@@ -204,20 +227,11 @@ def test_terrain_wrench_predicts_the_simulated_stability_for_fixed_legs():
     f, eta = motion_wrench(Rm, a, om, omd, ROBOT.mass_kg, ROBOT.inertia_kg_m2)
     _, _, dg_sim, beta_sim = tipover_angles(f, eta, d1, d2, L)
     m = terrain_motion(x, y, yaw, h, roll, pitch, T, ROBOT.inertia_kg_m2)
-    _, dg, beta = terrain_tipover(
-        d1,
-        d2,
-        m["g0"][:, 1],
-        m["g0"][:, 2],
-        m["nn"][:, 1],
-        m["nn"][:, 2],
-        m["eta_x"],
-        L,
-        ROBOT.mass_kg,
-    )
+    _, dg, beta = terrain_tipover(d1, d2, terrain_terms(m), L, ROBOT.mass_kg)
+    # Smoothing is linear and the legs are fixed: equal at every sample, ends included.
+    assert np.abs(beta - beta_sim).max() < 1e-10
+    assert np.abs(dg - dg_sim).max() < 1e-10
     inner = slice(10, -10)
-    assert np.degrees(np.abs(beta - beta_sim)[inner]).max() < 0.02
-    assert np.degrees(np.abs(dg - dg_sim)[inner]).max() < 0.02
     # ... and the terrain's motion matters: gravity alone would be off by degrees.
     g1s = np.arctan(0.5 / d1) + roll + relative_roll(d1, d2, L)
     g2s = np.arctan(0.5 / d2) - roll - relative_roll(d1, d2, L)

@@ -32,7 +32,13 @@ import functools
 import numpy as np
 
 from ..config import ControllersConfig
-from ..robot.model import clearance, relative_roll, terrain_motion, terrain_tipover
+from ..robot.model import (
+    clearance,
+    relative_roll,
+    terrain_motion,
+    terrain_terms,
+    terrain_tipover,
+)
 from .controllers import Context, Controller
 
 STEP_TOL = 1e-6  # m/s: over a 3 s horizon, 3 micrometres of leg travel
@@ -89,6 +95,11 @@ def _eqp(H, q, G, work: list[int], n: int):
     free[[i % n for i in box]] = False
     p = np.zeros(n)
     Hf = H[np.ix_(free, free)]
+    lam_of = dict.fromkeys(gen, 0.0)
+    # Keep the general rows that are independent once the held variables are eliminated
+    # (a stroke row over segments whose speeds are all held is implied by those rows);
+    # the others get no multiplier of their own.
+    gen = _independent(G[gen][:, free], gen)
     if gen:
         C = G[gen][:, free]
         k, nf = len(gen), int(free.sum())
@@ -97,10 +108,7 @@ def _eqp(H, q, G, work: list[int], n: int):
         K[:nf, nf:] = C.T
         K[nf:, :nf] = C
         rhs = np.concatenate([-q[free], np.zeros(k)])
-        try:
-            sol = np.linalg.solve(K, rhs)
-        except np.linalg.LinAlgError:  # dependent constraints in the working set
-            sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        sol = np.linalg.solve(K, rhs)  # nonsingular: H > 0 on the free variables, C full rank
         p[free], lam_gen = sol[:nf], sol[nf:]
         grad = H @ p + q + G[gen].T @ lam_gen
     else:
@@ -110,8 +118,26 @@ def _eqp(H, q, G, work: list[int], n: int):
         grad = H @ p + q
     # Box multipliers from stationarity: grad_j + lam_i a_j = 0 with a_j = +1 or -1.
     lam = {i: -grad[i % n] * (1.0 if i < n else -1.0) for i in box}
+    lam.update(lam_of)
     lam.update(zip(gen, lam_gen, strict=True))
     return p, np.array([lam[i] for i in work])
+
+
+def _independent(C, rows: list[int]) -> list[int]:
+    """The rows of C (labelled ``rows``) kept in order while each adds rank (relative
+    tolerance 1e-9), by Gram-Schmidt."""
+    basis: list[np.ndarray] = []
+    keep = []
+    for row, c in zip(rows, C, strict=True):
+        v = c.astype(float).copy()
+        scale = np.linalg.norm(v)
+        for e in basis:
+            v -= (v @ e) * e
+        nv = np.linalg.norm(v)
+        if scale > 0 and nv > 1e-9 * scale:
+            basis.append(v / nv)
+            keep.append(row)
+    return keep
 
 
 def _qp_step(J, r, x, G, b) -> np.ndarray:
@@ -128,6 +154,7 @@ def _qp_step(J, r, x, G, b) -> np.ndarray:
     if (G @ (x + s) <= b + 1e-12).all():
         return s
     s = np.zeros(n)
+    row_norm = np.linalg.norm(G, axis=1)
     # Start from the constraints active at x that the descent direction -g pushes into.
     work = [int(i) for i in np.flatnonzero((b - G @ x <= 1e-10) & (G @ g < 0))]
     for _ in range(4 * n + 4):
@@ -140,7 +167,9 @@ def _qp_step(J, r, x, G, b) -> np.ndarray:
             continue
         Gp = G @ p
         room = b - G @ (x + s)
-        cand = Gp > 1e-15
+        # Rows the step moves towards (relative to the row's and the step's size: a row
+        # implied by the working set has G p = 0 up to rounding).
+        cand = Gp > 1e-12 * row_norm * np.abs(p).max()
         cand[work] = False
         alpha, block = 1.0, -1
         if cand.any():
@@ -206,8 +235,8 @@ class PFC(Controller):
     def _previewed_l(self, k: int, l: np.ndarray) -> np.ndarray:
         """Travelled distances ``l`` as the preview of step k sees them: unchanged for the
         oracle; for the sensor, only the planes seen by t(k), contiguously ahead of the
-        robot; beyond the first unseen one, the last seen plane is held (the robot's own,
-        if none is seen yet)."""
+        robot; beyond the first unseen one, the last seen plane is held (the plane just
+        behind the robot, if none ahead is seen yet)."""
         ctx = self.ctx
         if self.preview != "sensor" or ctx.preview_observed_at is None:
             return l
@@ -216,17 +245,20 @@ class PFC(Controller):
         end = min(
             int(np.searchsorted(ctx.preview_l, l.max(), side="right")) + 1, ctx.preview_l.size
         )
-        unseen = np.flatnonzero(ctx.preview_observed_at[start:end] > ctx.t[k])
+        # A plane never seen (observed_at NaN) is unseen.
+        unseen = np.flatnonzero(~(ctx.preview_observed_at[start:end] <= ctx.t[k]))
         stop = start + int(unseen[0]) if unseen.size else end
         if stop >= end:
             return l  # everything requested was seen
-        l_seen = ctx.preview_l[stop - 1] if stop > start else ctx.l[k]
+        # Hold the last seen plane; when the first plane ahead is unseen, the plane just
+        # behind the robot (interpolating towards the unseen one would leak it).
+        l_seen = ctx.preview_l[max(stop - 1, 0)]
         return np.minimum(l, l_seen)
 
     def _terrain(self, k: int) -> dict:
         """Previewed terrain at steps k..k+N: roll, pitch and, for the dynamic stability
-        prediction, the terrain's wrench terms (g0, nn, eta_x); the plant's path is known
-        (l(t) given a priori, as the paper assumes)."""
+        prediction, the terrain's wrench terms (robot.model.terrain_terms); the plant's
+        path is known (l(t) given a priori, as the paper assumes)."""
         ctx = self.ctx
         K = ctx.t.size
         idx = np.minimum(np.arange(k, k + self.N + 1), K - 1)
@@ -239,17 +271,10 @@ class PFC(Controller):
         wide = np.clip(np.arange(k - pad, k + self.N + 1 + pad), 0, K - 1)
         l_wide = self._previewed_l(k, ctx.l[wide])
         if np.array_equal(l_wide, ctx.l[wide]):
-            mot = {key: v[idx] for key, v in self._motion_all.items()}
+            mot = terrain_terms(self._motion_all, idx)
         else:  # the sensor preview holds a plane inside the window: its own motion
-            m = self._motion(wide, l_wide)
-            mot = {key: v[pad : pad + self.N + 1] for key, v in m.items()}
-        out.update(
-            gy=mot["g0"][:, 1],
-            gz=mot["g0"][:, 2],
-            ny=mot["nn"][:, 1],
-            nz=mot["nn"][:, 2],
-            eta_x=mot["eta_x"],
-        )
+            mot = terrain_terms(self._motion(wide, l_wide), slice(pad, pad + self.N + 1))
+        out.update(mot)
         return out
 
     def _outputs(self, d1, d2, terr: dict):
@@ -264,9 +289,7 @@ class PFC(Controller):
         """
         L = self.ctx.robot.width_m
         if "gy" in terr:
-            return terrain_tipover(
-                d1, d2, terr["gy"], terr["gz"], terr["ny"], terr["nz"], terr["eta_x"], L, self._mass
-            )
+            return terrain_tipover(d1, d2, terr, L, self._mass)
         h = clearance(d1, d2, L)
         alpha = terr["roll"] + relative_roll(d1, d2, L)
         if self.objective == "orientation":

@@ -82,8 +82,11 @@ def body_rates(R, dt: float):
 def smoothed_derivatives(p, R, dt: float, smooth_s: float = SMOOTH_S):
     """a = p'' (E^I) and omega, omega_dot (E^I) of poses sampled every ``dt``, by
     Savitzky-Golay derivatives over ``smooth_s`` (cubic); central differences when the
-    series is shorter than five samples."""
+    series is shorter than five samples; zero for a single sample."""
     n = len(p)
+    if n < 2:
+        z = np.zeros((n, 3))
+        return z, z.copy(), z.copy()
     win = min(int(round(smooth_s / dt)) | 1, n - (1 - n % 2))
     if win < 5:
         a = np.gradient(np.gradient(p, dt, axis=0), dt, axis=0)
@@ -102,9 +105,12 @@ def terrain_motion(x, y, yaw, h_t, roll_t, pitch_t, dt: float, inertia_diag):
     terrain's; the last two are the legs' own (small: |h_R'| <= u_max). Returns, in the
     terrain frame E^T = R_t^T, per sample:
       ``g0`` (N, 3) = R_t^T (g - (x, y, h_t)''), ``nn`` (N, 3) = R_t^T n'' (so that the
-      specific force is g0 - nn h_R), and ``eta_x`` (N,) = the x component of
-      -(I omega_dot + omega x I omega) for the terrain's rotation (unchanged by a roll of
-      the body about x). Derivatives as :func:`smoothed_derivatives`.
+      specific force is g0 - nn h_R), and the x component of the moment
+      -(I omega_dot + omega x I omega) of the terrain's rotation omega (terrain frame) in a
+      body rolled by rho about x: eta_x = eta0 - (spin cos 2 rho - spin2 sin 2 rho) with
+      ``eta0`` = -I_xx omega_dot_x, ``spin`` = (I_zz - I_yy) w_y w_z and
+      ``spin2`` = (I_zz - I_yy) (w_y^2 - w_z^2) / 2 (the body's own roll rate rho' is the
+      legs'). Derivatives as :func:`smoothed_derivatives`.
     """
     x = np.asarray(x, dtype=float)
     R_t = euler_to_matrix(roll_t, pitch_t, yaw)
@@ -119,8 +125,27 @@ def terrain_motion(x, y, yaw, h_t, roll_t, pitch_t, dt: float, inertia_diag):
     w_t = np.einsum("nij,nj->ni", Rt, omega)
     wd_t = np.einsum("nij,nj->ni", Rt, omega_dot)
     I = np.asarray(inertia_diag, dtype=float)
-    eta_x = -(I[0] * wd_t[:, 0] + (I[2] - I[1]) * w_t[:, 1] * w_t[:, 2])
-    return {"g0": g0, "nn": nn, "eta_x": eta_x}
+    dI = I[2] - I[1]
+    return {
+        "g0": g0,
+        "nn": nn,
+        "eta0": -I[0] * wd_t[:, 0],
+        "spin": dI * w_t[:, 1] * w_t[:, 2],
+        "spin2": 0.5 * dI * (w_t[:, 1] ** 2 - w_t[:, 2] ** 2),
+    }
+
+
+def terrain_terms(m: dict, idx=slice(None)) -> dict:
+    """The parts of :func:`terrain_motion` that :func:`terrain_tipover` uses, at ``idx``."""
+    return {
+        "gy": m["g0"][idx, 1],
+        "gz": m["g0"][idx, 2],
+        "ny": m["nn"][idx, 1],
+        "nz": m["nn"][idx, 2],
+        "eta0": m["eta0"][idx],
+        "spin": m["spin"][idx],
+        "spin2": m["spin2"][idx],
+    }
 
 
 def tipover_angles_planar(f_y, f_z, eta_x, d1, d2, L: float):
@@ -139,15 +164,20 @@ def tipover_angles_planar(f_y, f_z, eta_x, d1, d2, L: float):
     return g[0], g[1], g[0] - g[1], np.minimum(g[0], g[1])
 
 
-def terrain_tipover(d1, d2, gy, gz, ny, nz, eta_x, L: float, mass: float):
+def terrain_tipover(d1, d2, m: dict, L: float, mass: float):
     """Clearance, dgamma and beta of configurations (d1, d2) under the terrain's wrench
-    (:func:`terrain_motion`: specific force (gy, gz) - (ny, nz) h_R in the terrain frame,
-    moment eta_x), rolled by rho into the body: :func:`tipover_angles_planar` written out
-    for speed (cos rho = L / r, sin rho = -dd / r with r = sqrt(dd^2 + L^2)).
-    Returns (h_R, dgamma, beta)."""
+    ``m`` (the y, z components of :func:`terrain_motion`'s g0 and nn as ``gy``, ``gz``,
+    ``ny``, ``nz``, and its ``eta0``, ``spin``, ``spin2``): specific force
+    (gy, gz) - (ny, nz) h_R in the terrain frame rolled by rho into the body, moment
+    eta_x(rho); :func:`tipover_angles_planar` written out for speed (cos rho = L / r,
+    sin rho = -dd / r with r = sqrt(dd^2 + L^2)). Returns (h_R, dgamma, beta)."""
     dd = d2 - d1
-    r = np.sqrt(dd * dd + L * L)
+    r2 = dd * dd + L * L
+    r = np.sqrt(r2)
     h = 0.5 * L * (d1 + d2) / r
+    gy, gz, ny, nz = m["gy"], m["gz"], m["ny"], m["nz"]
+    # cos 2 rho = (L^2 - dd^2) / r^2, sin 2 rho = -2 L dd / r^2
+    eta_x = m["eta0"] - (m["spin"] * (L * L - dd * dd) + m["spin2"] * 2.0 * L * dd) / r2
     fy_t = gy - ny * h
     fz_t = gz - nz * h
     c = mass * L / r

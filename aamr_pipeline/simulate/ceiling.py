@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import grey_dilation
 
-from ..robot.model import clearance, terrain_motion, terrain_tipover
+from ..robot.model import clearance, terrain_motion, terrain_terms, terrain_tipover
 
 
 def _motion(terrain: dict, T: float, robot) -> dict:
@@ -28,18 +28,8 @@ def _motion(terrain: dict, T: float, robot) -> dict:
 
 
 def _beta_on(motion: dict, k, d1, d2, robot) -> np.ndarray:
-    g0, nn = motion["g0"][k], motion["nn"][k]
-    return terrain_tipover(
-        d1,
-        d2,
-        g0[..., 1],
-        g0[..., 2],
-        nn[..., 1],
-        nn[..., 2],
-        motion["eta_x"][k],
-        robot.width_m,
-        robot.mass_kg,
-    )[2]
+    terms = terrain_terms(motion, k)
+    return terrain_tipover(d1, d2, terms, robot.width_m, robot.mass_kg)[2]
 
 
 def stability_ceiling(
