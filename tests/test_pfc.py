@@ -233,7 +233,7 @@ def fast_lane(tmp_path_factory):
 def test_fast_lane_has_the_shape_of_table_1(fast_lane):
     """Every target of Table 1's shape on the faster run, where the ceiling allows it.
     Measured: roll 16.0 -> P 5.7 -> PFC 3.5 deg; beta 9.9 -> P 16.3 -> PFC 20.9 deg
-    (+111 %), ceiling 21.3 deg; |dh| 0.03 and 0.85 cm."""
+    (+111 %), ceiling 21.3 deg; |dh| 0.03 and 0.86 cm."""
     out = fast_lane[1]
     t = out["controllers"]
     std = t["std"]

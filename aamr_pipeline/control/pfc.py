@@ -94,7 +94,7 @@ def _eqp(H, q, G, work: list[int], n: int):
     free = np.ones(n, dtype=bool)
     free[[i % n for i in box]] = False
     p = np.zeros(n)
-    Hf = H[np.ix_(free, free)]
+    Hf = H[free][:, free]
     lam_of = dict.fromkeys(gen, 0.0)
     # Keep the general rows that are independent once the held variables are eliminated
     # (a stroke row over segments whose speeds are all held is implied by those rows);
@@ -149,14 +149,15 @@ def _qp_step(J, r, x, G, b) -> np.ndarray:
     H = J.T @ J
     H.flat[:: n + 1] += 1e-9
     g = J.T @ r
-    # The unconstrained minimiser, when feasible, is the answer (the problem is convex).
-    s = np.linalg.solve(H, -g)
-    if (G @ (x + s) <= b + 1e-12).all():
-        return s
-    s = np.zeros(n)
-    row_norm = np.linalg.norm(G, axis=1)
     # Start from the constraints active at x that the descent direction -g pushes into.
     work = [int(i) for i in np.flatnonzero((b - G @ x <= 1e-10) & (G @ g < 0))]
+    if not work:
+        # The unconstrained minimiser, when feasible, is the answer (the problem is convex).
+        s = np.linalg.solve(H, -g)
+        if (G @ (x + s) <= b + 1e-12).all():
+            return s
+    s = np.zeros(n)
+    row_norm = np.linalg.norm(G, axis=1)
     for _ in range(4 * n + 4):
         q = g + H @ s
         p, lam = _eqp(H, q, G, work, n)

@@ -38,8 +38,10 @@ def stability_ceiling(
     """Upper bound on beta_min (rad) for the terrain seen by the plant.
 
     terrain: arrays at the steps: x, y, yaw, h, roll, pitch (as the simulator's plant).
-    Returns ``beta_min_rad`` (the ceiling), ``k`` (the step of the bottleneck),
-    ``grid_m`` (the lattice spacing) and ``steps``.
+    Returns ``beta_min_rad`` (the ceiling; paths off the lattice can exceed it by the
+    lattice's resolution, thousandths of a degree), ``k`` (the bottleneck: the first step
+    at which the best path so far reaches the ceiling), ``grid_m`` (the lattice spacing)
+    and ``steps``. The start d0 is taken as it is, inside the band or not.
     """
     motion = _motion(terrain, T, robot)
     step = T * robot.u_max_m_s / cells_per_step
