@@ -140,7 +140,7 @@ def _independent(C, rows: list[int]) -> list[int]:
     return keep
 
 
-def _qp_step(J, r, x, G, b) -> np.ndarray:
+def _qp_step(J, r, x, G, b, row_norm=None) -> np.ndarray:
     """The Gauss-Newton step: s minimising |J s + r|^2 subject to G (x + s) <= b, from a
     feasible x, by the primal active-set method (Nocedal & Wright, Algorithm 16.3): solve
     the problem with the working set's constraints as equalities, step to the first
@@ -157,7 +157,8 @@ def _qp_step(J, r, x, G, b) -> np.ndarray:
         if (G @ (x + s) <= b + 1e-12).all():
             return s
     s = np.zeros(n)
-    row_norm = np.linalg.norm(G, axis=1)
+    if row_norm is None:
+        row_norm = np.linalg.norm(G, axis=1)
     for _ in range(4 * n + 4):
         q = g + H @ s
         p, lam = _eqp(H, q, G, work, n)
@@ -207,6 +208,7 @@ class PFC(Controller):
         self.prev_u = None  # previous solution as a per-step profile (N, 2)
         self.coincident = []
         self._mass = ctx.robot.mass_kg
+        _, self._roll_steps, self._pitch_steps = ctx.terrain_at(ctx.l)
         if self.dynamic:
             self._x, self._y = ctx.path_xy()
             self._pad = 8  # half the derivative window, so the horizon's ends are smoothed alike
@@ -264,7 +266,10 @@ class PFC(Controller):
         K = ctx.t.size
         idx = np.minimum(np.arange(k, k + self.N + 1), K - 1)
         l = self._previewed_l(k, ctx.l[idx])
-        _, roll, pitch = ctx.terrain_at(l)
+        if np.array_equal(l, ctx.l[idx]):  # nothing held: the precomputed angles
+            roll, pitch = self._roll_steps[idx], self._pitch_steps[idx]
+        else:
+            _, roll, pitch = ctx.terrain_at(l)
         out = {"roll": roll, "pitch": pitch}
         if not self.dynamic:
             return out
@@ -349,10 +354,11 @@ class PFC(Controller):
         )
         u = self._project(np.zeros((lengths.size, 2)) if u0 is None else u0, d, lengths)
         G, bounds = self._constraints(d, A)
+        row_norm = np.linalg.norm(G, axis=1)
         for _ in range(10):
             res, J = self._residuals(u, *args, 1e-6, terr3)
             g = J.T @ res
-            step_flat = _qp_step(J, res, u.T.ravel(), G, bounds)
+            step_flat = _qp_step(J, res, u.T.ravel(), G, bounds, row_norm)
             step = step_flat.reshape(2, lengths.size).T
             cost0 = float(res @ res)
             # Converged when the Gauss-Newton model promises (almost) nothing more.
