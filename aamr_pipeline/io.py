@@ -2,7 +2,8 @@
 
 Nothing is lost: every output is written under a temporary name beside its final one
 and renamed when complete, so an interrupted run leaves either the old file or the new
-one, never a torn one. Files that a seed determines are byte-for-byte reproducible
+one, never a torn one; what a killed process left half-written is swept away by the next
+writer of the same output. Files that a seed determines are byte-for-byte reproducible
 (fixed zip timestamps, no wall-clock metadata).
 """
 
@@ -14,6 +15,7 @@ import io
 import json
 import os
 import shutil
+import socket
 import uuid
 import zipfile
 from collections.abc import Iterator
@@ -29,9 +31,51 @@ from .errors import AamrError
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
+_HOST = socket.gethostname().replace("-", "_") or "host"
+
+
 def tmp_name(path: Path) -> Path:
-    """A hidden sibling of ``path`` that keeps its suffix (some writers key on it)."""
-    return path.with_name(f".{path.stem}.tmp-{uuid.uuid4().hex[:8]}{path.suffix}")
+    """A hidden sibling of ``path`` that keeps its suffix (some writers key on it) and
+    names its writer (host and process), so a later writer can tell a leftover of a
+    killed process from work in progress."""
+    tag = f"{_HOST}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    return path.with_name(f".{path.stem}.tmp-{tag}{path.suffix}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep_stale(path: Path) -> int:
+    """Remove the temporary siblings of ``path`` left by killed processes of this host
+    (their process is gone); those of live processes and of other hosts stay. Returns
+    how many were removed."""
+    prefix = f".{path.stem}.tmp-"
+    removed = 0
+    if not path.parent.is_dir():
+        return 0
+    for tmp in path.parent.glob(f"{prefix}*"):
+        tag = tmp.name[len(prefix) :]
+        if path.suffix and tag.endswith(path.suffix):
+            tag = tag[: -len(path.suffix)]
+        parts = tag.rsplit("-", 2)
+        if len(parts) != 3 or parts[0] != _HOST or not parts[1].isdigit():
+            continue
+        pid = int(parts[1])
+        if pid == os.getpid() or _alive(pid):
+            continue
+        if tmp.is_dir():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
+        removed += 1
+    return removed
 
 
 @contextlib.contextmanager
@@ -39,6 +83,7 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
     """Yield a temporary sibling of ``path``; rename it to ``path`` on success."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    sweep_stale(path)
     tmp = tmp_name(path)
     try:
         yield tmp
@@ -59,6 +104,7 @@ def atomic_dir(path: Path | str, force: bool = False) -> Iterator[Path]:
     if path.exists() and not force:
         raise AamrError(f"{path}: already exists (use --force to replace it)")
     path.parent.mkdir(parents=True, exist_ok=True)
+    sweep_stale(path)
     tmp = tmp_name(path)
     tmp.mkdir()
     try:

@@ -176,3 +176,30 @@ def test_killed_batch_resumes_without_redoing_finished_work(batch_root, tmp_path
     other = "lane-b" if done == "lane-a" else "lane-a"
     assert (out / other / "report" / "recording.rrd").is_file()
     assert not list(out.rglob(".*.tmp-*"))  # nothing half-written left behind
+
+
+def test_a_killed_writers_leftovers_are_swept_by_the_next_writer(tmp_path):
+    """Temporary outputs name their writer (host, process): the next writer of the same
+    output removes those of processes that are gone, and leaves live ones and other
+    hosts' alone."""
+    from aamr_pipeline import io as aio
+
+    out = tmp_path / "ingest"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".ingest.tmp-{aio._HOST}-{dead.pid}-0000abcd"
+    live = tmp_path / f".ingest.tmp-{aio._HOST}-1-0000abcd"  # pid 1 is always running
+    other = tmp_path / ".ingest.tmp-otherhost-999999-0000abcd"
+    for d in (stale, live, other):
+        d.mkdir()
+        (d / "points.parquet").write_bytes(b"half")
+    stale_file = tmp_path / f".fingerprint.tmp-{aio._HOST}-{dead.pid}-0000abcd.json"
+    stale_file.write_text("{")
+    with aio.atomic_dir(out) as tmp:
+        (tmp / "x").write_text("done")
+    with aio.atomic_path(tmp_path / "fingerprint.json") as tmp:
+        tmp.write_text("{}")
+    assert not stale.exists() and not stale_file.exists()
+    assert live.exists() and other.exists()
+    assert (out / "x").read_text() == "done"
+    assert (tmp_path / "fingerprint.json").read_text() == "{}"
