@@ -208,7 +208,7 @@ class PFC(Controller):
         self.prev_u = None  # previous solution as a per-step profile (N, 2)
         self.coincident = []
         self._mass = ctx.robot.mass_kg
-        _, self._roll_steps, self._pitch_steps = ctx.terrain_at(ctx.l)
+        self._roll_steps = ctx.terrain_at(ctx.l)[1]
         if self.dynamic:
             self._x, self._y = ctx.path_xy()
             self._pad = 8  # half the derivative window, so the horizon's ends are smoothed alike
@@ -259,7 +259,7 @@ class PFC(Controller):
         return np.minimum(l, l_seen)
 
     def _terrain(self, k: int) -> dict:
-        """Previewed terrain at steps k..k+N: roll, pitch and, for the dynamic stability
+        """Previewed terrain at steps k..k+N: the roll and, for the dynamic stability
         prediction, the terrain's wrench terms (robot.model.terrain_terms); the plant's
         path is known (l(t) given a priori, as the paper assumes)."""
         ctx = self.ctx
@@ -267,10 +267,10 @@ class PFC(Controller):
         idx = np.minimum(np.arange(k, k + self.N + 1), K - 1)
         l = self._previewed_l(k, ctx.l[idx])
         if np.array_equal(l, ctx.l[idx]):  # nothing held: the precomputed angles
-            roll, pitch = self._roll_steps[idx], self._pitch_steps[idx]
+            roll = self._roll_steps[idx]
         else:
-            _, roll, pitch = ctx.terrain_at(l)
-        out = {"roll": roll, "pitch": pitch}
+            roll = ctx.terrain_at(l)[1]
+        out = {"roll": roll}
         if not self.dynamic:
             return out
         pad = self._pad

@@ -51,8 +51,8 @@ def stability_ceiling(
     axes = []
     for leg in (0, 1):
         lo = d0[leg] - step * np.floor((d0[leg] - robot.stroke_min_m) / step + 1e-9)
-        axes.append(lo + step * np.arange(n))
-        axes[leg] = axes[leg][axes[leg] <= robot.stroke_max_m + 1e-12]
+        ax = lo + step * np.arange(n)
+        axes.append(ax[ax <= robot.stroke_max_m + 1e-12])
     D1, D2 = np.meshgrid(axes[0], axes[1], indexing="ij")
     band = np.abs(clearance(D1, D2, robot.width_m) - robot.h_star_m) <= dh_max_m
     i0 = int(np.argmin(np.abs(axes[0] - d0[0])))

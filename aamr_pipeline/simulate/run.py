@@ -267,10 +267,6 @@ def run_simulate(
     summary = summarise(series, cfg.robot)
     ceiling = None
     if ceiling_dh_m is not None:
-        if not 0.0 < ceiling_dh_m < 1.0:
-            raise DataError(
-                f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_dh_m * 100:g}"
-            )
         ts = time.perf_counter()
         c = stability_ceiling(plant_terrain, T, cfg.robot, ceiling_dh_m)
         timings["ceiling_s"] = time.perf_counter() - ts
