@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from aamr_pipeline.along import enveloped_planes, terrain_along
 from aamr_pipeline.config import load_named
 from aamr_pipeline.control.pfc import PFC
 from aamr_pipeline.ingest.run import run_ingest
@@ -103,14 +104,14 @@ def main() -> None:
         from aamr_pipeline.simulate import run as sim
 
         traj, planes, _, man = sim._load(run, "estimate")
-        planes = sim._enveloped(planes, cfg.contact.tyre_patch_m)
+        planes = enveloped_planes(planes, cfg.contact.tyre_patch_m)
         win = tuple(man["config"]["window_l_m"])
         T = cfg.simulation.step_s
         l_traj = traj.l.to_numpy()
         keep = np.concatenate([[True], np.diff(l_traj) > 1e-9])
         t0, t1 = np.interp(win, l_traj[keep], traj.t.to_numpy()[keep])
         t_grid = t0 + np.arange(int(np.floor((t1 - t0) / T)) + 1) * T
-        seen = sim._along(t_grid, traj, planes)
+        seen = terrain_along(t_grid, traj, planes)
         v = planes.valid
         ctx = sim.Context(
             T=T,

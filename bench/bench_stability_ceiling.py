@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from aamr_pipeline.along import enveloped_planes, terrain_along
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
 from aamr_pipeline.model.run import run_model
@@ -80,12 +81,12 @@ def main() -> None:
         for plant in ("estimate", "truth"):
             out = sim.run_simulate(run, cfg, ccfg, plant=plant)["controllers"]
             traj, planes, truth, _ = sim._load(run, plant)
-            chosen = sim._enveloped(
+            chosen = enveloped_planes(
                 truth if truth is not None else planes, cfg.contact.tyre_patch_m
             )
             ts = pd.read_parquet(run / "simulate" / "timeseries.parquet")
             t = ts[ts.controller == "std"].t.to_numpy()
-            terrain = sim._along(t, traj, chosen)
+            terrain = terrain_along(t, traj, chosen)
             print(f"plant: {plant}")
             for name, s in out.items():
                 g = ts[ts.controller == name]

@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from aamr_pipeline.along import enveloped_planes, terrain_along
 from aamr_pipeline.config import load_named
 from aamr_pipeline.control.controllers import Context
 from aamr_pipeline.control.pfc import coincident_points
@@ -191,10 +192,10 @@ def _plant(run, plant="estimate"):
 
     traj, planes, truth, _ = sim._load(run, plant)
     chosen = truth if plant == "truth" else planes
-    chosen = sim._enveloped(chosen, CFG.contact.tyre_patch_m)
+    chosen = enveloped_planes(chosen, CFG.contact.tyre_patch_m)
     ts = pd.read_parquet(run / "simulate" / "timeseries.parquet")
     first = ts.controller.iloc[0]
-    return sim._along(ts[ts.controller == first].t.to_numpy(), traj, chosen)
+    return terrain_along(ts[ts.controller == first].t.to_numpy(), traj, chosen)
 
 
 def test_stability_ceiling_equals_brute_force_over_lattice_paths():

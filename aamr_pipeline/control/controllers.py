@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import brentq
 
+from ..along import terrain_at
 from ..config import ContactConfig, ControllersConfig, RobotConfig
 from ..frames import euler_to_matrix, rot_x
 from ..robot.model import (
@@ -62,10 +63,15 @@ class Context:
         return np.cumsum(dl * np.cos(self.yaw)), np.cumsum(dl * np.sin(self.yaw))
 
     def terrain_at(self, l):
-        return (
-            np.interp(l, self.preview_l, self.preview_h),
-            np.interp(l, self.preview_l, self.preview_roll),
-            np.interp(l, self.preview_l, self.preview_pitch),
+        """(h, roll, pitch) of the previewed terrain at travelled distances ``l``."""
+        return terrain_at(
+            l,
+            {
+                "l": self.preview_l,
+                "h": self.preview_h,
+                "roll": self.preview_roll,
+                "pitch": self.preview_pitch,
+            },
         )
 
     @functools.cached_property

@@ -5,9 +5,14 @@ counted, never extrapolated."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from ..errors import DataError
 from ..frames import euler_to_matrix, quat_rotate, quat_slerp
+from ..timebase import SECONDS_PER_WEEK, gps_sow_to_unix, unix_to_gps_sow
+from .types import ScanBlock
 
 # Reasons a beam is not in the cloud (counted in the manifest).
 RANGE_REASONS = ("not_finite", "zero", "no_return", "max_range", "below_min")
@@ -178,3 +183,131 @@ class PoseInterpolator:
         out[:, 0] = self.px[idx] + f * self.dpx[idx] + vx + qw * tx + (qy * tz - qz * ty)
         out[:, 1] = self.py[idx] + f * self.dpy[idx] + vy + qw * ty + (qz * tx - qx * tz)
         out[:, 2] = self.pz[idx] + f * self.dpz[idx] + vz + qw * tz + (qx * ty - qy * tx)
+
+
+@dataclass(frozen=True)
+class LaserClock:
+    """How the laser's stamps map into the INS's time base: the two bases ("unix" or
+    "gps_sow"), the GPS week and leap seconds that relate them, the configured
+    laser -> INS offset, and the INS's first time (which week a seconds-of-week stamp
+    belongs to). ``source`` names the file that states them, for errors."""
+
+    laser_base: str
+    ins_base: str
+    gps_week: int | None
+    leap_s: float
+    offset_s: float
+    ins_t0: float
+    source: str = "dataset.toml"
+
+    def to_ins(self, stamps) -> np.ndarray:
+        """Laser stamps in the INS's time base, offset applied. Stamps in GPS seconds
+        of week restart at 0 after a week boundary: those more than half a week before
+        the INS's first record belong to the next week (as the INS's own times)."""
+        t = np.asarray(stamps, dtype=float)
+        if self.laser_base == "gps_sow":
+            ref = self.ins_t0 if self.ins_base == "gps_sow" else None
+            if ref is None and self.gps_week is not None:
+                ref = float(unix_to_gps_sow(self.ins_t0, self.gps_week, self.leap_s))
+            if ref is not None:
+                t = np.where(t < ref - SECONDS_PER_WEEK / 2, t + SECONDS_PER_WEEK, t)
+        if self.laser_base != self.ins_base:
+            if self.gps_week is None:
+                raise DataError(
+                    f"{self.source}: time.gps_week is needed to relate the laser's "
+                    f"{self.laser_base} stamps to the INS's {self.ins_base} times"
+                )
+            if self.laser_base == "unix":
+                t = unix_to_gps_sow(t, self.gps_week, self.leap_s)
+            else:
+                t = gps_sow_to_unix(t, self.gps_week, self.leap_s)
+        return t + self.offset_s
+
+
+@dataclass(frozen=True)
+class Registration:
+    """What registering a block of scans needs besides the block: the vehicle poses
+    (times and their interpolator), the laser's mount T_vehicle_laser, its clock and
+    sweep timing, and the limits on ranges and pose gaps."""
+
+    pose_t: np.ndarray
+    interp: PoseInterpolator
+    t_vl: np.ndarray
+    R_vl: np.ndarray
+    clock: LaserClock
+    interlace: int = 1
+    mirror_period_s: float = 0.0
+    max_pose_gap_s: float = 0.05
+    no_return_value_m: float | None = None
+
+    @classmethod
+    def of(cls, pose_t, position, quat, mount_xyz_m, mount_rpy_deg, clock, **kw) -> Registration:
+        t_vl, R_vl = laser_to_vehicle(mount_xyz_m, mount_rpy_deg)
+        interp = PoseInterpolator(position, quat)
+        return cls(np.asarray(pose_t, dtype=float), interp, t_vl, R_vl, clock, **kw)
+
+
+POINT_COLUMNS = ("t", "x", "y", "z", "range", "bearing", "intensity", "scan", "beam")
+
+
+@dataclass
+class RegisteredBlock:
+    """The registered returns of one block (``points``: arrays named as POINT_COLUMNS,
+    float64 times and ENU coordinates), why the other beams were dropped (``dropped``:
+    RANGE_REASONS and TIME_REASONS counts), the block's beam count, its beams' time
+    span, and the first pose gap met (pose times), if any."""
+
+    points: dict[str, np.ndarray]
+    dropped: dict[str, int]
+    beams: int
+    t_span: tuple[float, float]
+    first_gap: tuple[float, float] | None
+
+    @property
+    def n_points(self) -> int:
+        return int(self.points["x"].size)
+
+
+def register_block(block: ScanBlock, reg: Registration) -> RegisteredBlock:
+    """Register every beam of ``block``: its time (stamp in the INS base + sweep), its
+    pose (linear position, slerp rotation at the real fraction), its ENU point. Beams
+    with an invalid range, outside the pose span or inside a pose gap are dropped and
+    counted; nothing is extrapolated."""
+    s, b = block.ranges.shape
+    tb = beam_times(
+        reg.clock.to_ins(block.stamps),
+        block.time_increment,
+        b,
+        reg.interlace,
+        reg.mirror_period_s,
+    )
+    bearing = block.angle_min[:, None] + block.angle_increment[:, None] * np.arange(b)
+    ok_r, why_r = sanitise_ranges(
+        block.ranges, block.range_min, block.range_max, reg.no_return_value_m
+    )
+    dropped = {name: int(np.count_nonzero(why_r == k)) for k, name in enumerate(RANGE_REASONS)}
+    idx, frac, why_t = locate_scans(reg.pose_t, tb, reg.max_pose_gap_s)
+    why_t[~ok_r.ravel()] = -2  # range-invalid beams count by their range reason only
+    dropped |= {name: int(np.count_nonzero(why_t == k)) for k, name in enumerate(TIME_REASONS)}
+    first_gap = None
+    if np.any(why_t == 1):
+        j = idx[np.flatnonzero(why_t == 1)[0]]
+        first_gap = (float(reg.pose_t[j]), float(reg.pose_t[j + 1]))
+    sel = np.flatnonzero(why_t == -1)
+    r = block.ranges.ravel()[sel]
+    bsel = bearing.ravel()[sel]
+    xyz = reg.interp.transform(
+        idx[sel], frac[sel], r, np.cos(bsel), np.sin(bsel), reg.t_vl, reg.R_vl
+    )
+    points = {
+        "t": tb.ravel()[sel],
+        "x": xyz[:, 0],
+        "y": xyz[:, 1],
+        "z": xyz[:, 2],
+        "range": r.astype(np.float32),
+        "bearing": bsel.astype(np.float32),
+        "intensity": block.intensities.ravel()[sel].astype(np.float32),
+        "scan": (block.first_scan + sel // b).astype(np.int32),
+        "beam": (sel % b).astype(np.int16),
+    }
+    return RegisteredBlock(points, dropped, s * b, (float(tb.min()), float(tb.max())), first_gap)

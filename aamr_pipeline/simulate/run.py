@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..along import enveloped_planes, terrain_along
 from ..config import AamrConfig, ControllersConfig, to_plain
 from ..control.controllers import CONTROLLERS, Context, make_controller
 from ..errors import DataError
 from ..frames import matrix_to_euler
 from ..io import atomic_dir, package_versions, sha256_file, write_json, write_parquet
-from ..robot.contact import enveloped
 from ..robot.model import (
     clearance,
     motion_wrench,
@@ -172,34 +172,6 @@ def summarise(series: dict[str, dict], robot) -> dict:
     return out
 
 
-def _enveloped(planes: pd.DataFrame, patch_m: float) -> pd.DataFrame:
-    """theta(l) as the tyres pass it on: h, roll, pitch of the valid planes averaged
-    over the contact patch (robot.contact.enveloped)."""
-    out = planes.copy()
-    ok = out["valid"].to_numpy(bool)
-    cols = ["h", "roll", "pitch"]
-    out.loc[ok, cols] = enveloped(
-        out.loc[ok, "l"].to_numpy(float), out.loc[ok, cols].to_numpy(float), patch_m
-    )
-    return out
-
-
-def _along(t_grid, traj: pd.DataFrame, planes: pd.DataFrame):
-    """Planar pose at the step times and the terrain at the corresponding l."""
-    l = np.interp(t_grid, traj.t, traj.l)
-    yaw = np.interp(t_grid, traj.t, np.unwrap(traj.yaw))
-    pl = planes[planes.valid]
-    return {
-        "l": l,
-        "x": np.interp(t_grid, traj.t, traj.x),
-        "y": np.interp(t_grid, traj.t, traj.y),
-        "yaw": yaw,
-        "h": np.interp(l, pl.l, pl.h),
-        "roll": np.interp(l, pl.l, pl.roll),
-        "pitch": np.interp(l, pl.l, pl.pitch),
-    }
-
-
 def run_simulate(
     run_dir: Path | str,
     cfg: AamrConfig,
@@ -225,9 +197,9 @@ def run_simulate(
     if ceiling_dh_m is not None and not 0.0 < ceiling_dh_m < 1.0:
         raise DataError(f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_dh_m * 100:g}")
     traj, planes, truth, model_man = _load(run_dir, plant)
-    planes = _enveloped(planes, cfg.contact.tyre_patch_m)
+    planes = enveloped_planes(planes, cfg.contact.tyre_patch_m)
     if truth is not None:
-        truth = _enveloped(truth, cfg.contact.tyre_patch_m)
+        truth = enveloped_planes(truth, cfg.contact.tyre_patch_m)
     win = window or tuple(
         model_man.get("config", {}).get("window_l_m") or cfg.simulation.window_l_m
     )
@@ -248,8 +220,8 @@ def run_simulate(
     keep = np.concatenate([[True], np.diff(l_traj) > 1e-9])
     t0, t1 = np.interp(win, l_traj[keep], traj.t.to_numpy()[keep])
     t_grid = t0 + np.arange(int(np.floor((t1 - t0) / T)) + 1) * T
-    seen = _along(t_grid, traj, planes)
-    plant_terrain = _along(t_grid, traj, truth) if truth is not None else seen
+    seen = terrain_along(t_grid, traj, planes)
+    plant_terrain = terrain_along(t_grid, traj, truth) if truth is not None else seen
     ctx = Context(
         T=T,
         robot=cfg.robot,
