@@ -1,10 +1,10 @@
 """Whole runs and batches.
 
 `run_pipeline` runs ingest -> model -> simulate -> report on one dataset. A stage whose
-inputs (content hashes) and resolved config match the fingerprint it left last time is
-skipped; ``force`` redoes every stage. Every stage writes its folder under a temporary
-name and renames it when complete; the fingerprint is written after that, so an
-interrupted stage simply runs again.
+folder is complete and unedited and whose fingerprint (its inputs' hashes and resolved
+config, rundir) matches what it would record now is skipped; ``force`` redoes every
+stage. Every stage writes its folder under a temporary name and renames it when
+complete (manifest last), so an interrupted stage simply runs again.
 
 `run_batch` makes every dataset under a root folder a task on Dask distributed: a
 LocalCluster of worker processes on 127.0.0.1 by default, or the scheduler at a given
@@ -14,70 +14,33 @@ address. A failing dataset is reported with its error and does not stop the othe
 from __future__ import annotations
 
 import csv
-import hashlib
-import json
 import time
 import traceback
 from pathlib import Path
 
 from .config import AamrConfig, ControllersConfig, to_plain
+from .control.registry import CONTROLLERS
 from .errors import AamrError, DataError
-from .io import atomic_path, input_record, sha256_file
-
-STAGES = ("ingest", "model", "simulate", "report")
-
-
-def _digest(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+from .io import atomic_path
+from .rundir import ORDER, RunDir, fingerprint, stage_config
 
 
-def _hashes(folder: Path, names) -> dict[str, str | None]:
-    return {n: sha256_file(folder / n) if (folder / n).is_file() else None for n in names}
-
-
-def fingerprint(
-    stage: str, dataset: Path, run: Path, cfg: AamrConfig, ccfg: ControllersConfig
-) -> str:
-    """What a stage's result depends on: its inputs' content and its resolved config."""
-    aamr = to_plain(cfg)
+def planned(stage: str, dataset: Path, run: RunDir, cfg: AamrConfig, ccfg: ControllersConfig):
+    """The fingerprint ``stage`` would record if it ran now with these configs (its
+    inputs' hashes as the earlier stages hold them, its resolved config)."""
     if stage == "ingest":
-        from .ingest.dataset import Dataset
+        from .ingest.run import IngestOptions, ingest_config, open_sources
 
-        ds = Dataset(dataset)
-        inputs = {
-            "dataset_toml": input_record(ds.toml)["sha256"],
-            "ins": input_record(ds.source(ds.spec.ins.path, "ins"))["sha256"],
-            "laser": input_record(ds.source(ds.spec.laser.path, "laser"))["sha256"],
-        }
-        return _digest({"stage": stage, "inputs": inputs, "config": aamr["ingest"]})
+        return fingerprint(open_sources(dataset, IngestOptions()).records(), ingest_config(cfg))
     if stage == "model":
-        inputs = _hashes(run / "ingest", ("points.parquet", "trajectory.parquet", "manifest.json"))
-        conf = {k: aamr[k] for k in ("terrain", "footprint", "simulation")}
-        return _digest({"stage": stage, "inputs": inputs, "config": conf})
+        from .model.run import model_config
+
+        return fingerprint(run.input_records("model"), model_config(cfg))
     if stage == "simulate":
-        inputs = {
-            **_hashes(run / "ingest", ("trajectory.parquet",)),
-            **_hashes(run / "model", ("planes.parquet", "manifest.json")),
-        }
-        return _digest(
-            {"stage": stage, "inputs": inputs, "config": aamr, "controllers": to_plain(ccfg)}
-        )
-    inputs = {
-        **_hashes(run / "ingest", ("manifest.json",)),
-        **_hashes(run / "model", ("manifest.json",)),
-        **_hashes(run / "simulate", ("timeseries.parquet", "summary.json")),
-    }
-    return _digest({"stage": stage, "inputs": inputs})
+        from .simulate.run import Options, simulate_config
 
-
-def _done(run: Path, stage: str, fp: str) -> bool:
-    f = run / stage / "fingerprint.json"
-    if not f.is_file() or not (run / stage / "manifest.json").is_file():
-        return False
-    try:
-        return json.loads(f.read_text()).get("fingerprint") == fp
-    except json.JSONDecodeError:
-        return False
+        return fingerprint(run.input_records("simulate"), simulate_config(cfg, ccfg, Options()))
+    return fingerprint(run.input_records("report", run.truth_records()), stage_config("report", {}))
 
 
 def run_pipeline(
@@ -88,26 +51,29 @@ def run_pipeline(
     force: bool = False,
     progress=None,
 ) -> dict:
-    """All stages on one dataset; returns what ran, what was skipped, timings, Table 1."""
+    """All stages on one dataset; returns what ran, what was skipped, timings, Table 1.
+
+    A stage runs when its folder is missing, incomplete or edited, when an earlier
+    stage's outputs changed, or when its config did (its fingerprint, rundir); else it
+    is skipped. ``force`` runs every stage."""
     from .ingest.run import run_ingest
     from .model.run import run_model
     from .report.run import run_report
     from .simulate.run import run_simulate
 
-    dataset, run = Path(dataset), Path(run)
+    dataset, root = Path(dataset), Path(run)
     if not (dataset / "dataset.toml").is_file():
         raise DataError(f"{dataset}: not a dataset folder (no dataset.toml)")
-    run.mkdir(parents=True, exist_ok=True)
     funcs = {
-        "ingest": lambda: run_ingest(dataset, run, cfg),
-        "model": lambda: run_model(run, cfg),
-        "simulate": lambda: run_simulate(run, cfg, ccfg),
-        "report": lambda: run_report(run),
+        "ingest": lambda: run_ingest(dataset, root, cfg),
+        "model": lambda: run_model(root, cfg),
+        "simulate": lambda: run_simulate(root, cfg, ccfg),
+        "report": lambda: run_report(root),
     }
+    rd = RunDir(root)
     status: dict[str, dict] = {}
-    for stage in STAGES:
-        fp = fingerprint(stage, dataset, run, cfg, ccfg)
-        if not force and _done(run, stage, fp):
+    for stage in ORDER:
+        if not force and rd.is_current(stage, planned(stage, dataset, rd, cfg, ccfg)):
             status[stage] = {"ran": False, "seconds": 0.0}
             if progress:
                 progress(stage, "skipped")
@@ -116,17 +82,15 @@ def run_pipeline(
             progress(stage, "running")
         t0 = time.perf_counter()
         funcs[stage]()
-        with atomic_path(run / stage / "fingerprint.json") as tmp:
-            tmp.write_text(json.dumps({"fingerprint": fp, "finished": time.time()}))
+        rd.forget(stage)
         status[stage] = {"ran": True, "seconds": time.perf_counter() - t0}
         if progress:
             progress(stage, f"done in {status[stage]['seconds']:.1f} s")
-    summary = json.loads((run / "simulate" / "summary.json").read_text())
     return {
         "dataset": str(dataset),
-        "run": str(run),
+        "run": str(root),
         "stages": status,
-        "controllers": summary["controllers"],
+        "controllers": rd.read_json("simulate/summary.json")["controllers"],
     }
 
 
@@ -233,7 +197,8 @@ def run_batch(
 
 
 def write_batch_csv(path: Path, rows: list[dict]) -> None:
-    controllers = sorted({c for r in rows for c in r.get("controllers", {})})
+    seen = {c for r in rows for c in r.get("controllers", {})}
+    controllers = [c for c in CONTROLLERS if c in seen] + sorted(seen - set(CONTROLLERS))
     header = ["dataset", "status", "seconds", "stages_run", "error"] + [
         f"{c}.{m}" for c in controllers for m in METRICS
     ]

@@ -9,6 +9,8 @@ from __future__ import annotations
 import colorsys
 from typing import NamedTuple
 
+from .control.registry import CONTROLLERS, REGISTRY
+
 # (label, summary.json key, scale from the key's unit to the label's).
 TABLE1_ROWS = (
     ("abs dh max (cm)", "dh_max_m", 100.0),
@@ -42,27 +44,10 @@ PAPER = {
     },
 }
 
-# The paper's columns, left to right: each objective's P beside its PFC.
-ORDER = ("std", "p-orientation", "pfc-orientation", "p-stability", "pfc-stability")
-DISPLAY = {
-    "std": "std",
-    "p-orientation": "P orientation",
-    "pfc-orientation": "PFC h&o",
-    "p-stability": "P stability",
-    "pfc-stability": "PFC h&s",
-}
-
-# One colour per controller, 0-255 RGB, for every view (3D robots, time series, figures).
-# Hues at least 45 degrees apart (tests/test_table1.py: orange 28, green 120, blue 205,
-# purple 271; tab10's red, at 0, was 28 from the orange); std is the one without a hue,
-# a mid grey that reads on the viewer's dark background and on white figures alike.
-CONTROLLER_COLOURS = {
-    "std": (140, 140, 140),
-    "p-orientation": (255, 127, 14),
-    "pfc-orientation": (31, 119, 180),
-    "p-stability": (148, 103, 189),
-    "pfc-stability": (44, 160, 44),
-}
+# The paper's columns, names and colours: the controller registry's.
+ORDER = CONTROLLERS
+DISPLAY = {n: spec.display for n, spec in REGISTRY.items()}
+CONTROLLER_COLOURS = {n: spec.colour for n, spec in REGISTRY.items()}
 OTHER_COLOUR = (200, 200, 200)  # a controller without an entry (none today)
 
 MISSING = "–"

@@ -185,7 +185,8 @@ def test_exact_data_registers_to_the_truth(soergel_exact, tmp_path):
     head = (out / "cloud.ply").read_bytes()[:200].decode("ascii", "replace")
     assert f"element vertex {len(err)}" in head and "property double x" in head
     man = json.loads((out / "manifest.json").read_text())
-    assert man["inputs"]["ins"]["sha256"] and man["enu_origin"]["lat_deg"] == pytest.approx(40.6359)
+    assert man["inputs"]["dataset/ins"]["sha256"]
+    assert man["enu_origin"]["lat_deg"] == pytest.approx(40.6359)
 
 
 def test_wrong_clock_offset_visibly_worsens_the_cloud(soergel_exact, tmp_path):

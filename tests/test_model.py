@@ -79,8 +79,10 @@ def test_soergel_mesh_and_outputs(soergel_run):
     head = (out / "terrain_simplified.ply").read_bytes()[:300].decode("ascii", "replace")
     assert f"element face {mesh['triangles_simplified']}" in head
     dem = np.load(out / "dem.npz")
-    assert {"heights", "counts", "spread", "valid", "label", "origin", "cell"} <= set(dem.files)
-    assert dem["valid"].sum() == np.isfinite(dem["heights"]).sum()
+    layers = {"heights", "counts", "spread", "valid", "label", "origin"}
+    assert {f"{k}_000" for k in layers} | {"tiles", "cell", "tile_l_range"} == set(dem.files)
+    assert int(dem["tiles"]) == 1 and np.isnan(dem["tile_l_range"]).all()
+    assert dem["valid_000"].sum() == np.isfinite(dem["heights_000"]).sum()
     contacts = pd.read_parquet(out / "contacts.parquet")
     assert list(contacts.columns) == ["l", "t", "wheel", "x", "y", "z", "valid"]
     planes = pd.read_parquet(out / "planes.parquet")
@@ -204,5 +206,6 @@ def test_missing_and_stale_ingest(small_run, tmp_path):
     pts = pq.read_table(stale / "ingest" / "points.parquet")
     pq.write_table(pts.slice(0, pts.num_rows // 2), stale / "ingest" / "points.parquet")
     expect_model_failure(stale, "points.parquet", "stale")
+    shutil.copy(small_run / "ingest" / "points.parquet", stale / "ingest" / "points.parquet")
     (stale / "ingest" / "trajectory.parquet").unlink()
     expect_model_failure(stale, "trajectory.parquet", "missing")

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from aamr_pipeline.along import enveloped_planes, terrain_along
+from aamr_pipeline.along import terrain_along
 from aamr_pipeline.config import load_named
 from aamr_pipeline.control.controllers import Context
 from aamr_pipeline.control.pfc import coincident_points
@@ -188,14 +188,14 @@ def test_soergel_stability_ceiling_bounds_every_controller(bundled, plant):
 
 
 def _plant(run, plant="estimate"):
-    from aamr_pipeline.simulate import run as sim
+    """The plant's terrain at the simulated steps, as the simulator read it."""
+    from aamr_pipeline.rundir import RunDir
+    from aamr_pipeline.simulate.run import Options, load_terrain
 
-    traj, planes, truth, _ = sim._load(run, plant)
-    chosen = truth if plant == "truth" else planes
-    chosen = enveloped_planes(chosen, CFG.contact.tyre_patch_m)
+    terrain = load_terrain(RunDir(run), CFG, Options.checked(plant=plant))
     ts = pd.read_parquet(run / "simulate" / "timeseries.parquet")
     first = ts.controller.iloc[0]
-    return terrain_along(ts[ts.controller == first].t.to_numpy(), traj, chosen)
+    return terrain_along(ts[ts.controller == first].t.to_numpy(), terrain.traj, terrain.plant)
 
 
 def test_stability_ceiling_equals_brute_force_over_lattice_paths():

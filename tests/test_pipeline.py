@@ -16,8 +16,9 @@ import pytest
 from tests.conftest import ROOT, aamr
 
 
-def stage_finished(run: Path, stage: str) -> float:
-    return json.loads((run / stage / "fingerprint.json").read_text())["finished"]
+def stage_finished(run: Path, stage: str) -> int:
+    """When the stage's manifest (written last) was written."""
+    return (run / stage / "manifest.json").stat().st_mtime_ns
 
 
 @pytest.fixture(scope="module")
@@ -162,7 +163,7 @@ def test_killed_batch_resumes_without_redoing_finished_work(batch_root, tmp_path
         done = None
         while time.time() < deadline and done is None:
             for name in ("lane-a", "lane-b"):
-                if (out / name / "report" / "fingerprint.json").is_file():
+                if (out / name / "report" / "manifest.json").is_file():
                     done = name
             time.sleep(0.2)
         assert done is not None, "no dataset finished"

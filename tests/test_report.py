@@ -157,4 +157,4 @@ def test_missing_stage_is_named(tmp_path):
     assert "ingest" in proc.stderr and "missing" in proc.stderr
     assert not (run / "report").exists()
     proc = aamr("view", str(run), check=False)
-    assert proc.returncode == 2 and "recording.rrd" in proc.stderr
+    assert proc.returncode == 2 and "report/manifest.json: missing" in proc.stderr

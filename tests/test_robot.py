@@ -124,18 +124,9 @@ def test_constant_speed_turn_gives_the_centripetal_force():
     assert np.allclose(f[mid, 1], -100.0 * v**2 / radius, rtol=1e-3)
     assert np.allclose(f[mid, 0], 0.0, atol=1e-3) and np.allclose(f[mid, 2], -981.0)
     # The same through the simulator's body on its tyres.
+    flat = {"x": x, "y": y, "yaw": ang, "h": np.zeros(n), "roll": np.zeros(n)}
     ev = evaluate(
-        x,
-        y,
-        ang,
-        np.zeros(n),
-        np.zeros(n),
-        np.zeros(n),
-        np.full(n, 0.6),
-        np.full(n, 0.6),
-        ROBOT,
-        CONTACT,
-        T,
+        flat | {"pitch": np.zeros(n)}, np.full(n, 0.6), np.full(n, 0.6), ROBOT, CONTACT, T
     )
     assert ev["orthonormal_error"] < 1e-12
     # Leaning outwards in a left turn: the right (outer) tip-over angle shrinks.

@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from aamr_pipeline.config import load_named
-from aamr_pipeline.control.controllers import CONTROLLERS, Context
+from aamr_pipeline.control.controllers import Context
+from aamr_pipeline.control.registry import CONTROLLERS
 from aamr_pipeline.ingest.run import run_ingest
 from aamr_pipeline.model.run import run_model
 from aamr_pipeline.simulate.run import run_simulate, simulate_one

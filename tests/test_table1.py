@@ -65,7 +65,7 @@ def test_rows_are_keys_that_simulate_writes():
 
 
 def test_order_is_the_papers_and_covers_every_controller():
-    from aamr_pipeline.control.controllers import CONTROLLERS
+    from aamr_pipeline.control.registry import CONTROLLERS
 
     assert set(t1.ORDER) == set(CONTROLLERS) == set(t1.DISPLAY) == set(t1.CONTROLLER_COLOURS)
     assert t1.ordered(RUN) == [

@@ -15,7 +15,9 @@ from typing import Annotated
 import typer
 
 from .. import __version__
+from ..control.registry import CONTROLLERS, Plant, Preview
 from ..errors import AamrError
+from ..ingest.formats import INS_FORMATS, LASER_FORMATS
 
 app = typer.Typer(
     name="aamr",
@@ -55,6 +57,10 @@ def _main(
 def _fail(message: str, code: int = 2) -> None:
     typer.secho(f"error: {message}", err=True, fg="red")
     raise typer.Exit(code)
+
+
+InsFormat = StrEnum("InsFormat", {f: f for f in ("auto", *INS_FORMATS)})
+LaserFormat = StrEnum("LaserFormat", {f: f for f in ("auto", *LASER_FORMATS)})
 
 
 class Scenario(StrEnum):
@@ -210,10 +216,10 @@ def ingest(
         "runs/run"
     ),
     ins_format: Annotated[
-        str | None, typer.Option(help="Override the INS format: native, sbet, pospac, rosbag.")
+        InsFormat | None, typer.Option(help="Override the INS format of dataset.toml.")
     ] = None,
     laser_format: Annotated[
-        str | None, typer.Option(help="Override the laser format: native, rosbag.")
+        LaserFormat | None, typer.Option(help="Override the laser format of dataset.toml.")
     ] = None,
     time_offset_s: Annotated[
         float | None,
@@ -228,15 +234,14 @@ def ingest(
     from ..config import load_named
     from ..ingest.run import IngestOptions, run_ingest
 
-    for name, value, allowed in (
-        ("--ins-format", ins_format, ("native", "sbet", "pospac", "rosbag", "auto")),
-        ("--laser-format", laser_format, ("native", "rosbag", "auto")),
-    ):
-        if value is not None and value not in allowed:
-            _fail(f"{name}: must be one of {', '.join(allowed)}, got {value!r}")
+    opts = IngestOptions(
+        None if ins_format is None else str(ins_format),
+        None if laser_format is None else str(laser_format),
+        time_offset_s,
+    )
     try:
         cfg = load_named("aamr", robot_config)
-        m = run_ingest(dataset, out, cfg, IngestOptions(ins_format, laser_format, time_offset_s))
+        m = run_ingest(dataset, out, cfg, opts)
     except AamrError as err:
         _fail(str(err))
     console = Console(stderr=True)
@@ -310,22 +315,19 @@ def simulate(
     run: Annotated[Path, typer.Argument(help="Run directory (with ingest/ and model/).")],
     controllers: Annotated[
         str | None,
-        typer.Option(
-            help="Comma-separated: std, p-orientation, p-stability, pfc-orientation, "
-            "pfc-stability (default: all)."
-        ),
+        typer.Option(help=f"Comma-separated, of: {', '.join(CONTROLLERS)} (default: all)."),
     ] = None,
     plant: Annotated[
-        str,
+        Plant,
         typer.Option(help="Terrain of the plant: estimate (model/) or truth (synthetic data)."),
-    ] = "estimate",
+    ] = Plant.estimate,
     preview: Annotated[
-        str,
+        Preview,
         typer.Option(
             help="PFC preview: oracle (theta(l) known ahead) or sensor (only what "
             "the laser had seen)."
         ),
-    ] = "oracle",
+    ] = Preview.oracle,
     ceiling_cm: Annotated[
         float | None,
         typer.Option(
@@ -342,11 +344,9 @@ def simulate(
     from ..config import load_named
     from ..simulate.run import run_simulate
 
-    if plant not in ("estimate", "truth"):
-        _fail(f"--plant: must be estimate or truth, got {plant!r}")
-    if preview not in ("oracle", "sensor"):
-        _fail(f"--preview: must be oracle or sensor, got {preview!r}")
-    names = [c.strip() for c in controllers.split(",") if c.strip()] if controllers else None
+    names = None if controllers is None else controllers.split(",")
+    if ceiling_cm is not None and not 0.0 < ceiling_cm < 100.0:
+        _fail(f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_cm:g}")
     try:
         cfg = load_named("aamr", robot_config)
         ccfg = load_named("controllers", controllers_config)
@@ -403,9 +403,12 @@ def view(
     import subprocess
     import sys
 
-    rrd = run / "report" / "recording.rrd"
-    if not rrd.is_file():
-        _fail(f"{rrd}: missing — run `aamr report {run}` first")
+    from ..rundir import RunDir
+
+    try:
+        rrd = RunDir(run).file("report/recording.rrd")
+    except AamrError as err:
+        _fail(str(err))
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     cmd = [exe, str(rrd)] + (["--web-viewer", "--bind", "127.0.0.1"] if web else [])
     raise typer.Exit(subprocess.call(cmd))

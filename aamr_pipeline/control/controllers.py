@@ -27,9 +27,8 @@ from ..along import terrain_at
 from ..config import ContactConfig, ControllersConfig, RobotConfig
 from ..frames import euler_to_matrix, rot_x
 from ..robot.model import (
-    GRAVITY,
     configuration_for,
-    relative_roll,
+    static_wrench,
     terrain_motion,
     terrain_terms,
     terrain_tipover,
@@ -112,7 +111,12 @@ class Controller:
 
 
 class Standard(Controller):
+    """The standard configuration: the legs stay at d0."""
+
     name = "std"
+
+    def __init__(self, objective: str = "orientation", cfg=None, preview=None):
+        self.objective = objective
 
     def step(self, k: int, d: np.ndarray) -> np.ndarray:
         return np.zeros(2)
@@ -131,9 +135,8 @@ def stable_configuration(
 
     def dgamma(rho: float) -> float:
         d1, d2 = configuration_for(h_star, rho, L)
-        R = R_t @ rot_x(rho)
-        f = R.T @ (mass * GRAVITY)
-        return float(tipover_angles(f[None], np.zeros((1, 3)), d1, d2, L)[2][0])
+        f, eta = static_wrench(R_t @ rot_x(rho), mass)
+        return float(tipover_angles(f, eta, d1, d2, L)[2][0])
 
     # dgamma falls monotonically with rho over a wide bracket around the level pose.
     lo, hi = -1.2, 1.2
@@ -163,7 +166,7 @@ def balanced_configuration(h_star: float, terms: dict, L: float, mass: float, d_
 
 
 class Proportional(Controller):
-    def __init__(self, objective: str, cfg: ControllersConfig):
+    def __init__(self, objective: str, cfg: ControllersConfig, preview=None):
         self.objective = objective
         self.name = f"p-{objective}"
         self.kp = cfg.proportional.kp_1_s
@@ -194,21 +197,7 @@ class Proportional(Controller):
 
 
 def make_controller(name: str, cfg: ControllersConfig, preview: str = "oracle") -> Controller:
-    if name == "std":
-        return Standard()
-    if name == "p-orientation":
-        return Proportional("orientation", cfg)
-    if name == "p-stability":
-        return Proportional("stability", cfg)
-    if name in ("pfc-orientation", "pfc-stability"):
-        from .pfc import PFC
+    """A new controller of the registry (control.registry)."""
+    from .registry import make
 
-        return PFC(name.split("-", 1)[1], cfg, preview)
-    raise KeyError(name)
-
-
-CONTROLLERS = ("std", "p-orientation", "p-stability", "pfc-orientation", "pfc-stability")
-
-
-def relative_roll_of(d) -> float:
-    return float(relative_roll(d[0], d[1], 1.0))
+    return make(name, cfg, preview)

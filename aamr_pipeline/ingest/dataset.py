@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..config import VehicleSensorsConfig, read_toml, validate_config
 from ..errors import DataError
 from ..geodesy import EnuOrigin
+from .formats import INS_FORMATS, LASER_FORMATS
 
 
 class _Model(BaseModel):
@@ -39,7 +40,7 @@ class TimeSpec(_Model):
 
 
 class InsSource(_Model):
-    format: Literal["auto", "native", "sbet", "pospac", "rosbag"] = "auto"
+    format: Literal[("auto", *INS_FORMATS)] = "auto"  # type: ignore[valid-type]
     path: str
     time_base: Literal["gps_sow", "unix"] = "gps_sow"
     position: Literal["geodetic", "local_enu"] = "geodetic"
@@ -51,7 +52,7 @@ class InsSource(_Model):
 
 
 class LaserSource(_Model):
-    format: Literal["auto", "native", "rosbag"] = "auto"
+    format: Literal[("auto", *LASER_FORMATS)] = "auto"  # type: ignore[valid-type]
     path: str
     time_base: Literal["gps_sow", "unix"] = "unix"
     interlace: int = Field(1, ge=1, le=8)

@@ -1,5 +1,5 @@
-"""The reader registry: format from dataset.toml, guessed from the file when it says
-"auto", overridable from the command line."""
+"""Reader dispatch over the format table (ingest.formats): the format from
+dataset.toml, guessed from the file when it says "auto", overridable by the caller."""
 
 from __future__ import annotations
 
@@ -8,55 +8,81 @@ from pathlib import Path
 
 from ..errors import DataError
 from .dataset import InsSource, LaserSource
+from .formats import FORMATS, INS_FORMATS, LASER_FORMATS
 from .types import InsRecords, ScanBlock
 
 
 def guess_format(path: Path) -> str:
     """A format name from a file's name or content."""
-    suffix = path.suffix.lower()
     if path.is_dir() and (path / "metadata.yaml").exists():
         return "rosbag"
-    if suffix in (".bag", ".mcap", ".db3"):
-        return "rosbag"
-    if suffix in (".csv", ".parquet", ".pq"):
-        return "native"
-    if suffix in (".out", ".sbet"):
-        return "sbet"
-    if suffix in (".txt", ".asc"):
-        return "pospac"
+    suffix = path.suffix.lower()
+    for f in FORMATS.values():
+        if suffix in f.suffixes:
+            return f.name
     raise DataError(
         f"{path}: cannot tell the log format from the file name; set format in "
-        "dataset.toml (native, sbet, pospac, rosbag)"
+        f"dataset.toml ({', '.join(FORMATS)})"
     )
 
 
+def _ins_native(path: Path, spec: InsSource) -> InsRecords:
+    from .readers.native import read_native_ins
+
+    return read_native_ins(path, spec)
+
+
+def _ins_sbet(path: Path, spec: InsSource) -> InsRecords:
+    from .readers.applanix import read_sbet
+
+    return read_sbet(path)
+
+
+def _ins_pospac(path: Path, spec: InsSource) -> InsRecords:
+    from .readers.applanix import read_pospac
+
+    return read_pospac(path)
+
+
+def _ins_rosbag(path: Path, spec: InsSource) -> InsRecords:
+    from .readers.rosbag import read_ins_rosbag
+
+    return read_ins_rosbag(path, spec)
+
+
+def _scans_native(path: Path, spec: LaserSource, chunk_scans: int) -> Iterator[ScanBlock]:
+    from .readers.native import iter_native_scans
+
+    return iter_native_scans(path, chunk_scans)
+
+
+def _scans_rosbag(path: Path, spec: LaserSource, chunk_scans: int) -> Iterator[ScanBlock]:
+    from .readers.rosbag import iter_scans_rosbag
+
+    return iter_scans_rosbag(path, spec, chunk_scans)
+
+
+# The readers of each format of the table (tests/test_formats.py: one per format's kind).
+INS_READERS = {
+    "native": _ins_native,
+    "sbet": _ins_sbet,
+    "pospac": _ins_pospac,
+    "rosbag": _ins_rosbag,
+}
+SCAN_READERS = {"native": _scans_native, "rosbag": _scans_rosbag}
+
+
 def read_ins(path: Path, spec: InsSource, fmt: str) -> InsRecords:
-    if fmt == "native":
-        from .readers.native import read_native_ins
-
-        return read_native_ins(path, spec)
-    if fmt == "sbet":
-        from .readers.applanix import read_sbet
-
-        return read_sbet(path)
-    if fmt == "pospac":
-        from .readers.applanix import read_pospac
-
-        return read_pospac(path)
-    if fmt == "rosbag":
-        from .readers.rosbag import read_ins_rosbag
-
-        return read_ins_rosbag(path, spec)
-    raise DataError(f"{path}: unknown INS format {fmt!r}")
+    """INS records of ``path`` read as format ``fmt``."""
+    if fmt not in INS_FORMATS:
+        raise DataError(f"{path}: unknown INS format {fmt!r} ({', '.join(INS_FORMATS)})")
+    return INS_READERS[fmt](path, spec)
 
 
 def iter_scans(path: Path, spec: LaserSource, fmt: str, chunk_scans: int) -> Iterator[ScanBlock]:
-    if fmt == "native":
-        from .readers.native import iter_native_scans
-
-        return iter_native_scans(path, chunk_scans)
-    if fmt == "rosbag":
-        from .readers.rosbag import iter_scans_rosbag
-
-        return iter_scans_rosbag(path, spec, chunk_scans)
-    raise DataError(f"{path}: unknown or unsupported laser format {fmt!r} (native, rosbag)")
+    """Blocks of at most ``chunk_scans`` laser scans of ``path`` read as ``fmt``."""
+    if fmt not in LASER_FORMATS:
+        raise DataError(
+            f"{path}: unknown or unsupported laser format {fmt!r} ({', '.join(LASER_FORMATS)})"
+        )
+    return SCAN_READERS[fmt](path, spec, chunk_scans)

@@ -71,6 +71,17 @@ class Dem:
     def grid(self) -> HeightGrid:
         return HeightGrid(self.heights, self.x0, self.y0, self.cell_m)
 
+    def layers(self) -> dict[str, np.ndarray]:
+        """The grid as the layers of dem.npz (rundir.DEM_LAYERS)."""
+        return {
+            "heights": self.heights,
+            "counts": self.counts,
+            "spread": self.spread,
+            "valid": self.valid,
+            "label": self.label,
+            "origin": np.array([self.x0, self.y0]),
+        }
+
     def label_counts(self) -> dict[str, int]:
         return {LABEL_NAMES[k]: int(np.count_nonzero(self.label == k)) for k in LABEL_NAMES}
 

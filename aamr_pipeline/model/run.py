@@ -7,7 +7,6 @@ last; a failure leaves any previous RUN/model/ as it was.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,15 +16,8 @@ import pandas as pd
 
 from ..config import AamrConfig, to_plain
 from ..errors import DataError
-from ..io import (
-    atomic_dir,
-    package_versions,
-    save_npz,
-    sha256_file,
-    write_json,
-    write_parquet,
-    write_ply_mesh,
-)
+from ..io import write_ply_mesh
+from ..rundir import RunDir, StageWriter, save_dem, stage_config
 from .contacts import (
     first_seen_grid,
     observed_at,
@@ -35,35 +27,6 @@ from .contacts import (
 )
 from .ground import Dem, GroundParams, build_dem, corridor_mask, grid_extent
 from .mesh import MeshReport, compact, grid_triangles, simplify
-
-INGEST_FILES = ("points.parquet", "trajectory.parquet", "cloud.ply")
-
-
-def check_ingest(run_dir: Path) -> tuple[dict, dict[str, str]]:
-    """The ingest manifest and the content hash of each ingest file, after checking that
-    ingest/ is complete and unchanged."""
-    ing = run_dir / "ingest"
-    man_path = ing / "manifest.json"
-    if not man_path.is_file():
-        raise DataError(f"{man_path}: missing — run `aamr ingest` on the dataset first")
-    try:
-        manifest = json.loads(man_path.read_text())
-    except json.JSONDecodeError as err:
-        raise DataError(f"{man_path}: not valid JSON: {err}") from None
-    outputs = manifest.get("outputs", {})
-    for name in INGEST_FILES:
-        f = ing / name
-        if not f.is_file():
-            raise DataError(f"{f}: missing (ingest/ is incomplete; rerun `aamr ingest`)")
-    hashes = {"manifest.json": sha256_file(man_path)}
-    for name in INGEST_FILES:
-        f = ing / name
-        hashes[name] = sha256_file(f)
-        if name in outputs and hashes[name] != outputs[name]:
-            raise DataError(
-                f"{f}: does not match {man_path} (stale or edited; rerun `aamr ingest`)"
-            )
-    return manifest, hashes
 
 
 def _missing_ranges(l: np.ndarray, ok: np.ndarray) -> list[tuple[float, float]]:
@@ -88,119 +51,105 @@ def ground_params(cfg: AamrConfig, reject: bool = True) -> GroundParams:
     )
 
 
-def run_model(
-    run_dir: Path | str,
-    cfg: AamrConfig,
-    window: tuple[float, float] | None = None,
-    reject: bool = True,
-) -> dict:
-    """Model the terrain of ``run_dir/ingest``; returns the manifest."""
-    t_start = time.perf_counter()
-    run_dir = Path(run_dir)
-    ing_manifest, ing_hashes = check_ingest(run_dir)
-    ing = run_dir / "ingest"
-    fp = cfg.footprint
-    timings: dict[str, float] = {}
-    warnings: list[str] = []
+def model_config(cfg: AamrConfig, window=None, reject: bool = True) -> dict:
+    """What the model stage records as its config (and its fingerprint covers)."""
+    win = list(window) if window is not None else None
+    return stage_config("model", to_plain(cfg), reject=reject, window_l_m=win)
 
-    t0 = time.perf_counter()
-    pts = pd.read_parquet(ing / "points.parquet", columns=["t", "x", "y", "z"])
-    traj = pd.read_parquet(ing / "trajectory.parquet")
+
+@dataclass
+class Cloud:
+    """The registered returns (ENU, float64, finite) and the trajectory."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    t: np.ndarray
+    traj: pd.DataFrame
+    source: Path
+
+
+def read_cloud(run: RunDir) -> Cloud:
+    """points.parquet and trajectory.parquet, checked: not empty, every point finite."""
+    src = run.path("ingest/points.parquet")
+    pts = run.read_table("ingest/points.parquet", columns=["t", "x", "y", "z"])
+    traj = run.read_table("ingest/trajectory.parquet")
     if len(pts) == 0:
-        raise DataError(f"{ing / 'points.parquet'}: the cloud is empty")
+        raise DataError(f"{src}: the cloud is empty")
     xyz = pts[["x", "y", "z"]].to_numpy()
     bad = ~np.isfinite(xyz).all(axis=1)
     if bad.any():
-        raise DataError(
-            f"{ing / 'points.parquet'}: {int(bad.sum())} points have NaN or infinite coordinates"
-        )
-    x, y, z = xyz.T
-    tp = pts["t"].to_numpy()
-    del xyz, pts
-    timings["read_s"] = time.perf_counter() - t0
+        raise DataError(f"{src}: {int(bad.sum())} points have NaN or infinite coordinates")
+    return Cloud(*xyz.T, pts["t"].to_numpy(), traj, src)
 
-    p = ground_params(cfg, reject)
+
+def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile, np.ndarray]]:
+    """The stretches modelled as one grid each, with the returns each one uses: one
+    grid over the corridor of a short run; tiles along the path of a long one."""
     tc = cfg.terrain
-    l_traj = traj.l.to_numpy()
+    traj = cloud.traj
+    l_traj, tx, ty = (traj[c].to_numpy() for c in ("l", "x", "y"))
     l_grid = uniform_l_grid(l_traj[0], l_traj[-1], tc.plane_step_m)
-    tx, ty = traj.x.to_numpy(), traj.y.to_numpy()
     w = tc.corridor_half_width_m
-    cells = ((np.ptp(tx) + 2 * w) * (np.ptp(ty) + 2 * w)) / p.cell_m**2
+    cells = ((np.ptp(tx) + 2 * w) * (np.ptp(ty) + 2 * w)) / cell_m**2
     if cells <= tc.max_single_grid_cells:
-        keep = corridor_mask(x, y, tx, ty, w)
+        keep = corridor_mask(cloud.x, cloud.y, tx, ty, w)
         if not keep.any():
-            raise DataError(
-                f"{ing / 'points.parquet'}: no return lies within {w} m of the trajectory"
-            )
-        tiles = [(_Tile(l_grid, None), keep)]
-    else:
-        # Long runs: tiles along the path, each an ENU grid over its own stretch.
-        edges = np.arange(l_grid[0], l_grid[-1] + tc.tile_length_m, tc.tile_length_m)
-        tiles = []
-        for la, lb in zip(edges[:-1], edges[1:], strict=True):
-            sel_l = l_grid[(l_grid >= la - 1e-9) & (l_grid < lb - 1e-9)]
-            if sel_l.size == 0:
-                continue
-            near = (l_traj >= la - 1.0) & (l_traj <= lb + 1.0)
-            bx = (tx[near].min() - w, tx[near].max() + w)
-            by = (ty[near].min() - w, ty[near].max() + w)
-            tiles.append((_Tile(sel_l, (la, lb)), (bx, by)))
-    parts = []
-    for tile, sel in tiles:
-        if isinstance(sel, tuple):
-            (bx0, bx1), (by0, by1) = sel
-            sel = (x >= bx0) & (x <= bx1) & (y >= by0) & (y <= by1)
+            raise DataError(f"{cloud.source}: no return lies within {w} m of the trajectory")
+        return [(_Tile(l_grid, None), keep)]
+    edges = np.arange(l_grid[0], l_grid[-1] + tc.tile_length_m, tc.tile_length_m)
+    tiles = []
+    for la, lb in zip(edges[:-1], edges[1:], strict=True):
+        sel_l = l_grid[(l_grid >= la - 1e-9) & (l_grid < lb - 1e-9)]
+        if sel_l.size == 0:
+            continue
+        near = (l_traj >= la - 1.0) & (l_traj <= lb + 1.0)
+        bx0, bx1 = tx[near].min() - w, tx[near].max() + w
+        by0, by1 = ty[near].min() - w, ty[near].max() + w
+        sel = (cloud.x >= bx0) & (cloud.x <= bx1) & (cloud.y >= by0) & (cloud.y <= by1)
         if not sel.any():
             raise DataError(
-                f"{ing / 'points.parquet'}: no return near the trajectory for l in "
-                f"[{tile.l[0]:.2f}, {tile.l[-1]:.2f}] m"
+                f"{cloud.source}: no return near the trajectory for l in "
+                f"[{sel_l[0]:.2f}, {sel_l[-1]:.2f}] m"
             )
-        parts.append(_model_tile(tile, x[sel], y[sel], z[sel], tp[sel], traj, cfg, p, timings))
-    planes = pd.concat([q.planes for q in parts], ignore_index=True)
-    c = {k: np.concatenate([q.contacts[k] for q in parts]) for k in ("cx", "cy", "cz", "valid")}
-    verts, tris = _merge_meshes([(q.verts, q.tris) for q in parts])
-    s_verts, s_tris = _merge_meshes([(q.s_verts, q.s_tris) for q in parts])
-    reports = [q.report for q in parts]
-    n_full = sum(r.triangles_full for r in reports)
-    n_simple = sum(r.triangles_simplified for r in reports)
-    w_rms = np.sqrt(sum(r.vertical_rms_m**2 * r.triangles_full for r in reports) / max(n_full, 1))
-    v_max = max(r.vertical_max_m for r in reports)
-    if w_rms > tc.simplify_max_rms_m:
-        warnings.append(
-            f"simplified mesh vertical RMS {w_rms:.4f} m exceeds {tc.simplify_max_rms_m} m"
-        )
+        tiles.append((_Tile(sel_l, (la, lb)), sel))
+    return tiles
 
-    # The analysed window must be covered by valid planes.
-    ds_window = (
-        ing_manifest.get("config", {}).get("dataset", {}).get("analysis", {}).get("window_l_m")
-    )
-    win = window or (tuple(ds_window) if ds_window else tuple(cfg.simulation.window_l_m))
+
+def analysed_window(run: RunDir, cfg: AamrConfig, window) -> tuple[float, float]:
+    """The window: the caller's, else the dataset's (dataset.toml), else the config's."""
+    ds = run.verified("ingest").get("dataset_spec", {}).get("analysis", {}).get("window_l_m")
+    return tuple(window or ds or cfg.simulation.window_l_m)
+
+
+def check_window(planes: pd.DataFrame, win, cloud: Cloud, step_m: float) -> None:
+    """The analysed window must be covered by the trajectory and by valid planes."""
+    l_traj = cloud.traj.l.to_numpy()
     in_win = (planes.l >= win[0] - 1e-9) & (planes.l <= win[1] + 1e-9)
-    if (
-        not in_win.any()
-        or planes.l.min() > win[0] + cfg.terrain.plane_step_m
-        or planes.l.max() < win[1] - cfg.terrain.plane_step_m
-    ):
+    if not in_win.any() or planes.l.min() > win[0] + step_m or planes.l.max() < win[1] - step_m:
         raise DataError(
-            f"{ing / 'trajectory.parquet'}: the trajectory covers l in "
+            f"{cloud.source.with_name('trajectory.parquet')}: the trajectory covers l in "
             f"[{l_traj[0]:.2f}, {l_traj[-1]:.2f}] m, not the analysed window "
             f"[{win[0]:g}, {win[1]:g}] m"
         )
     missing = _missing_ranges(planes.l[in_win].to_numpy(), planes.valid[in_win].to_numpy())
     if missing:
-        parts = ", ".join(f"[{a:.2f}, {b:.2f}]" for a, b in missing[:5])
+        where = ", ".join(f"[{a:.2f}, {b:.2f}]" for a, b in missing[:5])
         raise DataError(
-            f"{ing / 'points.parquet'}: the ground under the footprint is not "
-            f"known over l = {parts} m of the analysed window [{win[0]:g}, "
-            f"{win[1]:g}] m (no data or occlusion shadow)"
+            f"{cloud.source}: the ground under the footprint is not known over l = "
+            f"{where} m of the analysed window [{win[0]:g}, {win[1]:g}] m "
+            "(no data or occlusion shadow)"
         )
 
-    nw = len(fp.wheels_xy_m)
-    contacts = pd.DataFrame(
+
+def contacts_table(planes: pd.DataFrame, parts, n_wheels: int) -> pd.DataFrame:
+    """One row per plane and wheel: where the wheel touches the ground."""
+    c = {k: np.concatenate([q.contacts[k] for q in parts]) for k in ("cx", "cy", "cz", "valid")}
+    return pd.DataFrame(
         {
-            "l": np.repeat(planes.l.to_numpy(), nw),
-            "t": np.repeat(planes.t.to_numpy(), nw),
-            "wheel": np.tile(np.arange(nw, dtype=np.int16), len(planes)),
+            "l": np.repeat(planes.l.to_numpy(), n_wheels),
+            "t": np.repeat(planes.t.to_numpy(), n_wheels),
+            "wheel": np.tile(np.arange(n_wheels, dtype=np.int16), len(planes)),
             "x": c["cx"].ravel(),
             "y": c["cy"].ravel(),
             "z": c["cz"].ravel(),
@@ -208,51 +157,86 @@ def run_model(
         }
     )
 
-    with atomic_dir(run_dir / "model", force=True) as tmp:
+
+def mesh_summary(parts, tc) -> tuple[dict, list[str]]:
+    """The meshes' sizes and the simplified mesh's vertical error, over the tiles."""
+    reports = [q.report for q in parts]
+    n_full = sum(r.triangles_full for r in reports)
+    n_simple = sum(r.triangles_simplified for r in reports)
+    w_rms = np.sqrt(sum(r.vertical_rms_m**2 * r.triangles_full for r in reports) / max(n_full, 1))
+    warnings = []
+    if w_rms > tc.simplify_max_rms_m:
+        warnings.append(
+            f"simplified mesh vertical RMS {w_rms:.4f} m exceeds {tc.simplify_max_rms_m} m"
+        )
+    return {
+        "simplifier": tc.simplifier,
+        "triangles_full": n_full,
+        "triangles_simplified": n_simple,
+        "kept_fraction": n_simple / max(n_full, 1),
+        "vertical_rms_m": float(w_rms),
+        "vertical_max_m": float(max(r.vertical_max_m for r in reports)),
+        "repaired": {
+            k: sum(r.repaired.get(k, 0) for r in reports)
+            for k in ("degenerate", "duplicated", "non_manifold", "flipped")
+        },
+    }, warnings
+
+
+def write_outputs(out: StageWriter, parts, planes, contacts, cell_m: float) -> None:
+    """dem.npz, the two meshes, contacts and planes."""
+    save_dem(
+        out.path("dem.npz"),
+        [q.dem.layers() for q in parts],
+        cell_m,
+        [q.tile.l_range or (np.nan, np.nan) for q in parts],
+    )
+    write_ply_mesh(out.path("terrain.ply"), *_merge_meshes([(q.verts, q.tris) for q in parts]))
+    write_ply_mesh(
+        out.path("terrain_simplified.ply"), *_merge_meshes([(q.s_verts, q.s_tris) for q in parts])
+    )
+    out.table("contacts.parquet", contacts)
+    out.table("planes.parquet", planes)
+
+
+def run_model(
+    run_dir: Path | str,
+    cfg: AamrConfig,
+    window: tuple[float, float] | None = None,
+    reject: bool = True,
+) -> dict:
+    """Model the terrain of ``run_dir/ingest``; returns the manifest."""
+    run = RunDir(run_dir)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    inputs = run.input_records("model")
+    cloud = read_cloud(run)
+    timings["read_s"] = time.perf_counter() - t0
+    p = ground_params(cfg, reject)
+    parts = []
+    for tile, sel in plan_tiles(cloud, cfg, p.cell_m):
+        c = cloud
+        parts.append(
+            _model_tile(tile, c.x[sel], c.y[sel], c.z[sel], c.t[sel], c.traj, cfg, p, timings)
+        )
+    planes = pd.concat([q.planes for q in parts], ignore_index=True)
+    win = analysed_window(run, cfg, window)
+    check_window(planes, win, cloud, cfg.terrain.plane_step_m)
+    contacts = contacts_table(planes, parts, len(cfg.footprint.wheels_xy_m))
+    mesh, warnings = mesh_summary(parts, cfg.terrain)
+    with run.writer("model") as out:
+        write_outputs(out, parts, planes, contacts, p.cell_m)
         dems = [q.dem for q in parts]
-        if len(dems) == 1:
-            d = dems[0]
-            save_npz(
-                tmp / "dem.npz",
-                heights=d.heights,
-                counts=d.counts,
-                spread=d.spread,
-                valid=d.valid,
-                label=d.label,
-                lowest=d.lowest,
-                origin=np.array([d.x0, d.y0]),
-                cell=np.array(p.cell_m),
-            )
-        else:
-            layers = {
-                "tiles": np.array(len(dems)),
-                "cell": np.array(p.cell_m),
-                "tile_l_range": np.array([q.tile.l_range for q in parts]),
-            }
-            for k, d in enumerate(dems):
-                layers |= {
-                    f"heights_{k:03d}": d.heights,
-                    f"counts_{k:03d}": d.counts,
-                    f"spread_{k:03d}": d.spread,
-                    f"valid_{k:03d}": d.valid,
-                    f"label_{k:03d}": d.label,
-                    f"origin_{k:03d}": np.array([d.x0, d.y0]),
-                }
-            save_npz(tmp / "dem.npz", **layers)
-        write_ply_mesh(tmp / "terrain.ply", verts, tris)
-        write_ply_mesh(tmp / "terrain_simplified.ply", s_verts, s_tris)
-        write_parquet(tmp / "contacts.parquet", contacts)
-        write_parquet(tmp / "planes.parquet", planes)
-        timings["total_s"] = time.perf_counter() - t_start
-        length = float(l_traj[-1] - l_traj[0])
-        manifest = {
-            "stage": "model",
-            "inputs": {
-                name: {"path": str(ing / name), "sha256": ing_hashes[name]}
-                for name in ("points.parquet", "trajectory.parquet", "manifest.json")
-            },
-            "config": {"aamr": to_plain(cfg), "reject": reject, "window_l_m": list(win)},
-            "dem": {
+        length = float(np.ptp(cloud.traj.l.to_numpy()))
+        timings["total_s"] = time.perf_counter() - t0
+        return out.finish(
+            inputs,
+            model_config(cfg, window, reject),
+            {"planes": int(len(planes)), "planes_valid": int(planes.valid.sum())},
+            timings,
+            warnings,
+            window_l_m=list(win),
+            dem={
                 "tiles": len(dems),
                 "cell_m": p.cell_m,
                 "shapes": [list(d.heights.shape) for d in dems],
@@ -261,40 +245,14 @@ def run_model(
                 },
                 "returns_used": int(sum(q.n_points for q in parts)),
             },
-            "mesh": {
-                "simplifier": tc.simplifier,
-                "triangles_full": n_full,
-                "triangles_simplified": n_simple,
-                "kept_fraction": n_simple / max(n_full, 1),
-                "vertical_rms_m": float(w_rms),
-                "vertical_max_m": float(v_max),
-                "repaired": {
-                    k: sum(r.repaired.get(k, 0) for r in reports)
-                    for k in ("degenerate", "duplicated", "non_manifold", "flipped")
-                },
-            },
-            "planes": {
+            mesh=mesh,
+            planes={
                 "count": int(len(planes)),
                 "valid": int(planes.valid.sum()),
                 "l_range_m": [float(planes.l.min()), float(planes.l.max())],
             },
-            "timings": timings,
-            "seconds_per_metre": {k: v / max(length, 1e-9) for k, v in timings.items()},
-            "warnings": warnings,
-            "packages": package_versions(),
-        }
-        manifest["outputs"] = {
-            name: sha256_file(tmp / name)
-            for name in (
-                "dem.npz",
-                "terrain.ply",
-                "terrain_simplified.ply",
-                "contacts.parquet",
-                "planes.parquet",
-            )
-        }
-        write_json(tmp / "manifest.json", manifest)
-    return manifest
+            seconds_per_metre={k: v / max(length, 1e-9) for k, v in timings.items()},
+        )
 
 
 @dataclass

@@ -106,14 +106,11 @@ def fig_controllers(
     return out
 
 
-def fig_dem(dem: dict, traj: pd.DataFrame, contacts: pd.DataFrame, win, out: Path) -> Path:
+def fig_dem(dem: list[dict], traj: pd.DataFrame, contacts: pd.DataFrame, win, out: Path) -> Path:
+    """Top view of the ground grid's tiles (rundir.load_dem) with the wheel contacts."""
     fig, ax = plt.subplots(figsize=(9, 5.5))
-    if "heights" in dem:
-        tiles = [(dem["heights"], dem["origin"])]
-    else:
-        k = int(dem["tiles"])
-        tiles = [(dem[f"heights_{i:03d}"], dem[f"origin_{i:03d}"]) for i in range(k)]
-    cell = float(dem["cell"])
+    tiles = [(d["heights"], d["origin"]) for d in dem]
+    cell = float(dem[0]["cell"])
     lo = np.nanmin([np.nanpercentile(h, 2) for h, _ in tiles])
     hi = np.nanmax([np.nanpercentile(h, 98) for h, _ in tiles])
     im = None

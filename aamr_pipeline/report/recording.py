@@ -8,12 +8,13 @@ distance l in millimetres: Rerun's sequence timelines are integers).
 
 from __future__ import annotations
 
-import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ..along import terrain_along, valid_planes
 from ..errors import DataError
 from ..frames import euler_to_matrix
 from ..io import atomic_path
@@ -60,36 +61,26 @@ def read_ply_mesh(path: Path):
     return np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=np.int64)
 
 
-def _entity(name: str) -> str:
-    return name.replace("/", "_")
+@dataclass
+class ReportData:
+    """What the report draws, read through the run directory (report.run.load)."""
+
+    traj: pd.DataFrame
+    planes: pd.DataFrame
+    contacts: pd.DataFrame
+    ts: pd.DataFrame
+    summary: dict
+    width_m: float  # the robot's L, as simulated
+    points: pd.DataFrame  # x, y, z, scan, beam
+    meshes: dict[str, tuple[np.ndarray, np.ndarray]]  # "full", "simplified"
+    labels: pd.DataFrame | None = None  # truth labels per (scan, beam), synthetic data
 
 
-def write_recording(run: Path, out: Path, summary_md: str, labels: pd.DataFrame | None) -> dict:
-    """Write ``out``; returns what was logged (entity paths and row counts)."""
+def _stream(name: str):
     import rerun as rr
     import rerun.blueprint as rrb
 
-    traj = pd.read_parquet(run / "ingest" / "trajectory.parquet")
-    t_ref = float(traj.t.iloc[0])
-    planes = pd.read_parquet(run / "model" / "planes.parquet")
-    contacts = pd.read_parquet(run / "model" / "contacts.parquet")
-    ts = pd.read_parquet(run / "simulate" / "timeseries.parquet")
-    summary = json.loads((run / "simulate" / "summary.json").read_text())
-    controllers = ordered(summary["controllers"])
-    L = json.loads((run / "simulate" / "manifest.json").read_text())["config"]["aamr"]["robot"][
-        "width_m"
-    ]
-    logged: dict[str, int] = {}
-
-    def idx(t, l):
-        return [
-            rr.TimeColumn("time", duration=np.asarray(t, float) - t_ref),
-            rr.TimeColumn("distance", sequence=np.round(np.asarray(l) * 1000).astype(np.int64)),
-        ]
-
-    rec = rr.RecordingStream("aamr-pipeline", recording_id=f"run:{run.resolve().name}")
-    if not rec.is_enabled():
-        raise DataError(f"{out}: Rerun logging is disabled in this environment (RERUN=off?)")
+    rec = rr.RecordingStream("aamr-pipeline", recording_id=f"run:{name}")
     plot_views = [
         rrb.TimeSeriesView(origin="plots/roll", name="roll (deg)"),
         rrb.TimeSeriesView(origin="plots/beta", name="beta (deg)"),
@@ -109,193 +100,199 @@ def write_recording(run: Path, out: Path, summary_md: str, labels: pd.DataFrame 
         ),
         collapse_panels=True,
     )
+    return rec, blueprint
+
+
+def _log_scene(rec, data: ReportData, summary_md: str, logged: dict) -> None:
+    """Static: axes, the decimated cloud, both meshes, the trajectory, Table 1."""
+    import rerun as rr
+
+    traj = data.traj
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    o = traj[["x", "y", "z"]].to_numpy()[0]
+    rec.log(
+        "world/axes",
+        rr.Arrows3D(
+            origins=[o, o, o], vectors=np.eye(3), colors=[(255, 0, 0), (0, 255, 0), (0, 0, 255)]
+        ),
+        static=True,
+    )
+    pts = data.points.iloc[:: max(1, int(np.ceil(len(data.points) / MAX_CLOUD_POINTS)))]
+    xyz = pts[["x", "y", "z"]].to_numpy()
+    if data.labels is not None:
+        lab = pts.merge(data.labels, on=["scan", "beam"], how="left")["label"].astype(str)
+        cols = np.array([LABEL_COLOURS.get(v, (120, 120, 120)) for v in lab], dtype=np.uint8)
+    else:
+        cols = height_colours(xyz[:, 2])
+    rec.log("world/cloud", rr.Points3D(xyz, colors=cols, radii=0.008), static=True)
+    logged["world/cloud"] = len(xyz)
+    for name, (v, f) in data.meshes.items():
+        rec.log(
+            f"world/terrain/{name}",
+            rr.Mesh3D(
+                vertex_positions=v, triangle_indices=f, vertex_colors=height_colours(v[:, 2])
+            ),
+            static=True,
+        )
+        logged[f"world/terrain/{name}"] = len(f)
+    rec.log(
+        "world/trajectory",
+        rr.LineStrips3D([traj[["x", "y", "z"]].to_numpy()], colors=(240, 200, 30), radii=0.01),
+        static=True,
+    )
+    rec.log("summary", rr.TextDocument(summary_md, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def _log_terrain(rec, data: ReportData, idx, logged: dict) -> None:
+    """Over time: the wheel contacts of the footprint and the terrain plane's patch."""
+    import rerun as rr
+
+    pl = valid_planes(data.planes).iloc[::ROBOT_EVERY]
+    c = data.contacts[data.contacts.valid & data.contacts.l.isin(pl.l)]
+    groups = c.groupby("l", sort=True)
+    lc = np.array(sorted(groups.groups))
+    rec.send_columns(
+        "world/contacts",
+        indexes=idx(groups.t.first().to_numpy(), lc),
+        columns=rr.Points3D.columns(
+            positions=c.sort_values("l")[["x", "y", "z"]].to_numpy()
+        ).partition(groups.size().to_numpy()),
+    )
+    logged["world/contacts"] = int(len(lc))
+    R = euler_to_matrix(pl.roll.to_numpy(), pl.pitch.to_numpy(), pl.yaw.to_numpy())
+    corners = np.array(
+        [[0.7, 0.7, 0], [0.7, -0.7, 0], [-0.7, -0.7, 0], [-0.7, 0.7, 0], [0.7, 0.7, 0]]
+    )
+    patch = pl[["x", "y", "h"]].to_numpy()[:, None, :] + np.einsum("nij,kj->nki", R, corners)
+    rec.send_columns(
+        "world/terrain/plane",
+        indexes=idx(pl.t, pl.l),
+        columns=rr.LineStrips3D.columns(strips=list(patch)).partition(np.ones(len(pl), dtype=int)),
+    )
+    logged["world/terrain/plane"] = len(pl)
+
+
+def robot_poses(s: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """The body poses the simulator computed (timeseries.parquet rows): positions (N, 3)
+    and rotations (N, 3, 3) from the stored ZYX angles."""
+    p = s[["x", "y", "z"]].to_numpy()
+    return p, euler_to_matrix(s.roll.to_numpy(), s.pitch.to_numpy(), s.yaw.to_numpy())
+
+
+def _log_robot(rec, name: str, s: pd.DataFrame, L: float, idx, logged: dict) -> None:
+    """One controller's robot: its pose per step, a static body, legs that follow d1,
+    d2 and wheels at the contact points, as simulated."""
+    import rerun as rr
+
+    sd = s.iloc[::ROBOT_EVERY]
+    p, R = robot_poses(sd)
+    base, rgb, ix = f"world/robot/{name}", colour(name), idx(sd.t, sd.l)
+    rec.send_columns(base, indexes=ix, columns=rr.Transform3D.columns(translation=p, mat3x3=R))
+    rec.log(
+        f"{base}/body",
+        rr.Boxes3D(
+            half_sizes=[[0.35, L / 2, 0.08]], colors=rgb, fill_mode=rr.components.FillMode.Solid
+        ),
+        static=True,
+    )
+    legs = [
+        np.array([[0, L / 2, 0], [0, L / 2, -a], [0, -L / 2, -b], [0, -L / 2, 0]])
+        for a, b in zip(sd.d1, sd.d2, strict=True)
+    ]
+    rec.send_columns(
+        f"{base}/legs",
+        indexes=ix,
+        columns=rr.LineStrips3D.columns(strips=legs).partition(np.ones(len(legs), dtype=int)),
+    )
+    rec.log(f"{base}/legs", rr.LineStrips3D.from_fields(colors=rgb), static=True)
+    wheels = np.stack([legs_[[1, 2]] for legs_ in legs]).reshape(-1, 3)
+    rec.send_columns(
+        f"{base}/wheels",
+        indexes=ix,
+        columns=rr.Points3D.columns(positions=wheels).partition(np.full(len(sd), 2)),
+    )
+    rec.log(f"{base}/wheels", rr.Points3D.from_fields(radii=0.06, colors=rgb), static=True)
+    logged[base] = len(sd)
+
+
+def _log_coincident(rec, name: str, s: pd.DataFrame, data: ReportData, idx, logged) -> None:
+    """A PFC's coincident points, on the previewed terrain ahead of the robot."""
+    import rerun as rr
+
+    sd = s.iloc[::ROBOT_EVERY]
+    cp = sd.coincident.to_numpy()
+    if not len(cp) or not any(len(v) for v in cp):
+        return
+    T = float(np.median(np.diff(s.t)))
+    tt = np.concatenate([t0 + T * np.asarray(o, float) for t0, o in zip(sd.t, cp, strict=True)])
+    ahead = terrain_along(tt, data.traj, data.planes)
+    rec.send_columns(
+        f"world/robot/{name}/coincident",
+        indexes=idx(sd.t, sd.l),
+        columns=rr.Points3D.columns(
+            positions=np.column_stack([ahead["x"], ahead["y"], ahead["h"]])
+        ).partition(np.array([len(o) for o in cp])),
+    )
+    rec.log(
+        f"world/robot/{name}/coincident", rr.Points3D.from_fields(colors=colour(name)), static=True
+    )
+    logged[f"world/robot/{name}/coincident"] = len(cp)
+
+
+def _log_series(rec, data: ReportData, controllers, idx, logged: dict) -> None:
+    """Time series, in bulk; each with its style, static (it holds for every time)."""
+    import rerun as rr
+
+    pv = valid_planes(data.planes)
+    rec.log(
+        "plots/roll/terrain",
+        rr.SeriesLines(colors=TERRAIN_SERIES_COLOUR, names="terrain roll"),
+        static=True,
+    )
+    rec.send_columns(
+        "plots/roll/terrain",
+        indexes=idx(pv.t, pv.l),
+        columns=rr.Scalars.columns(scalars=np.degrees(pv.roll.to_numpy())),
+    )
+    for name in controllers:
+        s = data.ts[data.ts.controller == name]
+        ix = idx(s.t, s.l)
+        for col, path, scale, suffix in SERIES_PLOTS:
+            entity = f"plots/{path}/{name}"
+            style = rr.SeriesLines(colors=colour(name), names=display_name(name) + suffix)
+            rec.log(entity, style, static=True)
+            rec.send_columns(
+                entity, indexes=ix, columns=rr.Scalars.columns(scalars=s[col].to_numpy() * scale)
+            )
+            logged[entity] = len(s)
+
+
+def write_recording(data: ReportData, out: Path, summary_md: str, name: str) -> dict:
+    """Write ``out``; returns what was logged (entity paths and row counts)."""
+    import rerun as rr
+
+    t_ref = float(data.traj.t.iloc[0])
+
+    def idx(t, l):
+        return [
+            rr.TimeColumn("time", duration=np.asarray(t, float) - t_ref),
+            rr.TimeColumn("distance", sequence=np.round(np.asarray(l) * 1000).astype(np.int64)),
+        ]
+
+    rec, blueprint = _stream(name)
+    if not rec.is_enabled():
+        raise DataError(f"{out}: Rerun logging is disabled in this environment (RERUN=off?)")
+    controllers = ordered(data.summary["controllers"])
+    logged: dict[str, int] = {}
     with atomic_path(out) as tmp:
         rec.save(tmp, default_blueprint=blueprint)
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        o = traj[["x", "y", "z"]].to_numpy()[0]
-        rec.log(
-            "world/axes",
-            rr.Arrows3D(
-                origins=[o, o, o], vectors=np.eye(3), colors=[(255, 0, 0), (0, 255, 0), (0, 0, 255)]
-            ),
-            static=True,
-        )
-        # The registered cloud, decimated for display.
-        pts = pd.read_parquet(
-            run / "ingest" / "points.parquet", columns=["x", "y", "z", "scan", "beam"]
-        )
-        step = max(1, int(np.ceil(len(pts) / MAX_CLOUD_POINTS)))
-        pts = pts.iloc[::step]
-        xyz = pts[["x", "y", "z"]].to_numpy()
-        if labels is not None:
-            lab = pts.merge(labels, on=["scan", "beam"], how="left")["label"].astype(str)
-            cols = np.array([LABEL_COLOURS.get(v, (120, 120, 120)) for v in lab], dtype=np.uint8)
-        else:
-            cols = height_colours(xyz[:, 2])
-        rec.log("world/cloud", rr.Points3D(xyz, colors=cols, radii=0.008), static=True)
-        logged["world/cloud"] = len(xyz)
-        for name, fname in (("full", "terrain.ply"), ("simplified", "terrain_simplified.ply")):
-            v, f = read_ply_mesh(run / "model" / fname)
-            rec.log(
-                f"world/terrain/{name}",
-                rr.Mesh3D(
-                    vertex_positions=v, triangle_indices=f, vertex_colors=height_colours(v[:, 2])
-                ),
-                static=True,
-            )
-            logged[f"world/terrain/{name}"] = len(f)
-        rec.log(
-            "world/trajectory",
-            rr.LineStrips3D([traj[["x", "y", "z"]].to_numpy()], colors=(240, 200, 30), radii=0.01),
-            static=True,
-        )
-        rec.log(
-            "summary", rr.TextDocument(summary_md, media_type=rr.MediaType.MARKDOWN), static=True
-        )
-
-        # Over time: wheel contacts and the current terrain plane patch.
-        pl = planes[planes.valid].iloc[::ROBOT_EVERY]
-        c = contacts[contacts.valid & contacts.l.isin(pl.l)]
-        groups = c.groupby("l", sort=True)
-        lc = np.array(sorted(groups.groups))
-        tc = groups.t.first().to_numpy()
-        counts = groups.size().to_numpy()
-        rec.send_columns(
-            "world/contacts",
-            indexes=idx(tc, lc),
-            columns=rr.Points3D.columns(
-                positions=c.sort_values("l")[["x", "y", "z"]].to_numpy()
-            ).partition(counts),
-        )
-        logged["world/contacts"] = int(len(lc))
-        R = euler_to_matrix(pl.roll.to_numpy(), pl.pitch.to_numpy(), pl.yaw.to_numpy())
-        centre = pl[["x", "y", "h"]].to_numpy()
-        corners = np.array(
-            [[0.7, 0.7, 0], [0.7, -0.7, 0], [-0.7, -0.7, 0], [-0.7, 0.7, 0], [0.7, 0.7, 0]]
-        )
-        patch = centre[:, None, :] + np.einsum("nij,kj->nki", R, corners)
-        rec.send_columns(
-            "world/terrain/plane",
-            indexes=idx(pl.t, pl.l),
-            columns=rr.LineStrips3D.columns(strips=list(patch)).partition(
-                np.ones(len(pl), dtype=int)
-            ),
-        )
-        logged["world/terrain/plane"] = len(pl)
-
-        # Robots: a transform per step, a static body, legs that follow d1, d2.
-        for name in controllers:
-            s = ts[ts.controller == name].reset_index(drop=True)
-            sd = s.iloc[::ROBOT_EVERY]
-            from ..robot.model import pose
-
-            l = sd.l.to_numpy()
-            pv = planes[planes.valid]
-            x = np.interp(sd.t, traj.t, traj.x)
-            y = np.interp(sd.t, traj.t, traj.y)
-            yaw = np.interp(sd.t, traj.t, np.unwrap(traj.yaw))
-            p, Rr = pose(
-                x,
-                y,
-                yaw,
-                np.interp(l, pv.l, pv.h),
-                np.interp(l, pv.l, pv.roll),
-                np.interp(l, pv.l, pv.pitch),
-                sd.d1.to_numpy(),
-                sd.d2.to_numpy(),
-                L,
-            )
-            base = f"world/robot/{name}"
-            rgb = colour(name)
-            rec.send_columns(
-                base, indexes=idx(sd.t, l), columns=rr.Transform3D.columns(translation=p, mat3x3=Rr)
-            )
-            rec.log(
-                f"{base}/body",
-                rr.Boxes3D(
-                    half_sizes=[[0.35, L / 2, 0.08]],
-                    colors=rgb,
-                    fill_mode=rr.components.FillMode.Solid,
-                ),
-                static=True,
-            )
-            legs = [
-                np.array([[0, L / 2, 0], [0, L / 2, -a], [0, -L / 2, -b], [0, -L / 2, 0]])
-                for a, b in zip(sd.d1, sd.d2, strict=True)
-            ]
-            rec.send_columns(
-                f"{base}/legs",
-                indexes=idx(sd.t, l),
-                columns=rr.LineStrips3D.columns(strips=legs).partition(
-                    np.ones(len(legs), dtype=int)
-                ),
-            )
-            rec.log(f"{base}/legs", rr.LineStrips3D.from_fields(colors=rgb), static=True)
-            wheels = np.concatenate(
-                [[[0, L / 2, -a], [0, -L / 2, -b]] for a, b in zip(sd.d1, sd.d2, strict=True)]
-            )
-            rec.send_columns(
-                f"{base}/wheels",
-                indexes=idx(sd.t, l),
-                columns=rr.Points3D.columns(positions=wheels).partition(np.full(len(sd), 2)),
-            )
-            rec.log(f"{base}/wheels", rr.Points3D.from_fields(radii=0.06, colors=rgb), static=True)
-            logged[base] = len(sd)
-            cp = sd.coincident.to_numpy()
-            if name.startswith("pfc") and len(cp) and any(len(v) for v in cp):
-                T = float(np.median(np.diff(s.t)))
-                pts_c, n_c = [], []
-                for t0, offsets in zip(sd.t, cp, strict=True):
-                    tt = t0 + T * np.asarray(offsets, dtype=float)
-                    lc_ = np.interp(tt, traj.t, traj.l)
-                    pts_c.append(
-                        np.column_stack(
-                            [
-                                np.interp(tt, traj.t, traj.x),
-                                np.interp(tt, traj.t, traj.y),
-                                np.interp(lc_, pv.l, pv.h),
-                            ]
-                        )
-                    )
-                    n_c.append(len(offsets))
-                rec.send_columns(
-                    f"{base}/coincident",
-                    indexes=idx(sd.t, l),
-                    columns=rr.Points3D.columns(positions=np.vstack(pts_c)).partition(
-                        np.asarray(n_c)
-                    ),
-                )
-                rec.log(f"{base}/coincident", rr.Points3D.from_fields(colors=rgb), static=True)
-                logged[f"{base}/coincident"] = len(n_c)
-
-        # Time series, in bulk; each with its style, static (it holds for every time).
-        pv = planes[planes.valid]
-        rec.log(
-            "plots/roll/terrain",
-            rr.SeriesLines(colors=TERRAIN_SERIES_COLOUR, names="terrain roll"),
-            static=True,
-        )
-        rec.send_columns(
-            "plots/roll/terrain",
-            indexes=idx(pv.t, pv.l),
-            columns=rr.Scalars.columns(scalars=np.degrees(pv.roll.to_numpy())),
-        )
-        for name in controllers:
-            s = ts[ts.controller == name]
-            ix = idx(s.t, s.l)
-            for col, path, scale, suffix in SERIES_PLOTS:
-                entity = f"plots/{path}/{name}"
-                rec.log(
-                    entity,
-                    rr.SeriesLines(colors=colour(name), names=display_name(name) + suffix),
-                    static=True,
-                )
-                rec.send_columns(
-                    entity,
-                    indexes=ix,
-                    columns=rr.Scalars.columns(scalars=s[col].to_numpy() * scale),
-                )
-                logged[entity] = len(s)
+        _log_scene(rec, data, summary_md, logged)
+        _log_terrain(rec, data, idx, logged)
+        for n in controllers:
+            s = data.ts[data.ts.controller == n].reset_index(drop=True)
+            _log_robot(rec, n, s, data.width_m, idx, logged)
+            _log_coincident(rec, n, s, data, idx, logged)
+        _log_series(rec, data, controllers, idx, logged)
         rec.flush()
         rec.disconnect()
     return logged

@@ -3,46 +3,18 @@ figures/*.png). The folder is built under a temporary name and renamed when comp
 
 from __future__ import annotations
 
-import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from .. import table1 as t1
-from ..errors import DataError
-from ..io import atomic_dir, package_versions, write_json, write_text
+from ..control.registry import serving
+from ..io import write_text
+from ..rundir import PLANES, RunDir, read_table, stage_config
 from . import figures
-from .recording import write_recording
-
-NEEDED = {
-    "ingest": ("points.parquet", "trajectory.parquet", "manifest.json"),
-    "model": (
-        "planes.parquet",
-        "contacts.parquet",
-        "dem.npz",
-        "terrain.ply",
-        "terrain_simplified.ply",
-        "manifest.json",
-    ),
-    "simulate": ("timeseries.parquet", "summary.json", "manifest.json"),
-}
-
-
-def check_run(run: Path) -> None:
-    missing = [
-        str(run / st / n)
-        for st, names in NEEDED.items()
-        for n in names
-        if not (run / st / n).is_file()
-    ]
-    if missing:
-        stage = Path(missing[0]).parent.name
-        raise DataError(
-            f"{missing[0]}: missing — run `aamr {stage}` first"
-            + (f" ({len(missing) - 1} more files missing)" if len(missing) > 1 else "")
-        )
+from .recording import ReportData, read_ply_mesh, write_recording
 
 
 def _ceiling_lines(summary: dict) -> list[str]:
@@ -59,118 +31,153 @@ def _ceiling_lines(summary: dict) -> list[str]:
     ]
 
 
-def _truth_dir(run: Path) -> Path | None:
-    man = json.loads((run / "ingest" / "manifest.json").read_text())
-    p = Path(man["inputs"]["dataset_toml"]["path"]).parent / "truth"
-    return p if (p / "planes.parquet").is_file() else None
+@dataclass
+class Inputs:
+    """The report's inputs, read through the run directory."""
+
+    data: ReportData
+    ingest: dict  # the three stages' manifests
+    model: dict
+    truth: Path | None
+    true_planes: pd.DataFrame | None
+    dem: list[dict]
+    records: dict
 
 
-def run_report(run: Path | str) -> dict:
-    t_start = time.perf_counter()
-    run = Path(run)
-    check_run(run)
-    summary = json.loads((run / "simulate" / "summary.json").read_text())
-    ing = json.loads((run / "ingest" / "manifest.json").read_text())
-    model = json.loads((run / "model" / "manifest.json").read_text())
-    truth = _truth_dir(run)
-    labels = (
-        pd.read_parquet(truth / "returns.parquet", columns=["scan", "beam", "label"])
-        if truth is not None
-        else None
+def load(run: RunDir) -> Inputs:
+    """Every file the report draws, each checked against the manifest that made it."""
+    truth = run.truth_dir()
+    records = run.input_records("report", run.truth_records())
+    labels = true_planes = None
+    if truth is not None:
+        true_planes = read_table(truth / "planes.parquet", PLANES)
+        if (truth / "returns.parquet").is_file():
+            labels = pd.read_parquet(truth / "returns.parquet", columns=["scan", "beam", "label"])
+    sim = run.verified("simulate")
+    data = ReportData(
+        traj=run.read_table("ingest/trajectory.parquet"),
+        planes=run.read_table("model/planes.parquet"),
+        contacts=run.read_table("model/contacts.parquet"),
+        ts=run.read_table("simulate/timeseries.parquet"),
+        summary=run.read_json("simulate/summary.json"),
+        width_m=float(sim["config"]["sections"]["robot"]["width_m"]),
+        points=run.read_table("ingest/points.parquet", columns=["x", "y", "z", "scan", "beam"]),
+        meshes={
+            "full": read_ply_mesh(run.file("model/terrain.ply")),
+            "simplified": read_ply_mesh(run.file("model/terrain_simplified.ply")),
+        },
+        labels=labels,
     )
-    win = summary["window_l_m"]
-    table = t1.markdown(summary["controllers"])
-    with atomic_dir(run / "report", force=True) as tmp:
-        (tmp / "figures").mkdir()
+    return Inputs(
+        data,
+        run.verified("ingest"),
+        run.verified("model"),
+        truth,
+        true_planes,
+        run.read_dem(),
+        records,
+    )
+
+
+def write_figures(inp: Inputs, folder: Path) -> list[Path]:
+    """The paper's figures 6-9 and the ground grid's top view."""
+    d, win = inp.data, inp.data.summary["window_l_m"]
+    names = t1.ordered(d.summary["controllers"])
+    orient = [n for n in serving("orientation") if n in names]
+    stab = [n for n in serving("stability") if n in names]
+    folder.mkdir()
+    return [
+        figures.fig_planes(d.planes, inp.true_planes, win, folder / "fig6_planes.png"),
+        figures.fig_trajectory(d.traj, win, folder / "fig7_trajectory.png"),
+        figures.fig_controllers(
+            d.ts,
+            d.planes,
+            "roll",
+            "cost_orientation",
+            orient,
+            "Robot roll and cost J, height & orientation (cf. Fig. 8)",
+            folder / "fig8_roll.png",
+        ),
+        figures.fig_controllers(
+            d.ts,
+            d.planes,
+            "dgamma",
+            "cost_stability",
+            stab,
+            "Tip-over angle difference and cost J, height & stability (cf. Fig. 9)",
+            folder / "fig9_dgamma.png",
+        ),
+        figures.fig_dem(inp.dem, d.traj, d.contacts, win, folder / "dem_top.png"),
+    ]
+
+
+def report_markdown(inp: Inputs, title: str, table: str, figs: list[Path]) -> str:
+    """report.md: provenance, Table 1 beside the paper's, the figures."""
+    ing, model, summary = inp.ingest, inp.model, inp.data.summary
+    src = ing["inputs"]
+    md = [
+        f"# Report — {title}",
+        "",
+        "## Dataset and provenance",
+        "",
+        f"- dataset: `{src['dataset/dataset.toml']['path']}`",
+        f"- INS: `{src['dataset/ins']['path']}` ({ing['formats']['ins']}), "
+        f"laser: `{src['dataset/laser']['path']}` ({ing['formats']['laser']})",
+        f"- {ing['counts']['scans']} scans, {ing['counts']['points']} registered returns; "
+        f"clock offset applied {ing['time_base']['laser_time_offset_s_applied']} s",
+        f"- ground grid: {model['dem']['cells']}; mesh {model['mesh']['triangles_full']} -> "
+        f"{model['mesh']['triangles_simplified']} triangles (vertical RMS "
+        f"{model['mesh']['vertical_rms_m'] * 100:.2f} cm)",
+        f"- simulation: window l in {summary['window_l_m']} m, {summary['steps']} steps of "
+        f"{summary['step_s'] * 1e3:.0f} ms, plant: {summary['plant']}, preview: "
+        f"{summary.get('preview', 'oracle')}",
+        f"- truth: {'`' + str(inp.truth) + '`' if inp.truth else 'none (field data)'}",
+        "",
+        "## Table 1, beside the paper's",
+        "",
+        "The paper's columns; the paper's values come from its field log and robot, ours "
+        "from this run. The ratios are the shape of the table that a run should keep "
+        "where its absolute values differ.",
+        "",
+        table,
+        "",
+        *_ceiling_lines(summary),
+        "## Figures",
+        "",
+        *[f"![{f.stem}](figures/{f.name})" for f in figs],
+        "",
+        "## Recording",
+        "",
+        "`recording.rrd`: open with `rerun recording.rrd` (or `aamr view RUN`).",
+        "",
+    ]
+    return "\n".join(md) + "\n"
+
+
+def run_report(run_dir: Path | str) -> dict:
+    """RUN/report/ from the checked ingest, model and simulate results; returns the
+    manifest."""
+    run = RunDir(run_dir)
+    inp = load(run)
+    title = inp.ingest.get("dataset", run.root.name)
+    table = t1.markdown(inp.data.summary["controllers"])
+    with run.writer("report") as out:
+        t0 = time.perf_counter()
         logged = write_recording(
-            run,
-            tmp / "recording.rrd",
-            f"# Table 1 — {ing.get('dataset', run.name)}\n\n{table}\n",
-            labels,
+            inp.data,
+            out.path("recording.rrd"),
+            f"# Table 1 — {title}\n\n{table}\n",
+            run.root.resolve().name,
         )
-        planes = pd.read_parquet(run / "model" / "planes.parquet")
-        traj = pd.read_parquet(run / "ingest" / "trajectory.parquet")
-        ts = pd.read_parquet(run / "simulate" / "timeseries.parquet")
-        contacts = pd.read_parquet(run / "model" / "contacts.parquet")
-        true_planes = pd.read_parquet(truth / "planes.parquet") if truth is not None else None
-        names = t1.ordered(summary["controllers"])
-        orient = [n for n in names if n in ("std", "p-orientation", "pfc-orientation")]
-        stab = [n for n in names if n in ("std", "p-stability", "pfc-stability")]
-        figs = [
-            figures.fig_planes(planes, true_planes, win, tmp / "figures" / "fig6_planes.png"),
-            figures.fig_trajectory(traj, win, tmp / "figures" / "fig7_trajectory.png"),
-            figures.fig_controllers(
-                ts,
-                planes,
-                "roll",
-                "cost_orientation",
-                orient,
-                "Robot roll and cost J, height & orientation (cf. Fig. 8)",
-                tmp / "figures" / "fig8_roll.png",
-            ),
-            figures.fig_controllers(
-                ts,
-                planes,
-                "dgamma",
-                "cost_stability",
-                stab,
-                "Tip-over angle difference and cost J, height & stability (cf. Fig. 9)",
-                tmp / "figures" / "fig9_dgamma.png",
-            ),
-            figures.fig_dem(
-                dict(np.load(run / "model" / "dem.npz")),
-                traj,
-                contacts,
-                win,
-                tmp / "figures" / "dem_top.png",
-            ),
-        ]
-        md = [
-            f"# Report — {ing.get('dataset', run.name)}",
-            "",
-            "## Dataset and provenance",
-            "",
-            f"- dataset: `{ing['inputs']['dataset_toml']['path']}`",
-            f"- INS: `{ing['inputs']['ins']['path']}` ({ing['inputs']['ins']['format']}), "
-            f"laser: `{ing['inputs']['laser']['path']}` ({ing['inputs']['laser']['format']})",
-            f"- {ing['counts']['scans']} scans, {ing['counts']['points']} registered returns; "
-            f"clock offset applied {ing['time_base']['laser_time_offset_s_applied']} s",
-            f"- ground grid: {model['dem']['cells']}; mesh {model['mesh']['triangles_full']} -> "
-            f"{model['mesh']['triangles_simplified']} triangles (vertical RMS "
-            f"{model['mesh']['vertical_rms_m'] * 100:.2f} cm)",
-            f"- simulation: window l in {win} m, {summary['steps']} steps of "
-            f"{summary['step_s'] * 1e3:.0f} ms, plant: {summary['plant']}, preview: "
-            f"{summary.get('preview', 'oracle')}",
-            f"- truth: {'`' + str(truth) + '`' if truth else 'none (field data)'}",
-            "",
-            "## Table 1, beside the paper's",
-            "",
-            "The paper's columns; the paper's values come from its field log and robot, ours "
-            "from this run. The ratios are the shape of the table that a run should keep "
-            "where its absolute values differ.",
-            "",
-            table,
-            "",
-            *_ceiling_lines(summary),
-            "## Figures",
-            "",
-        ]
-        md += [f"![{f.stem}](figures/{f.name})" for f in figs]
-        md += [
-            "",
-            "## Recording",
-            "",
-            "`recording.rrd`: open with `rerun recording.rrd` (or `aamr view RUN`).",
-            "",
-        ]
-        write_text(tmp / "report.md", "\n".join(md) + "\n")
-        out = {
-            "stage": "report",
-            "logged": logged,
-            "figures": [f.name for f in figs],
-            "timings": {"total_s": time.perf_counter() - t_start},
-            "recording_bytes": (tmp / "recording.rrd").stat().st_size,
-            "packages": package_versions(),
-        }
-        write_json(tmp / "manifest.json", out)
-    return out
+        timings = {"recording_s": time.perf_counter() - t0}
+        figs = write_figures(inp, out.path("figures"))
+        write_text(out.path("report.md"), report_markdown(inp, title, table, figs))
+        return out.finish(
+            inp.records,
+            stage_config("report", {}),
+            {"entities": len(logged), "figures": len(figs)},
+            timings,
+            logged=logged,
+            figures=[f.name for f in figs],
+            recording_bytes=out.path("recording.rrd").stat().st_size,
+        )

@@ -13,19 +13,19 @@ eq 6 comes from that motion, with the legs quasi-static.
 
 from __future__ import annotations
 
-import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from ..along import enveloped_planes, terrain_along
+from ..along import enveloped_planes, terrain_along, valid_planes
 from ..config import AamrConfig, ControllersConfig, to_plain
-from ..control.controllers import CONTROLLERS, Context, make_controller
+from ..control.controllers import Context
+from ..control.registry import Plant, Preview, check_names, make
 from ..errors import DataError
 from ..frames import matrix_to_euler
-from ..io import atomic_dir, package_versions, sha256_file, write_json, write_parquet
 from ..robot.model import (
     clearance,
     motion_wrench,
@@ -33,110 +33,90 @@ from ..robot.model import (
     terrain_motion,
     tipover_angles,
 )
+from ..rundir import PLANES, TIMESERIES, RunDir, read_table, stage_config
 from .ceiling import stability_ceiling
 
 
-def _load(run_dir: Path, plant: str):
-    for stage, names in (
-        ("ingest", ("trajectory.parquet", "manifest.json")),
-        ("model", ("planes.parquet", "manifest.json")),
-    ):
-        for n in names:
-            f = run_dir / stage / n
-            if not f.is_file():
-                raise DataError(f"{f}: missing — run `aamr {stage}` first")
-    man = json.loads((run_dir / "model" / "manifest.json").read_text())
-    for name, rec in man.get("inputs", {}).items():
-        f = run_dir / "ingest" / name
-        if f.is_file() and sha256_file(f) != rec.get("sha256"):
-            raise DataError(
-                f"{run_dir / 'model'}: made from another {f} (stale; rerun `aamr model`)"
-            )
-    traj = pd.read_parquet(run_dir / "ingest" / "trajectory.parquet")
-    planes = pd.read_parquet(run_dir / "model" / "planes.parquet")
-    truth = None
-    if plant == "truth":
-        ing = json.loads((run_dir / "ingest" / "manifest.json").read_text())
-        ds_toml = Path(ing["inputs"]["dataset_toml"]["path"])
-        tp = ds_toml.parent / "truth" / "planes.parquet"
-        if not tp.is_file():
-            raise DataError(f"{tp}: missing — `--plant truth` needs a synthetic dataset's truth")
-        truth = pd.read_parquet(tp)
-    return traj, planes, truth, man
-
-
-def evaluate(
-    x, y, yaw, h_t, roll_t, pitch_t, d1, d2, robot, contact, dt: float, height_scale_m=1.0
-):
-    """Pose, metrics and the wrench-based stability of a configuration history on the
-    terrain (h_t, roll_t, pitch_t) along the path (x, y, yaw), the body riding its tyres
-    (``contact``); the costs of eq 25 and eq 26 per step, the clearance error divided by
-    ``height_scale_m`` as the PFC weighs it."""
+def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.0):
+    """Pose, contact points, metrics and the wrench-based stability of a configuration
+    history on ``terrain`` (along.terrain_along: the path x, y, yaw and the plane h,
+    roll, pitch at each step), the body riding its tyres (``contact``); the costs of
+    eq 25 and eq 26 per step, the clearance error divided by ``height_scale_m`` as the
+    PFC weighs it. The pose is the body's reference point (x, y, z) and its ZYX angles;
+    c1, c2 are where the left and right legs end (E^I)."""
     L = robot.width_m
-    body = terrain_motion(x, y, yaw, h_t, roll_t, pitch_t, dt, robot.inertia_kg_m2, contact)
+    tr = terrain
+    body = terrain_motion(
+        tr["x"],
+        tr["y"],
+        tr["yaw"],
+        tr["h"],
+        tr["roll"],
+        tr["pitch"],
+        dt,
+        robot.inertia_kg_m2,
+        contact,
+    )
     p, R, a, omega, omega_dot = robot_motion(body["body"], d1, d2, L)
     f_r, eta_r = motion_wrench(R, a, omega, omega_dot, robot.mass_kg, robot.inertia_kg_m2)
     g1, g2, dg, beta = tipover_angles(f_r, eta_r, d1, d2, L)
-    roll, pitch, _ = matrix_to_euler(R)
+    roll, pitch, yaw = matrix_to_euler(R)
     h = clearance(d1, d2, L)
     dh = (h - robot.h_star_m) / height_scale_m
-    cost_o = dh**2 + roll**2
-    cost_s = dh**2 + (dg / np.where(np.abs(beta) > 1e-6, beta, 1e-6)) ** 2
+    legs = {
+        "c1": np.column_stack([np.zeros_like(d1), np.full_like(d1, L / 2), -d1]),
+        "c2": np.column_stack([np.zeros_like(d2), np.full_like(d2, -L / 2), -d2]),
+    }
+    ends = {k: p + np.einsum("nij,nj->ni", R, v) for k, v in legs.items()}
     return {
         "h": h,
+        "x": p[:, 0],
+        "y": p[:, 1],
+        "z": p[:, 2],
         "roll": roll,
         "pitch": pitch,
+        "yaw": yaw,
+        **{f"{k}_{ax}": e[:, i] for k, e in ends.items() for i, ax in enumerate("xyz")},
         "gamma1": g1,
         "gamma2": g2,
         "dgamma": dg,
         "beta": beta,
-        "cost_orientation": cost_o,
-        "cost_stability": cost_s,
+        "cost_orientation": dh**2 + roll**2,
+        "cost_stability": dh**2 + (dg / np.where(np.abs(beta) > 1e-6, beta, 1e-6)) ** 2,
         "orthonormal_error": float(np.abs(R @ np.transpose(R, (0, 2, 1)) - np.eye(3)).max()),
     }
 
 
-def simulate_one(
-    name: str, ctx: Context, plant: dict, robot, ccfg: ControllersConfig, preview: str = "oracle"
-):
-    """Closed loop of one controller; returns its time series (dict of arrays)."""
-    ctrl = make_controller(name, ccfg, preview)
+def closed_loop(ctrl, ctx: Context, robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """d(k+1) = d(k) + T u(k) under ``ctrl``: |u| <= u_max, no command that would leave
+    the stroke at the next step. Returns d, u (K, 2) and each step's solve time."""
     d0 = np.asarray(robot.d0_m, dtype=float)
     ctrl.reset(ctx, d0)
     K = ctx.t.size
-    d = np.empty((K, 2))
-    u = np.zeros((K, 2))
-    solve = np.zeros(K)
+    d, u, solve = np.empty((K, 2)), np.zeros((K, 2)), np.zeros(K)
     d[0] = d0
     lo, hi = robot.stroke_min_m, robot.stroke_max_m
     for k in range(K):
         if k > 0:
             d[k] = d[k - 1] + ctx.T * u[k - 1]
-        if name == "std":
-            continue
         t0 = time.perf_counter()
         cmd = np.clip(ctrl.step(k, d[k]), -robot.u_max_m_s, robot.u_max_m_s)
-        # Honour the stroke: no command that would leave it at the next step.
-        cmd = (np.clip(d[k] + ctx.T * cmd, lo, hi) - d[k]) / ctx.T
+        u[k] = (np.clip(d[k] + ctx.T * cmd, lo, hi) - d[k]) / ctx.T
         solve[k] = time.perf_counter() - t0
-        u[k] = cmd
-    ev = evaluate(
-        plant["x"],
-        plant["y"],
-        plant["yaw"],
-        plant["h"],
-        plant["roll"],
-        plant["pitch"],
-        d[:, 0],
-        d[:, 1],
-        robot,
-        ctx.contact,
-        ctx.T,
-        ccfg.pfc.height_scale_m,
-    )
+    return d, u, solve
+
+
+def simulate_one(
+    name: str, ctx: Context, plant: dict, robot, ccfg: ControllersConfig, preview: str = "oracle"
+):
+    """Closed loop of one controller on the plant's terrain ``plant``
+    (along.terrain_along at the steps); returns its time series (dict of arrays)."""
+    ctrl = make(name, ccfg, preview)
+    d, u, solve = closed_loop(ctrl, ctx, robot)
+    ev = evaluate(plant, d[:, 0], d[:, 1], robot, ctx.contact, ctx.T, ccfg.pfc.height_scale_m)
     cost = ev["cost_orientation"] if ctrl.objective == "orientation" else ev["cost_stability"]
     pts = getattr(ctrl, "coincident", None)
-    coincident = [list(map(int, p)) for p in pts] if pts else [[] for _ in range(K)]
+    coincident = [list(map(int, p)) for p in pts] if pts else [[] for _ in range(ctx.t.size)]
     return {
         "d1": d[:, 0],
         "d2": d[:, 1],
@@ -172,6 +152,156 @@ def summarise(series: dict[str, dict], robot) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class Options:
+    """What to simulate: the controllers (all when None), the plant's terrain, the
+    window (the model's when None), the preview, and the stability ceiling's clearance
+    bound (m; None: no ceiling)."""
+
+    controllers: tuple[str, ...] | None = None
+    plant: Plant = Plant.estimate
+    window: tuple[float, float] | None = None
+    preview: Preview = Preview.oracle
+    ceiling_dh_m: float | None = None
+
+    @classmethod
+    def checked(
+        cls, controllers=None, plant="estimate", window=None, preview="oracle", ceiling_dh_m=None
+    ) -> Options:
+        try:
+            names = None if controllers is None else tuple(check_names(controllers))
+            plant, preview = Plant(plant), Preview(preview)
+        except ValueError as err:
+            raise DataError(f"simulate: {err}") from None
+        if ceiling_dh_m is not None and not 0.0 < ceiling_dh_m < 1.0:
+            raise DataError(
+                f"simulate: the stability ceiling's clearance bound must be between 0 and "
+                f"1 m, got {ceiling_dh_m:g} m"
+            )
+        win = None if window is None else (float(window[0]), float(window[1]))
+        return cls(names, plant, win, preview, ceiling_dh_m)
+
+    def recorded(self) -> dict:
+        return {
+            "controllers": list(self.controllers) if self.controllers else None,
+            "plant": str(self.plant),
+            "window_l_m": list(self.window) if self.window else None,
+            "preview": str(self.preview),
+            "ceiling_dh_m": self.ceiling_dh_m,
+        }
+
+
+def simulate_config(cfg: AamrConfig, ccfg: ControllersConfig, opts: Options) -> dict:
+    """What the simulate stage records as its config (and its fingerprint covers)."""
+    return stage_config("simulate", to_plain(cfg), to_plain(ccfg), **opts.recorded())
+
+
+@dataclass
+class Terrain:
+    """The simulation's terrain: the trajectory, theta(l) as the controllers preview it
+    and as the plant rides it (both enveloped by the tyres), the window, the inputs."""
+
+    traj: pd.DataFrame
+    seen: pd.DataFrame
+    plant: pd.DataFrame
+    window: tuple[float, float]
+    inputs: dict
+
+
+def load_terrain(run: RunDir, cfg: AamrConfig, opts: Options) -> Terrain:
+    """The checked inputs: trajectory, planes (and the truth's for a truth plant), the
+    window covered by both."""
+    truth_inputs = run.truth_records(("planes.parquet",)) if opts.plant == Plant.truth else {}
+    if opts.plant == Plant.truth and not truth_inputs:
+        raise DataError(
+            f"{run.folder('ingest')}: the dataset it was made from has no truth/planes.parquet"
+            " (a truth plant needs a synthetic dataset)"
+        )
+    inputs = run.input_records("simulate", truth_inputs)
+    traj = run.read_table("ingest/trajectory.parquet")
+    planes = run.read_table("model/planes.parquet")
+    win = opts.window or tuple(run.verified("model").get("window_l_m") or cfg.simulation.window_l_m)
+    check_coverage(run, traj, planes, win)
+    patch = cfg.contact.tyre_patch_m
+    seen = enveloped_planes(planes, patch)
+    plant = seen
+    if truth_inputs:
+        tp = read_table(Path(truth_inputs["truth/planes.parquet"]["path"]), PLANES)
+        plant = enveloped_planes(tp, patch)
+    return Terrain(traj, seen, plant, win, inputs)
+
+
+def check_coverage(run: RunDir, traj, planes, win) -> None:
+    """The window must lie within the trajectory and be covered by valid planes."""
+    l_traj = traj.l.to_numpy()
+    if l_traj[0] > win[0] or l_traj[-1] < win[1]:
+        raise DataError(
+            f"{run.path('ingest/trajectory.parquet')}: l spans "
+            f"[{l_traj[0]:.2f}, {l_traj[-1]:.2f}] m, not the window [{win[0]:g}, {win[1]:g}] m"
+        )
+    inside = (planes.l >= win[0] - 1e-9) & (planes.l <= win[1] + 1e-9)
+    cols = planes.loc[inside & planes.valid, ["h", "roll", "pitch"]].to_numpy()
+    if (inside & ~planes.valid).any() or not np.isfinite(cols).all():
+        raise DataError(
+            f"{run.path('model/planes.parquet')}: invalid or non-finite planes inside the "
+            f"window [{win[0]:g}, {win[1]:g}] m"
+        )
+
+
+def time_grid(traj: pd.DataFrame, win, T: float) -> np.ndarray:
+    """Steps of T seconds from the time the window starts to the time it ends."""
+    l_traj = traj.l.to_numpy()
+    keep = np.concatenate([[True], np.diff(l_traj) > 1e-9])
+    t0, t1 = np.interp(win, l_traj[keep], traj.t.to_numpy()[keep])
+    return t0 + np.arange(int(np.floor((t1 - t0) / T)) + 1) * T
+
+
+def make_context(t_grid, terrain: Terrain, cfg: AamrConfig) -> Context:
+    """What the controllers may use: the path at the steps and the previewed planes."""
+    seen = terrain_along(t_grid, terrain.traj, terrain.seen)
+    pv = valid_planes(terrain.seen)
+    return Context(
+        T=cfg.simulation.step_s,
+        robot=cfg.robot,
+        t=t_grid,
+        l=seen["l"],
+        yaw=seen["yaw"],
+        preview_l=pv.l.to_numpy(),
+        preview_h=pv.h.to_numpy(),
+        preview_roll=pv.roll.to_numpy(),
+        preview_pitch=pv.pitch.to_numpy(),
+        preview_observed_at=pv.observed_at.to_numpy(),
+        x=seen["x"],
+        y=seen["y"],
+        contact=cfg.contact,
+    )
+
+
+SERIES_COLUMNS = tuple(f.name for f in TIMESERIES if f.name not in ("controller", "t", "l"))
+
+
+def series_table(name: str, ctx: Context, s: dict) -> pd.DataFrame:
+    """One controller's rows of timeseries.parquet."""
+    df = pd.DataFrame(
+        {"controller": name, "t": ctx.t, "l": ctx.l}
+        | {k: s[k] for k in SERIES_COLUMNS if k != "coincident"}
+    )
+    df["coincident"] = s["coincident"]
+    return df
+
+
+def ceiling_summary(plant_terrain: dict, t_grid, cfg: AamrConfig, dh_m: float) -> dict:
+    """The stability ceiling (simulate.ceiling) for clearance errors up to ``dh_m``."""
+    c = stability_ceiling(plant_terrain, cfg.simulation.step_s, cfg.robot, cfg.contact, dh_m)
+    return {
+        "beta_min_deg": float(np.degrees(c["beta_min_rad"])),
+        "dh_max_m": dh_m,
+        "l_m": float(plant_terrain["l"][c["k"]]),
+        "t_s": float(t_grid[c["k"]]),
+        "lattice_m": c["grid_m"],
+    }
+
+
 def run_simulate(
     run_dir: Path | str,
     cfg: AamrConfig,
@@ -185,141 +315,43 @@ def run_simulate(
     """Simulate ``controllers`` (default: all) over the window; write RUN/simulate/.
 
     ``ceiling_dh_m``: also compute the stability ceiling (simulate.ceiling) for clearance
-    errors up to that bound, stored in summary.json as ``ceiling``."""
-    t_start = time.perf_counter()
-    run_dir = Path(run_dir)
-    names = list(controllers or CONTROLLERS)
-    for n in names:
-        if n not in CONTROLLERS:
-            raise DataError(
-                f"--controllers: unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}"
-            )
-    if ceiling_dh_m is not None and not 0.0 < ceiling_dh_m < 1.0:
-        raise DataError(f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_dh_m * 100:g}")
-    traj, planes, truth, model_man = _load(run_dir, plant)
-    planes = enveloped_planes(planes, cfg.contact.tyre_patch_m)
-    if truth is not None:
-        truth = enveloped_planes(truth, cfg.contact.tyre_patch_m)
-    win = window or tuple(
-        model_man.get("config", {}).get("window_l_m") or cfg.simulation.window_l_m
-    )
-    l_traj = traj.l.to_numpy()
-    if l_traj[0] > win[0] or l_traj[-1] < win[1]:
-        raise DataError(
-            f"{run_dir / 'ingest' / 'trajectory.parquet'}: l spans "
-            f"[{l_traj[0]:.2f}, {l_traj[-1]:.2f}] m, not the window "
-            f"[{win[0]:g}, {win[1]:g}] m"
-        )
-    ok = planes.valid & (planes.l >= win[0] - 1e-9) & (planes.l <= win[1] + 1e-9)
-    if ok.sum() < ((planes.l >= win[0] - 1e-9) & (planes.l <= win[1] + 1e-9)).sum():
-        raise DataError(
-            f"{run_dir / 'model' / 'planes.parquet'}: invalid planes inside the "
-            f"window [{win[0]:g}, {win[1]:g}] m"
-        )
-    T = cfg.simulation.step_s
-    keep = np.concatenate([[True], np.diff(l_traj) > 1e-9])
-    t0, t1 = np.interp(win, l_traj[keep], traj.t.to_numpy()[keep])
-    t_grid = t0 + np.arange(int(np.floor((t1 - t0) / T)) + 1) * T
-    seen = terrain_along(t_grid, traj, planes)
-    plant_terrain = terrain_along(t_grid, traj, truth) if truth is not None else seen
-    ctx = Context(
-        T=T,
-        robot=cfg.robot,
-        t=t_grid,
-        l=seen["l"],
-        yaw=seen["yaw"],
-        preview_l=planes.l[planes.valid].to_numpy(),
-        preview_h=planes.h[planes.valid].to_numpy(),
-        preview_roll=planes.roll[planes.valid].to_numpy(),
-        preview_pitch=planes.pitch[planes.valid].to_numpy(),
-        preview_observed_at=planes.observed_at[planes.valid].to_numpy(),
-        x=seen["x"],
-        y=seen["y"],
-        contact=cfg.contact,
-    )
-    series = {}
-    timings = {}
-    for n in names:
+    errors up to that bound, stored in summary.json as ``ceiling``. Returns summary.json."""
+    opts = Options.checked(controllers, plant, window, preview, ceiling_dh_m)
+    run = RunDir(run_dir)
+    terrain = load_terrain(run, cfg, opts)
+    t_grid = time_grid(terrain.traj, terrain.window, cfg.simulation.step_s)
+    ctx = make_context(t_grid, terrain, cfg)
+    plant_terrain = terrain_along(t_grid, terrain.traj, terrain.plant)
+    series, timings = {}, {}
+    for n in opts.controllers or check_names(None):
         ts = time.perf_counter()
-        series[n] = simulate_one(n, ctx, plant_terrain, cfg.robot, ccfg, preview)
+        series[n] = simulate_one(n, ctx, plant_terrain, cfg.robot, ccfg, opts.preview)
         timings[f"{n}_s"] = time.perf_counter() - ts
-    summary = summarise(series, cfg.robot)
-    ceiling = None
-    if ceiling_dh_m is not None:
+    summary = {
+        "stage": "simulate",
+        "controllers": summarise(series, cfg.robot),
+        "window_l_m": list(terrain.window),
+        "plant": str(opts.plant),
+        "preview": str(opts.preview),
+        "steps": int(t_grid.size),
+        "step_s": cfg.simulation.step_s,
+        "timings": timings,
+    }
+    if opts.ceiling_dh_m is not None:
         ts = time.perf_counter()
-        c = stability_ceiling(plant_terrain, T, cfg.robot, cfg.contact, ceiling_dh_m)
+        summary["ceiling"] = ceiling_summary(plant_terrain, t_grid, cfg, opts.ceiling_dh_m)
         timings["ceiling_s"] = time.perf_counter() - ts
-        ceiling = {
-            "beta_min_deg": float(np.degrees(c["beta_min_rad"])),
-            "dh_max_m": ceiling_dh_m,
-            "l_m": float(plant_terrain["l"][c["k"]]),
-            "t_s": float(t_grid[c["k"]]),
-            "lattice_m": c["grid_m"],
-        }
-    rows = []
-    for n, s in series.items():
-        df = pd.DataFrame(
-            {
-                "controller": n,
-                "t": t_grid,
-                "l": seen["l"],
-                **{
-                    k: s[k]
-                    for k in (
-                        "d1",
-                        "d2",
-                        "u1",
-                        "u2",
-                        "h",
-                        "roll",
-                        "pitch",
-                        "gamma1",
-                        "gamma2",
-                        "dgamma",
-                        "beta",
-                        "cost",
-                        "cost_orientation",
-                        "cost_stability",
-                        "solve_s",
-                    )
-                },
-            }
+    with run.writer("simulate") as out:
+        out.table(
+            "timeseries.parquet",
+            pd.concat([series_table(n, ctx, s) for n, s in series.items()], ignore_index=True),
         )
-        df["coincident"] = s["coincident"]
-        rows.append(df)
-    with atomic_dir(run_dir / "simulate", force=True) as tmp:
-        write_parquet(tmp / "timeseries.parquet", pd.concat(rows, ignore_index=True))
-        timings["total_s"] = time.perf_counter() - t_start
-        out = {
-            "stage": "simulate",
-            "controllers": summary,
-            "window_l_m": list(win),
-            "plant": plant,
-            "preview": preview,
-            "steps": int(t_grid.size),
-            "step_s": T,
-            "timings": timings,
-        }
-        if ceiling is not None:
-            out["ceiling"] = ceiling
-        write_json(tmp / "summary.json", out)
-        write_json(
-            tmp / "manifest.json",
-            {
-                "stage": "simulate",
-                "inputs": {
-                    f"{st}/{n}": sha256_file(run_dir / st / n)
-                    for st, n in (("ingest", "trajectory.parquet"), ("model", "planes.parquet"))
-                },
-                "config": {
-                    "aamr": to_plain(cfg),
-                    "controllers": to_plain(ccfg),
-                    "names": names,
-                    "plant": plant,
-                },
-                "timings": timings,
-                "packages": package_versions(),
-                "orthonormal_error_max": max(s["orthonormal_error"] for s in series.values()),
-            },
+        out.json("summary.json", summary)
+        out.finish(
+            terrain.inputs,
+            simulate_config(cfg, ccfg, opts),
+            {"steps": int(t_grid.size), "controllers": len(series)},
+            timings,
+            orthonormal_error_max=max(s["orthonormal_error"] for s in series.values()),
         )
-    return out
+    return summary

@@ -1,0 +1,473 @@
+"""The run directory: the contract between the stages, owned here and nowhere else.
+
+For each stage this module declares its output files with their schemas, the files of
+earlier stages (and of the dataset) it reads, and the config sections its result
+depends on. It reads and writes those files, writes the one manifest shape, and derives
+the fingerprint that ``aamr run`` compares to decide whether a stage is current.
+
+::
+
+    RUN/ingest/   points.parquet trajectory.parquet cloud.ply manifest.json
+    RUN/model/    dem.npz terrain.ply terrain_simplified.ply contacts.parquet
+                  planes.parquet manifest.json
+    RUN/simulate/ timeseries.parquet summary.json manifest.json
+    RUN/report/   recording.rrd report.md figures/*.png manifest.json
+
+Every manifest has the keys of :data:`MANIFEST_KEYS`: ``inputs`` (each file read, as
+``stage/name`` or ``dataset/...``/``truth/...``, with its path and SHA-256), the
+resolved ``config``, the ``outputs`` (name -> SHA-256), ``counts``, ``timings``,
+``warnings``, ``packages`` and the ``fingerprint`` (a digest of the inputs' hashes and
+the config). A stage adds its own details beside them.
+
+Opening a stage's files checks them: the manifest must be there and readable, every
+output must hash to what the manifest recorded, and the stage's recorded inputs must
+be the files the earlier stages hold now. A file that fails is refused with its name
+and what to rerun; nothing computes on an edited or mismatched input.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .errors import DataError
+from .io import atomic_dir, input_record, package_versions, save_npz, sha256_file, write_json
+
+F64, F32, I32, I16, I64, BOOL, STR = (
+    pa.float64(),
+    pa.float32(),
+    pa.int32(),
+    pa.int16(),
+    pa.int64(),
+    pa.bool_(),
+    pa.string(),
+)
+
+
+def _schema(*cols: tuple[str, pa.DataType]) -> pa.Schema:
+    return pa.schema(list(cols))
+
+
+POINTS = _schema(
+    ("t", F64),
+    ("x", F64),
+    ("y", F64),
+    ("z", F64),
+    ("range", F32),
+    ("bearing", F32),
+    ("intensity", F32),
+    ("scan", I32),
+    ("beam", I16),
+)
+TRAJECTORY = _schema(*((c, F64) for c in ("t", "x", "y", "z", "roll", "pitch", "yaw", "l")))
+PLANES = _schema(
+    *((c, F64) for c in ("l", "t", "x", "y", "yaw", "h", "roll", "pitch", "nx", "ny", "nz")),
+    ("valid", BOOL),
+    ("observed_at", F64),
+)
+CONTACTS = _schema(
+    ("l", F64), ("t", F64), ("wheel", I16), ("x", F64), ("y", F64), ("z", F64), ("valid", BOOL)
+)
+# The body pose (reference point x, y, z in E^I; ZYX roll, pitch, yaw) and the two leg
+# contact points (c1 left, c2 right) that the plant computed, per controller and step.
+POSE_COLUMNS = ("x", "y", "z", "roll", "pitch", "yaw")
+CONTACT_POINT_COLUMNS = ("c1_x", "c1_y", "c1_z", "c2_x", "c2_y", "c2_z")
+TIMESERIES = _schema(
+    ("controller", STR),
+    ("t", F64),
+    ("l", F64),
+    *(
+        (c, F64)
+        for c in (
+            "d1",
+            "d2",
+            "u1",
+            "u2",
+            "h",
+            *POSE_COLUMNS,
+            *CONTACT_POINT_COLUMNS,
+            "gamma1",
+            "gamma2",
+            "dgamma",
+            "beta",
+            "cost",
+            "cost_orientation",
+            "cost_stability",
+            "solve_s",
+        )
+    ),
+    ("coincident", pa.list_(I64)),
+)
+SCHEMAS: dict[str, pa.Schema] = {
+    "ingest/points.parquet": POINTS,
+    "ingest/trajectory.parquet": TRAJECTORY,
+    "model/planes.parquet": PLANES,
+    "model/contacts.parquet": CONTACTS,
+    "simulate/timeseries.parquet": TIMESERIES,
+}
+# The per-tile layers of dem.npz (one schema, one tile or many).
+DEM_LAYERS = ("heights", "counts", "spread", "valid", "label", "origin")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """A stage's part of the contract: its outputs (files in its folder), the run files
+    it reads (``stage/name``), and the config sections its result depends on."""
+
+    name: str
+    outputs: tuple[str, ...]
+    reads: tuple[str, ...]
+    config: tuple[str, ...]
+
+
+STAGES: dict[str, Stage] = {
+    s.name: s
+    for s in (
+        Stage("ingest", ("points.parquet", "trajectory.parquet", "cloud.ply"), (), ("ingest",)),
+        Stage(
+            "model",
+            (
+                "dem.npz",
+                "terrain.ply",
+                "terrain_simplified.ply",
+                "contacts.parquet",
+                "planes.parquet",
+            ),
+            ("ingest/points.parquet", "ingest/trajectory.parquet", "ingest/manifest.json"),
+            ("terrain", "footprint", "simulation"),
+        ),
+        Stage(
+            "simulate",
+            ("timeseries.parquet", "summary.json"),
+            ("ingest/trajectory.parquet", "ingest/manifest.json", "model/planes.parquet"),
+            ("robot", "simulation", "contact", "footprint", "controllers"),
+        ),
+        Stage(
+            "report",
+            ("recording.rrd", "report.md", "figures"),
+            (
+                "ingest/points.parquet",
+                "ingest/trajectory.parquet",
+                "ingest/manifest.json",
+                "model/dem.npz",
+                "model/terrain.ply",
+                "model/terrain_simplified.ply",
+                "model/contacts.parquet",
+                "model/planes.parquet",
+                "model/manifest.json",
+                "simulate/timeseries.parquet",
+                "simulate/summary.json",
+                "simulate/manifest.json",
+            ),
+            (),
+        ),
+    )
+}
+ORDER = tuple(STAGES)
+MANIFEST = "manifest.json"
+MANIFEST_KEYS = (
+    "stage",
+    "fingerprint",
+    "inputs",
+    "config",
+    "outputs",
+    "counts",
+    "timings",
+    "warnings",
+    "packages",
+)
+TRUTH_FILES = ("planes.parquet", "returns.parquet")
+
+
+def digest(obj: Any) -> str:
+    """SHA-256 of a JSON-able object in canonical form."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def fingerprint(inputs: Mapping[str, Mapping], config: Any) -> str:
+    """What a stage's result depends on: its inputs' content and its resolved config."""
+    return digest({"inputs": {k: v["sha256"] for k, v in inputs.items()}, "config": config})
+
+
+def stage_config(stage: str, aamr: Mapping, ccfg: Mapping | None = None, **options):
+    """The config a stage records (and its fingerprint covers): the sections of the
+    resolved configs it depends on (``aamr`` and the controllers' ``ccfg``, as plain
+    dicts) and the stage's own options."""
+    spec = STAGES[stage]
+    sections = {k: aamr[k] for k in spec.config if k in aamr}
+    if "controllers" in spec.config:
+        sections["controllers"] = dict(ccfg or {})
+    return {"sections": sections, "options": dict(sorted(options.items()))}
+
+
+def _file_hash(path: Path) -> str:
+    return input_record(path)["sha256"] if path.is_dir() else sha256_file(path)
+
+
+def _rerun(stage: str) -> str:
+    return f"rerun `aamr {stage}`"
+
+
+class RunDir:
+    """A run directory. Paths of declared files only; every read of a stage's files
+    checks that stage first (:meth:`verified`)."""
+
+    def __init__(self, root: Path | str):
+        self.root = Path(root)
+        self._verified: dict[str, dict] = {}
+
+    # --- paths -----------------------------------------------------------------------
+    def folder(self, stage: str) -> Path:
+        STAGES[stage]
+        return self.root / stage
+
+    def path(self, key: str) -> Path:
+        """The path of a declared file, ``stage/name`` (``stage/manifest.json`` too)."""
+        stage, name = key.split("/", 1)
+        if name != MANIFEST and name not in STAGES[stage].outputs:
+            raise KeyError(f"{key} is not a file of the run directory's contract")
+        return self.root / stage / name
+
+    # --- manifests and checks --------------------------------------------------------
+    def manifest(self, stage: str) -> dict:
+        """The stage's manifest, read and checked for the one shape."""
+        f = self.path(f"{stage}/{MANIFEST}")
+        if not f.is_file():
+            raise DataError(f"{f}: missing — run `aamr {stage}` first")
+        try:
+            man = json.loads(f.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise DataError(f"{f}: not valid JSON ({err}); {_rerun(stage)}") from None
+        missing = [k for k in MANIFEST_KEYS if not isinstance(man, dict) or k not in man]
+        if missing or man.get("stage") != stage:
+            what = f"lacks {', '.join(missing)}" if missing else "names another stage"
+            raise DataError(f"{f}: not a {stage} manifest ({what}); {_rerun(stage)}")
+        return man
+
+    def verified(self, stage: str) -> dict:
+        """The manifest of ``stage`` after checking that every output hashes to what it
+        recorded and that its inputs are the files the earlier stages hold now."""
+        if stage in self._verified:
+            return self._verified[stage]
+        man = self.manifest(stage)
+        for name in STAGES[stage].outputs:
+            f = self.folder(stage) / name
+            if not f.exists():
+                raise DataError(f"{f}: missing ({stage}/ is incomplete); {_rerun(stage)}")
+            if _file_hash(f) != man["outputs"].get(name):
+                raise DataError(
+                    f"{f}: does not match {self.path(f'{stage}/{MANIFEST}')} "
+                    f"(edited or stale); {_rerun(stage)}"
+                )
+        for key in STAGES[stage].reads:
+            up = key.split("/", 1)[0]
+            now = self._current_hash(key)
+            if man["inputs"].get(key, {}).get("sha256") != now:
+                raise DataError(
+                    f"{self.folder(stage)}: made from another {self.path(key)} "
+                    f"(stale; {_rerun(stage)} after `aamr {up}`)"
+                )
+        self._verified[stage] = man
+        return man
+
+    def _current_hash(self, key: str) -> str:
+        stage, name = key.split("/", 1)
+        up = self.verified(stage)
+        if name == MANIFEST:
+            return sha256_file(self.path(key))
+        return up["outputs"][name]
+
+    def input_records(self, stage: str, external: Mapping[str, Mapping] | None = None):
+        """The ``inputs`` a stage records: each run file it reads (checked), plus
+        ``external`` records (dataset or truth files: path and sha256)."""
+        out = {
+            key: {"path": str(self.path(key)), "sha256": self._current_hash(key)}
+            for key in STAGES[stage].reads
+        }
+        return out | dict(external or {})
+
+    def is_current(self, stage: str, expected_fingerprint: str) -> bool:
+        """Whether ``stage`` is complete, unedited, made from today's inputs and with
+        the fingerprint expected."""
+        try:
+            return self.verified(stage)["fingerprint"] == expected_fingerprint
+        except DataError:
+            return False
+
+    def forget(self, stage: str | None = None) -> None:
+        """Drop cached checks (after a stage was rewritten)."""
+        if stage is None:
+            self._verified.clear()
+        else:
+            for s in ORDER[ORDER.index(stage) :]:
+                self._verified.pop(s, None)
+
+    # --- readers ---------------------------------------------------------------------
+    def read_table(self, key: str, columns: list[str] | None = None) -> pd.DataFrame:
+        """A Parquet file of the contract, checked against its stage's manifest and
+        its schema."""
+        self.verified(key.split("/", 1)[0])
+        return read_table(self.path(key), SCHEMAS[key], columns)
+
+    def read_json(self, key: str) -> dict:
+        self.verified(key.split("/", 1)[0])
+        return json.loads(self.path(key).read_text(encoding="utf-8"))
+
+    def read_dem(self) -> list[dict[str, np.ndarray]]:
+        self.verified("model")
+        return load_dem(self.path("model/dem.npz"))
+
+    def file(self, key: str) -> Path:
+        """The path of a file to be read by another library (PLY, RRD), after checking
+        its stage."""
+        self.verified(key.split("/", 1)[0])
+        return self.path(key)
+
+    # --- truth of a synthetic dataset -----------------------------------------------
+    def truth_dir(self) -> Path | None:
+        """The ``truth/`` folder of the dataset that ingest read, if it has one."""
+        src = self.verified("ingest")["inputs"].get("dataset/dataset.toml", {}).get("path")
+        d = Path(src).parent / "truth" if src else None
+        return d if d is not None and (d / "planes.parquet").is_file() else None
+
+    def truth_records(self, names=TRUTH_FILES) -> dict[str, dict]:
+        d = self.truth_dir()
+        if d is None:
+            return {}
+        return {f"truth/{n}": input_record(d / n) for n in names if (d / n).is_file()}
+
+    # --- writing ---------------------------------------------------------------------
+    @contextlib.contextmanager
+    def writer(self, stage: str) -> Iterator[StageWriter]:
+        """Build ``stage``'s folder under a temporary name; it replaces the old one
+        only when :meth:`StageWriter.finish` has written the manifest."""
+        with atomic_dir(self.folder(stage), force=True) as tmp:
+            w = StageWriter(stage, tmp)
+            yield w
+            if not w.finished:
+                raise RuntimeError(f"{stage}: the stage writer was not finished")
+        self.forget(stage)
+
+
+class StageWriter:
+    """Writes one stage's outputs into its temporary folder, then its manifest."""
+
+    def __init__(self, stage: str, folder: Path):
+        self.stage = stage
+        self.folder = folder
+        self.finished = False
+        self._t0 = time.perf_counter()
+
+    def path(self, name: str) -> Path:
+        if name not in STAGES[self.stage].outputs:
+            raise KeyError(f"{self.stage}/{name} is not a file of the contract")
+        return self.folder / name
+
+    def table(self, name: str, df: pd.DataFrame | pa.Table) -> None:
+        """Write a Parquet output in its declared schema (columns and types)."""
+        from .io import write_parquet
+
+        write_parquet(self.path(name), conform(df, SCHEMAS[f"{self.stage}/{name}"]))
+
+    def json(self, name: str, data: Any) -> None:
+        write_json(self.path(name), data)
+
+    def finish(
+        self,
+        inputs: Mapping[str, Mapping],
+        config: Any,
+        counts: Mapping,
+        timings: Mapping,
+        warnings: list[str] | None = None,
+        **details: Any,
+    ) -> dict:
+        """Hash the outputs, write the manifest last; returns it."""
+        missing = [n for n in STAGES[self.stage].outputs if not (self.folder / n).exists()]
+        if missing:
+            raise RuntimeError(f"{self.stage}: outputs not written: {', '.join(missing)}")
+        man = {
+            "stage": self.stage,
+            "fingerprint": fingerprint(inputs, config),
+            "inputs": dict(inputs),
+            "config": config,
+            "outputs": {n: _file_hash(self.folder / n) for n in STAGES[self.stage].outputs},
+            "counts": dict(counts),
+            "timings": {"total_s": time.perf_counter() - self._t0, **timings},
+            "warnings": list(warnings or []),
+            "packages": package_versions(),
+            **details,
+        }
+        write_json(self.folder / MANIFEST, man)
+        self.finished = True
+        return man
+
+
+def conform(df: pd.DataFrame | pa.Table, schema: pa.Schema) -> pa.Table:
+    """``df`` as a table of exactly ``schema``'s columns, in its order and types."""
+    table = df if isinstance(df, pa.Table) else pa.Table.from_pandas(df, preserve_index=False)
+    have = set(table.column_names)
+    missing = [f.name for f in schema if f.name not in have]
+    extra = sorted(have - set(schema.names))
+    if missing or extra:
+        raise ValueError(f"columns do not match the contract: missing {missing}, extra {extra}")
+    return table.select(schema.names).cast(schema)
+
+
+def read_table(path: Path, schema: pa.Schema, columns: list[str] | None = None) -> pd.DataFrame:
+    """Read a Parquet file and check it carries ``schema``'s columns and types."""
+    try:
+        have = pq.read_schema(path)
+    except (OSError, pa.ArrowException) as err:
+        raise DataError(f"{path}: not a readable Parquet file ({err})") from None
+    wrong = [
+        f"{f.name} ({'missing' if f.name not in have.names else have.field(f.name).type})"
+        for f in schema
+        if f.name not in have.names or not have.field(f.name).type.equals(f.type)
+    ]
+    if wrong:
+        raise DataError(f"{path}: columns do not match the contract: {', '.join(wrong)}")
+    try:
+        return pq.read_table(path, columns=columns).to_pandas()
+    except (OSError, pa.ArrowException) as err:
+        raise DataError(f"{path}: not a readable Parquet file ({err})") from None
+
+
+def save_dem(path: Path, tiles: list[dict[str, np.ndarray]], cell_m: float, l_ranges) -> None:
+    """dem.npz: ``tiles`` (count), ``cell`` (m), ``tile_l_range`` (tiles, 2; NaN for a
+    single grid over the whole run) and per tile k the layers DEM_LAYERS as
+    ``NAME_kkk``: heights (float64, NaN where no ground), counts (int32 returns per
+    cell), spread (float32 highest minus lowest return), valid (bool), label (uint8,
+    model.ground.LABEL_NAMES), origin (x0, y0 of cell (0, 0)'s centre, m)."""
+    layers: dict[str, np.ndarray] = {
+        "tiles": np.array(len(tiles)),
+        "cell": np.array(float(cell_m)),
+        "tile_l_range": np.array(l_ranges, dtype=float).reshape(len(tiles), 2),
+    }
+    for k, t in enumerate(tiles):
+        layers |= {f"{name}_{k:03d}": np.asarray(t[name]) for name in DEM_LAYERS}
+    save_npz(path, **layers)
+
+
+def load_dem(path: Path) -> list[dict[str, np.ndarray]]:
+    """The tiles of a dem.npz (:func:`save_dem`), each a dict of DEM_LAYERS plus
+    ``cell``."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            n, cell = int(z["tiles"]), float(z["cell"])
+            return [
+                {name: z[f"{name}_{k:03d}"] for name in DEM_LAYERS} | {"cell": cell}
+                for k in range(n)
+            ]
+    except (OSError, KeyError, ValueError) as err:
+        raise DataError(f"{path}: not a ground grid of this pipeline ({err})") from None
