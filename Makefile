@@ -49,7 +49,7 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_batch.py
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check aamr_pipeline tests bench
+	$(VENV)/bin/ruff check aamr_pipeline cli tests bench
 
 clean:
 	rm -rf runs .pytest_cache .ruff_cache

@@ -7,6 +7,7 @@ the Laurel vehicle's. ``load_*`` functions read a TOML file and raise a
 
 from __future__ import annotations
 
+import importlib.resources
 import math
 import tomllib
 from pathlib import Path
@@ -16,7 +17,19 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from .errors import ConfigError
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+def _config_dir() -> Path:
+    """The folder of the default TOML files: the package data of ``aamr_pipeline.configs``
+    (the repository's top-level configs/, installed under that name from a wheel and
+    mapped to it by an editable install), or that configs/ itself when the source tree is
+    imported without being installed."""
+    try:
+        return Path(str(importlib.resources.files("aamr_pipeline.configs")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "configs"
+
+
+CONFIG_DIR = _config_dir()
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -316,13 +329,9 @@ def load_config(path: Path | str, model: type[M]) -> M:
 
 
 def load_named(name: str, path: Path | str | None = None):
-    """Load config ``name`` ('laurel', 'aamr', 'controllers') from ``path`` or configs/.
-
-    Installed from a wheel there is no configs/ beside the package: the defaults are
-    then the models' own, which configs/ states (tests/test_config.py keeps them equal)."""
+    """Load config ``name`` ('laurel', 'aamr', 'controllers') from ``path`` or the bundled
+    configs/ (:data:`CONFIG_DIR`)."""
     fname, model = DEFAULT_FILES[name]
-    if path is None and not (CONFIG_DIR / fname).exists():
-        return model()
     return load_config(path if path is not None else CONFIG_DIR / fname, model)
 
 

@@ -15,7 +15,7 @@ BUNDLED = ROOT / "data" / "soergel-sim"
 def aamr(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     """Run the CLI as a user would (a subprocess of the installed entry point)."""
     proc = subprocess.run(
-        [sys.executable, "-m", "aamr_pipeline.cli.main", *args],
+        [sys.executable, "-m", "cli", *args],
         capture_output=True,
         text=True,
         cwd=ROOT,

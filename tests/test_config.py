@@ -83,8 +83,7 @@ def test_config_show_prints_resolved_toml():
 
 
 def test_config_files_state_the_code_defaults():
-    """configs/ and the typed models' defaults are the same configuration (a wheel, which
-    has no configs/, runs on the defaults)."""
+    """configs/ and the typed models' defaults are the same configuration."""
     from aamr_pipeline.config import DEFAULT_FILES, load_named
 
     for name, (_, model) in DEFAULT_FILES.items():

@@ -144,7 +144,7 @@ def test_killed_batch_resumes_without_redoing_finished_work(batch_root, tmp_path
         [
             sys.executable,
             "-m",
-            "aamr_pipeline.cli.main",
+            "cli",
             "batch",
             str(root),
             "--out",

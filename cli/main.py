@@ -14,8 +14,8 @@ from typing import Annotated
 
 import typer
 
-from .. import __version__
-from ..errors import AamrError
+from aamr_pipeline import __version__
+from aamr_pipeline.errors import AamrError
 
 app = typer.Typer(
     name="aamr",
@@ -116,13 +116,13 @@ def synth(
     from rich.console import Console
     from rich.table import Table
 
-    from ..config import load_named
-    from ..synth.generate import run_synth
-    from ..synth.scenarios import SynthOptions
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.synth.generate import run_synth
+    from aamr_pipeline.synth.scenarios import SynthOptions
 
     if resolution_deg is not None and resolution_deg not in (1.0, 0.5):
         _fail(f"--resolution-deg: must be 1.0 or 0.5, got {resolution_deg}")
-    from ..synth.formats.convert import FORMATS, ROS_INS
+    from aamr_pipeline.synth.formats.convert import FORMATS, ROS_INS
 
     if format not in FORMATS:
         _fail(f"--format: must be one of {', '.join(FORMATS)}, got {format!r}")
@@ -191,7 +191,7 @@ def preview(
 ) -> None:
     """Write a Rerun recording of a synthetic dataset's truth (terrain, labelled
     returns, trajectory, theta(l)); open it with `rerun FILE`."""
-    from ..synth.preview import write_preview
+    from aamr_pipeline.synth.preview import write_preview
 
     if not (dataset / "dataset.toml").is_file():
         _fail(f"{dataset}: not a dataset folder (no dataset.toml)")
@@ -225,8 +225,8 @@ def ingest(
     from rich.console import Console
     from rich.table import Table
 
-    from ..config import load_named
-    from ..ingest.run import IngestOptions, run_ingest
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.ingest.run import IngestOptions, run_ingest
 
     for name, value, allowed in (
         ("--ins-format", ins_format, ("native", "sbet", "pospac", "rosbag", "auto")),
@@ -271,8 +271,8 @@ def model(
     from rich.console import Console
     from rich.table import Table
 
-    from ..config import load_named
-    from ..model.run import run_model
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.model.run import run_model
 
     win = None
     if window is not None:
@@ -339,8 +339,8 @@ def simulate(
     """Robot simulation under std, P and PFC controllers; the paper's Table 1."""
     from rich.console import Console
 
-    from ..config import load_named
-    from ..simulate.run import run_simulate
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.simulate.run import run_simulate
 
     if plant not in ("estimate", "truth"):
         _fail(f"--plant: must be estimate or truth, got {plant!r}")
@@ -380,7 +380,7 @@ def report(
     run: Annotated[Path, typer.Argument(help="Run directory (ingest/, model/, simulate/).")],
 ) -> None:
     """Rerun recording, figures and a written report: RUN/report/."""
-    from ..report.run import run_report
+    from aamr_pipeline.report.run import run_report
 
     try:
         out = run_report(run)
@@ -420,7 +420,7 @@ def _table1(console, controllers: dict, title: str):
     from rich.table import Table
     from rich.text import Text
 
-    from .. import table1 as t1
+    from aamr_pipeline import table1 as t1
 
     names, rows = t1.table1_cells(controllers)
 
@@ -477,8 +477,8 @@ def run(
     """All stages: ingest -> model -> simulate -> report (up-to-date stages are skipped)."""
     from rich.console import Console
 
-    from ..config import load_named
-    from ..pipeline import run_pipeline
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.pipeline import run_pipeline
 
     console = Console(stderr=True)
     try:
@@ -522,8 +522,8 @@ def batch(
     from rich.console import Console
     from rich.table import Table
 
-    from ..config import load_named
-    from ..pipeline import run_batch
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.pipeline import run_batch
 
     console = Console(stderr=True)
     try:
@@ -588,7 +588,7 @@ def config_show(
     """Print the resolved (validated, defaults filled) configuration as TOML."""
     import tomli_w
 
-    from ..config import DEFAULT_FILES, load_named, to_plain
+    from aamr_pipeline.config import DEFAULT_FILES, load_named, to_plain
 
     names = [name] if name else list(DEFAULT_FILES)
     for n in names:
