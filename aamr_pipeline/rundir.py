@@ -14,7 +14,8 @@ the fingerprint that ``aamr run`` compares to decide whether a stage is current.
     RUN/report/   recording.rrd report.md figures/*.png manifest.json
 
 Every manifest has the keys of :data:`MANIFEST_KEYS`: ``inputs`` (each file read, as
-``stage/name`` or ``dataset/...``/``truth/...``, with its path and SHA-256), the
+``stage/name`` or ``dataset/...``/``truth/...``, with its path and SHA-256; for an
+earlier stage's manifest, the digest of its fingerprint and outputs), the
 resolved ``config``, the ``outputs`` (name -> SHA-256), ``counts``, ``timings``,
 ``warnings``, ``packages`` and the ``fingerprint`` (a digest of the inputs' hashes and
 the config). A stage adds its own details beside them.
@@ -285,7 +286,9 @@ class RunDir:
         stage, name = key.split("/", 1)
         up = self.verified(stage)
         if name == MANIFEST:
-            return sha256_file(self.path(key))
+            # What the manifest says, not when: its fingerprint and its outputs' hashes
+            # (a stage rerun that makes the same files leaves later stages current).
+            return digest({"fingerprint": up["fingerprint"], "outputs": up["outputs"]})
         return up["outputs"][name]
 
     def input_records(self, stage: str, external: Mapping[str, Mapping] | None = None):

@@ -233,6 +233,7 @@ def ingest(
 
     from aamr_pipeline.config import load_named
     from aamr_pipeline.ingest.run import IngestOptions, run_ingest
+    from aamr_pipeline.rundir import RunDir
 
     opts = IngestOptions(
         None if ins_format is None else str(ins_format),
@@ -245,7 +246,7 @@ def ingest(
     except AamrError as err:
         _fail(str(err))
     console = Console(stderr=True)
-    table = Table(title=f"aamr ingest -> {out / 'ingest'}", show_header=False)
+    table = Table(title=f"aamr ingest -> {RunDir(out).folder('ingest')}", show_header=False)
     c = m["counts"]
     table.add_row("scans / beams", f"{c['scans']} / {c['beams']}")
     table.add_row("points", str(c["points"]))
@@ -278,6 +279,7 @@ def model(
 
     from aamr_pipeline.config import load_named
     from aamr_pipeline.model.run import run_model
+    from aamr_pipeline.rundir import RunDir
 
     win = None
     if window is not None:
@@ -294,7 +296,7 @@ def model(
     except AamrError as err:
         _fail(str(err))
     console = Console(stderr=True)
-    table = Table(title=f"aamr model -> {run / 'model'}", show_header=False)
+    table = Table(title=f"aamr model -> {RunDir(run).folder('model')}", show_header=False)
     table.add_row("ground cells", ", ".join(f"{k} {v}" for k, v in m["dem"]["cells"].items()))
     me = m["mesh"]
     table.add_row(
@@ -381,13 +383,15 @@ def report(
 ) -> None:
     """Rerun recording, figures and a written report: RUN/report/."""
     from aamr_pipeline.report.run import run_report
+    from aamr_pipeline.rundir import RunDir
 
     try:
         out = run_report(run)
     except AamrError as err:
         _fail(str(err))
     typer.echo(
-        f"wrote {run / 'report'}: recording.rrd ({out['recording_bytes'] / 1e6:.1f} MB), "
+        f"wrote {RunDir(run).folder('report')}: recording.rrd "
+        f"({out['recording_bytes'] / 1e6:.1f} MB), "
         f"report.md, figures/ ({len(out['figures'])}) in {out['timings']['total_s']:.1f} s"
         f"; open with: aamr view {run}"
     )

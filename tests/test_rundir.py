@@ -1,0 +1,171 @@
+"""The run directory's contract (aamr_pipeline/rundir.py): one owner of the paths, edited
+or mismatched stage outputs refused by every later stage, `aamr run` redoing exactly
+what depends on a change, and the report drawing the poses the simulator computed."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from aamr_pipeline.rundir import MANIFEST_KEYS, ORDER, STAGES, RunDir
+from tests.conftest import BUNDLED, ROOT, aamr
+
+STAGE_PATH = re.compile(r"""/\s*["'](ingest|model|simulate|report)["']""")
+
+
+def test_no_stage_path_is_built_outside_the_run_directory_module():
+    """Every `run / "stage"` path of the package and the CLI lives in rundir.py."""
+    offenders = []
+    for folder in ("aamr_pipeline", "cli", "bench"):
+        for f in (ROOT / folder).rglob("*.py"):
+            if f.name == "rundir.py":
+                continue
+            for i, line in enumerate(f.read_text().splitlines(), 1):
+                if STAGE_PATH.search(line):
+                    offenders.append(f"{f.relative_to(ROOT)}:{i}: {line.strip()}")
+    assert not offenders, "\n".join(offenders)
+
+
+@pytest.fixture(scope="module")
+def done_run(small_native, tmp_path_factory) -> Path:
+    run = tmp_path_factory.mktemp("contract") / "run"
+    aamr("run", str(small_native), "--out", str(run))
+    return run
+
+
+def _copy(run: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "run"
+    shutil.copytree(run, out)
+    return out
+
+
+def _edit_parquet(path: Path, column: str) -> None:
+    """Change one value of ``column`` (a consistent file that another tool might write)."""
+    t = pq.read_table(path).to_pandas()
+    t.loc[t.index[len(t) // 2], column] += 0.5
+    pq.write_table(pq.read_table(path).from_pandas(t, preserve_index=False), path)
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def _refused(proc, *fragments: str) -> None:
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for f in fragments:
+        assert f in lines[0], lines[0]
+
+
+def test_every_manifest_has_the_one_shape(done_run):
+    rd = RunDir(done_run)
+    for stage in ORDER:
+        man = rd.verified(stage)
+        assert set(MANIFEST_KEYS) <= set(man), stage
+        assert set(man["outputs"]) == set(STAGES[stage].outputs)
+        for key in STAGES[stage].reads:
+            assert man["inputs"][key]["sha256"] and man["inputs"][key]["path"].endswith(key)
+
+
+@pytest.mark.parametrize(
+    ("edited", "column", "later"),
+    [
+        ("ingest/trajectory.parquet", "z", ("model", "simulate", "report")),
+        ("ingest/points.parquet", "z", ("model", "report")),
+        ("model/planes.parquet", "h", ("simulate", "report")),
+        ("simulate/timeseries.parquet", "roll", ("report",)),
+    ],
+)
+def test_an_edited_output_is_refused_by_every_later_stage(
+    done_run, tmp_path, edited, column, later
+):
+    run = _copy(done_run, tmp_path)
+    _edit_parquet(run / edited, column)
+    before = _snapshot(run)
+    for stage in later:
+        _refused(aamr(stage, str(run), check=False), edited, "does not match", "rerun `aamr")
+    assert _snapshot(run) == before  # nothing written, nothing lost
+
+
+def test_a_stage_made_from_other_data_is_refused(done_run, small_native, tmp_path):
+    """model/ of one ingest beside another ingest: simulate and report refuse the mix."""
+    other_ds = tmp_path / "other-ds"
+    shutil.copytree(small_native, other_ds)
+    toml = other_ds / "dataset.toml"
+    toml.write_text(toml.read_text() + "\n# another run\n")
+    run = _copy(done_run, tmp_path)
+    aamr("ingest", str(other_ds), "--out", str(run))
+    for stage in ("simulate", "report"):
+        _refused(aamr(stage, str(run), check=False), "model", "made from another", "ingest/")
+
+
+def _ran(proc) -> dict[str, bool]:
+    out = {}
+    for line in proc.stderr.splitlines():
+        words = line.split()
+        if words and words[0] in ORDER and len(words) > 1:
+            out[words[0]] = words[1] == "ran"
+    return out
+
+
+def test_run_redoes_exactly_what_depends_on_a_change(done_run, small_native, tmp_path):
+    run = _copy(done_run, tmp_path)
+    summary = (run / "simulate" / "summary.json").read_bytes()
+    # An edited model output: model runs again; what it makes is what it made before,
+    # so simulate and report are current again.
+    _edit_parquet(run / "model" / "planes.parquet", "h")
+    proc = aamr("run", str(small_native), "--out", str(run))
+    assert _ran(proc) == {"ingest": False, "model": True, "simulate": False, "report": False}
+    assert (run / "simulate" / "summary.json").read_bytes() == summary
+    # A changed terrain config: model and everything after it.
+    cfg = tmp_path / "aamr.toml"
+    text = (ROOT / "configs" / "aamr.toml").read_text()
+    assert "plane_step_m = 0.02" in text
+    cfg.write_text(text.replace("plane_step_m = 0.02", "plane_step_m = 0.04"))
+    proc = aamr("run", str(small_native), "--out", str(run), "--robot-config", str(cfg))
+    assert _ran(proc) == {"ingest": False, "model": True, "simulate": True, "report": True}
+    # A lost report: only the report.
+    shutil.rmtree(run / "report")
+    proc = aamr("run", str(small_native), "--out", str(run), "--robot-config", str(cfg))
+    assert _ran(proc) == {"ingest": False, "model": False, "simulate": False, "report": True}
+
+
+def _recorded_translations(rrd: Path, entity: str) -> np.ndarray:
+    rr = pytest.importorskip("rerun")
+    pytest.importorskip("datafusion")
+    with rr.server.Server(datasets={"run": [str(rrd)]}) as server:
+        ds = server.client().get_dataset("run")
+        df = ds.filter_contents([entity]).reader(index="time").to_pandas()
+    col = f"{entity}:Transform3D:translation"
+    df = df.dropna(subset=[col])
+    return np.array([np.asarray(list(v)[0], dtype=float) for v in df[col]])
+
+
+def test_the_recording_draws_the_poses_simulated_on_the_true_terrain(tmp_path):
+    """With the plant on the true planes, the recording's robots are where the simulator
+    put them: on the truth, not on the estimate (which sits an INS height error away)."""
+    from aamr_pipeline.report.recording import ROBOT_EVERY
+
+    run = tmp_path / "run"
+    aamr("ingest", str(BUNDLED), "--out", str(run))
+    aamr("model", str(run))
+    aamr("simulate", str(run), "--controllers", "std,p-orientation", "--plant", "truth")
+    aamr("report", str(run))
+    ts = RunDir(run).read_table("simulate/timeseries.parquet")
+    truth = pd.read_parquet(BUNDLED / "truth" / "planes.parquet")
+    est = RunDir(run).read_table("model/planes.parquet")
+    for name in ("std", "p-orientation"):
+        got = _recorded_translations(run / "report" / "recording.rrd", f"/world/robot/{name}")
+        sim = ts[ts.controller == name].iloc[::ROBOT_EVERY][["x", "y", "z"]].to_numpy()
+        assert got.shape == sim.shape
+        assert np.abs(got - sim).max() < 1e-5  # float32 in the recording
+    # The estimate and the truth differ by more than that: the check can tell them apart.
+    gap = np.interp(ts.l, est.l[est.valid], est.h[est.valid]) - np.interp(ts.l, truth.l, truth.h)
+    assert np.abs(gap).mean() > 0.01
