@@ -169,3 +169,84 @@ def test_the_recording_draws_the_poses_simulated_on_the_true_terrain(tmp_path):
     # The estimate and the truth differ by more than that: the check can tell them apart.
     gap = np.interp(ts.l, est.l[est.valid], est.h[est.valid]) - np.interp(ts.l, truth.l, truth.h)
     assert np.abs(gap).mean() > 0.01
+
+
+def test_tables_are_written_and_read_in_their_schema(tmp_path):
+    from aamr_pipeline.errors import DataError
+    from aamr_pipeline.rundir import CONTACTS, conform, read_table
+
+    df = pd.DataFrame(
+        {
+            "l": [0.0, 0.0],
+            "t": [1.0, 1.0],
+            "wheel": [0, 1],
+            "x": [0.1, 0.2],
+            "y": [0.0, 0.0],
+            "z": [0.3, 0.4],
+            "valid": [True, False],
+        }
+    )
+    table = conform(df, CONTACTS)
+    assert table.schema.equals(CONTACTS)  # int64 wheel cast to int16
+    with pytest.raises(ValueError, match="missing \\['valid'\\]"):
+        conform(df.drop(columns="valid"), CONTACTS)
+    with pytest.raises(ValueError, match="extra \\['w'\\]"):
+        conform(df.assign(w=1.0), CONTACTS)
+    f = tmp_path / "contacts.parquet"
+    pq.write_table(table, f)
+    assert read_table(f, CONTACTS).equals(table.to_pandas())
+    pq.write_table(table.set_column(5, "z", table["z"].cast("float32")), f)
+    with pytest.raises(DataError, match="z \\(float\\)"):
+        read_table(f, CONTACTS)
+    f.write_bytes(b"PAR1 not parquet")
+    with pytest.raises(DataError, match="not a readable Parquet file"):
+        read_table(f, CONTACTS)
+
+
+def test_dem_has_one_schema_for_one_tile_or_many(tmp_path):
+    from aamr_pipeline.rundir import DEM_LAYERS, load_dem, save_dem
+
+    rng = np.random.default_rng(1)
+    tiles = [
+        {
+            "heights": rng.normal(size=(3, 4)),
+            "counts": rng.integers(0, 9, (3, 4)).astype(np.int32),
+            "spread": rng.random((3, 4)).astype(np.float32),
+            "valid": rng.random((3, 4)) > 0.5,
+            "label": rng.integers(0, 5, (3, 4)).astype(np.uint8),
+            "origin": np.array([float(k), 2.0]),
+        }
+        for k in range(2)
+    ]
+    for n in (1, 2):
+        save_dem(tmp_path / "dem.npz", tiles[:n], 0.05, [(np.nan, np.nan)] * n)
+        back = load_dem(tmp_path / "dem.npz")
+        assert len(back) == n
+        for a, b in zip(tiles[:n], back, strict=True):
+            assert b["cell"] == 0.05
+            for k in DEM_LAYERS:
+                assert np.array_equal(a[k], b[k], equal_nan=True) and a[k].dtype == b[k].dtype
+
+
+def test_choice_lists_have_one_owner(tmp_path):
+    """The CLI's choices and the library's validation come from the registries."""
+    from aamr_pipeline import table1 as t1
+    from aamr_pipeline.control.registry import CONTROLLERS, REGISTRY, check_names, serving
+    from aamr_pipeline.ingest import sources
+    from aamr_pipeline.ingest.formats import INS_FORMATS, LASER_FORMATS
+
+    assert set(sources.INS_READERS) == set(INS_FORMATS)
+    assert set(sources.SCAN_READERS) == set(LASER_FORMATS)
+    assert t1.ORDER == CONTROLLERS and set(t1.CONTROLLER_COLOURS) == set(REGISTRY)
+    assert serving("orientation") == ["std", "p-orientation", "pfc-orientation"]
+    assert serving("stability") == ["std", "p-stability", "pfc-stability"]
+    with pytest.raises(ValueError, match="empty controller name"):
+        check_names(["", ""])
+    with pytest.raises(ValueError, match="unknown controller 'pid'"):
+        check_names(["pid"])
+    help_text = aamr("simulate", "--help").stdout
+    assert all(n in help_text for n in CONTROLLERS)
+    proc = aamr("simulate", str(tmp_path), "--controllers", ",", check=False)
+    _refused(proc, "empty controller name")
+    proc = aamr("simulate", str(tmp_path), "--plant", "model", check=False)
+    assert proc.returncode == 2 and "estimate" in proc.stderr and "truth" in proc.stderr
