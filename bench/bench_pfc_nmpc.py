@@ -20,7 +20,7 @@ import numpy as np
 
 from aamr_pipeline.along import enveloped_planes, terrain_along
 from aamr_pipeline.config import load_named
-from aamr_pipeline.control.pfc import PFC
+from aamr_pipeline.control.pfc import PFC, StepProblem
 from aamr_pipeline.ingest.run import run_ingest
 from aamr_pipeline.model.run import run_model
 from aamr_pipeline.simulate.run import run_simulate
@@ -28,21 +28,21 @@ from aamr_pipeline.simulate.run import run_simulate
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def ipopt_solve(pfc: PFC, prob: dict, u0: np.ndarray):
+def ipopt_solve(pfc: PFC, prob: StepProblem, u0: np.ndarray):
     import casadi as ca
 
     r = pfc.ctx.robot
-    L, m = r.width_m, prob["lengths"].size
+    L, m = r.width_m, prob.lengths.size
     U = ca.MX.sym("u", m, 2)
-    A = ca.DM(prob["A"])
-    d1 = prob["d"][0] + ca.mtimes(A, U[:, 0])
-    d2 = prob["d"][1] + ca.mtimes(A, U[:, 1])
+    A = ca.DM(prob.A)
+    d1 = prob.d[0] + ca.mtimes(A, U[:, 0])
+    d2 = prob.d[1] + ca.mtimes(A, U[:, 1])
     dd = d2 - d1
     r_ = ca.sqrt(dd**2 + L**2)
     h = 0.5 * L * (d1 + d2) / r_
-    terr = prob["terr"]
+    terr = prob.terrain
     if pfc.objective == "orientation":
-        e = ca.DM(terr["roll"]) - ca.atan(dd / L) - ca.DM(prob["w_ref"])
+        e = ca.DM(terr["roll"]) - ca.atan(dd / L) - ca.DM(prob.w_ref)
     else:
         if "gy" in terr:  # the terrain's wrench (robot.model.terrain_tipover)
             keys = ("gy", "gz", "ny", "nz", "eta0", "spin", "spin2")
@@ -62,8 +62,8 @@ def ipopt_solve(pfc: PFC, prob: dict, u0: np.ndarray):
             g1 = ca.atan(0.5 * L / d1) + alpha
             g2 = ca.atan(0.5 * L / d2) - alpha
         beta = ca.fmin(g1, g2)
-        e = (g1 - g2 - ca.DM(prob["w_ref"])) / beta
-    lam = prob["lam"]
+        e = (g1 - g2 - ca.DM(prob.w_ref)) / beta
+    lam = prob.sqrt_lambda_u
     hs = pfc.cfg.height_scale_m
     J = ca.sumsqr((h - r.h_star_m) / hs) + ca.sumsqr(e) + lam**2 * ca.sumsqr(U)
     # Leg lengths at every segment end inside the stroke, the clearance inside its band.
@@ -138,7 +138,7 @@ def main() -> None:
                     prob = pfc.problem(k, d)
                     u0 = pfc.warm_start(prob)
                     if not warm or u0 is None:
-                        u0 = np.zeros((prob["lengths"].size, 2))
+                        u0 = np.zeros((prob.lengths.size, 2))
                     ts = time.perf_counter()
                     u = pfc.solve(prob, u0)
                     t_pfc.append(time.perf_counter() - ts)
@@ -148,7 +148,7 @@ def main() -> None:
                         c_pfc = pfc.cost(prob, u)
                         ratios.append((c_pfc + 1e-12) / (c_ip + 1e-12))
                         costs.append((c_pfc, c_ip))
-                    pfc.prev_u = np.repeat(u, prob["lengths"], axis=0)
+                    pfc.prev_u = np.repeat(u, prob.lengths, axis=0)
                     cmd = np.clip(u[0], -r.u_max_m_s, r.u_max_m_s)
                     d = np.clip(d + T * cmd, r.stroke_min_m, r.stroke_max_m)
                 rc = np.array(ratios)

@@ -316,13 +316,15 @@ def test_closed_form_static_stability_matches_the_force_angle_measure():
 
 
 def test_constrained_gauss_newton_step_meets_the_kkt_conditions():
-    """The PFC's step on random problems with the PFC's constraint layout (speed bounds,
-    then the stroke at every segment end), from feasible points, degenerate ones included
-    (a leg at its stroke end and its speed bound at once): feasible, and stationary with
-    non-negative multipliers on the active constraints (checked by NNLS)."""
+    """The PFC's step on random problems with the PFC's own constraints (leg_constraints:
+    speed bounds, the stroke at every segment end), from feasible points, degenerate ones
+    included (a leg at its stroke end and its speed bound at once): feasible to 1e-10, and
+    stationary with non-negative multipliers on the active constraints (NNLS, to 1e-6 of
+    the gradient at the start)."""
     from scipy.optimize import nnls
 
-    from aamr_pipeline.control.pfc import _qp_step
+    from aamr_pipeline.control.pfc import leg_constraints, segment_map
+    from aamr_pipeline.control.qp import Status, lsq_step
 
     rng = np.random.default_rng(5)
     T, umax, lo, hi = 0.02, 0.1, 0.3, 0.9
@@ -331,10 +333,7 @@ def test_constrained_gauss_newton_step_meets_the_kkt_conditions():
         m = int(rng.integers(1, 13))
         n = 2 * m
         lengths = rng.integers(1, 20, m)
-        A = np.tril(np.ones((m, m))) * lengths[None, :] * T
-        S = np.zeros((n, n))
-        S[:m, :m] = A
-        S[m:, m:] = A
+        A = segment_map(lengths, T)
         if trial % 2:  # degenerate: leg 1 reaches its top, leg 2 its bottom, at full speed
             d = np.array([hi - T * lengths[0] * umax, lo + T * lengths[0] * umax])
             x = np.zeros(n)
@@ -342,15 +341,17 @@ def test_constrained_gauss_newton_step_meets_the_kkt_conditions():
         else:
             d = rng.uniform(lo + 0.05, hi - 0.05, 2)
             x = rng.uniform(-umax, umax, n) * 0.2
-        G = np.vstack([np.eye(n), -np.eye(n), S, -S])
-        b = np.concatenate([np.full(2 * n, umax), hi - np.repeat(d, m), np.repeat(d, m) - lo])
-        assert (G @ x <= b + 1e-12).all()
+        cons = leg_constraints(A, d, umax, lo, hi)
+        assert (cons.violation(x) <= 1e-12).all()
         J = rng.normal(size=(int(rng.integers(n, 3 * n)), n)) * rng.choice([1.0, 100.0])
         r = rng.normal(size=J.shape[0]) + J @ (rng.normal(size=n) * 0.5)
-        s = _qp_step(J, r, x, G, b)
-        worst_viol = max(worst_viol, float((G @ (x + s) - b).max()))
+        out = lsq_step(J, r, x, cons)
+        assert out.status is Status.OPTIMAL
+        s = out.step
+        worst_viol = max(worst_viol, float(cons.violation(x + s).max()))
         grad = 2 * J.T @ (J @ s + r)
-        active = np.flatnonzero(b - G @ (x + s) <= 1e-9)
+        G = cons.stacked[0]
+        active = np.flatnonzero(cons.violation(x + s) >= -1e-9)
         res = nnls(G[active].T, -grad)[1] if active.size else np.linalg.norm(grad)
         worst_kkt = max(worst_kkt, res / np.linalg.norm(2 * J.T @ r))
     assert worst_viol <= 1e-10

@@ -29,6 +29,7 @@ form of the paper's static case.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -42,6 +43,7 @@ from ..robot.model import (
     terrain_tipover,
 )
 from .controllers import Context, Controller
+from .qp import Constraints, lsq_step
 
 STEP_TOL = 1e-6  # m/s: over a 3 s horizon, 3 micrometres of leg travel
 COST_RTOL = 1e-3
@@ -87,111 +89,47 @@ def coincident_points(
     return np.array(sorted(chosen), dtype=int)
 
 
-def _eqp(H, q, G, work: list[int], n: int):
-    """min 1/2 p' H p + q' p with the working set's rows of G as equalities (G p = 0 on
-    them) and their multipliers. G's first 2n rows are the box (+e_j, then -e_j): those
-    fix p_j = 0 and are eliminated; the others enter a KKT system."""
-    box = [i for i in work if i < 2 * n]
-    gen = [i for i in work if i >= 2 * n]
-    free = np.ones(n, dtype=bool)
-    free[[i % n for i in box]] = False
-    p = np.zeros(n)
-    Hf = H[free][:, free]
-    lam_of = dict.fromkeys(gen, 0.0)
-    # Keep the general rows that are independent once the held variables are eliminated
-    # (a stroke row over segments whose speeds are all held is implied by those rows);
-    # the others get no multiplier of their own.
-    gen = _independent(G[gen][:, free], gen)
-    if gen:
-        C = G[gen][:, free]
-        k, nf = len(gen), int(free.sum())
-        K = np.zeros((nf + k, nf + k))
-        K[:nf, :nf] = Hf
-        K[:nf, nf:] = C.T
-        K[nf:, :nf] = C
-        rhs = np.concatenate([-q[free], np.zeros(k)])
-        sol = np.linalg.solve(K, rhs)  # nonsingular: H > 0 on the free variables, C full rank
-        p[free], lam_gen = sol[:nf], sol[nf:]
-        grad = H @ p + q + G[gen].T @ lam_gen
-    else:
-        if free.any():
-            p[free] = np.linalg.solve(Hf, -q[free])
-        lam_gen = np.zeros(0)
-        grad = H @ p + q
-    # Box multipliers from stationarity: grad_j + lam_i a_j = 0 with a_j = +1 or -1.
-    lam = {i: -grad[i % n] * (1.0 if i < n else -1.0) for i in box}
-    lam.update(lam_of)
-    lam.update(zip(gen, lam_gen, strict=True))
-    return p, np.array([lam[i] for i in work])
+def segment_map(lengths: np.ndarray, T: float) -> np.ndarray:
+    """A (m, m) in s: the change of a leg's length at coincident point i (the end of
+    segment i) per m/s of its speed on segment j, for segments of ``lengths`` steps of T s
+    (eq 18 with the control piecewise constant, eq 24): lower-triangular."""
+    m = len(lengths)
+    return np.tril(np.ones((m, m))) * np.asarray(lengths, dtype=float)[None, :] * T
 
 
-def _independent(C, rows: list[int]) -> list[int]:
-    """The rows of C (labelled ``rows``) kept in order while each adds rank (relative
-    tolerance 1e-9), by Gram-Schmidt."""
-    basis: list[np.ndarray] = []
-    keep = []
-    for row, c in zip(rows, C, strict=True):
-        v = c.astype(float).copy()
-        scale = np.linalg.norm(v)
-        for e in basis:
-            v -= (v @ e) * e
-        nv = np.linalg.norm(v)
-        if scale > 0 and nv > 1e-9 * scale:
-            basis.append(v / nv)
-            keep.append(row)
-    return keep
+def leg_constraints(
+    A: np.ndarray, d: np.ndarray, u_max_m_s: float, stroke_min_m: float, stroke_max_m: float
+) -> Constraints:
+    """The feasible set of flat(u) = (leg 1's segment speeds, then leg 2's), m/s:
+    |u| <= u_max as bounds, and rows keeping each leg's length d_leg + A u_leg inside the
+    stroke at every coincident point (upper ends, then lower ends)."""
+    m = A.shape[0]
+    stroke = np.zeros((2 * m, 2 * m))
+    stroke[:m, :m] = A
+    stroke[m:, m:] = A
+    ends = np.repeat(np.asarray(d, dtype=float), m)
+    return Constraints(
+        lower=np.full(2 * m, -u_max_m_s),
+        upper=np.full(2 * m, u_max_m_s),
+        G=np.vstack([stroke, -stroke]),
+        b=np.concatenate([stroke_max_m - ends, ends - stroke_min_m]),
+    )
 
 
-def _qp_step(J, r, x, G, b, row_norm=None) -> np.ndarray:
-    """The Gauss-Newton step: s minimising |J s + r|^2 subject to G (x + s) <= b, from a
-    feasible x, by the primal active-set method (Nocedal & Wright, Algorithm 16.3): solve
-    the problem with the working set's constraints as equalities, step to the first
-    constraint that blocks and add it, or drop the one whose multiplier is negative."""
-    n = x.size
-    H = J.T @ J
-    H.flat[:: n + 1] += 1e-9
-    g = J.T @ r
-    # Start from the constraints active at x that the descent direction -g pushes into.
-    work = [int(i) for i in np.flatnonzero((b - G @ x <= 1e-10) & (G @ g < 0))]
-    if not work:
-        # The unconstrained minimiser, when feasible, is the answer (the problem is convex).
-        s = np.linalg.solve(H, -g)
-        if (G @ (x + s) <= b + 1e-12).all():
-            return s
-    s = np.zeros(n)
-    if row_norm is None:
-        row_norm = np.linalg.norm(G, axis=1)
-    for _ in range(4 * n + 4):
-        q = g + H @ s
-        p, lam = _eqp(H, q, G, work, n)
-        if np.abs(p).max() < 1e-13:
-            if not work or lam.min() >= -1e-12:
-                break
-            work.pop(int(np.argmin(lam)))
-            continue
-        Gp = G @ p
-        room = b - G @ (x + s)
-        # Rows the step moves towards (relative to the row's and the step's size: a row
-        # implied by the working set has G p = 0 up to rounding).
-        cand = Gp > 1e-12 * row_norm * np.abs(p).max()
-        cand[work] = False
-        alpha, block = 1.0, -1
-        if cand.any():
-            idx = np.flatnonzero(cand)
-            ratios = np.maximum(room[idx], 0.0) / Gp[idx]
-            j = int(np.argmin(ratios))
-            if ratios[j] < 1.0:
-                alpha, block = float(ratios[j]), int(idx[j])
-        s += alpha * p
-        if block >= 0:
-            work.append(block)
-            continue
-        # A full step with the working set unchanged: s + p is that problem's minimiser
-        # and lam its multipliers, so the next solve would return p = 0 with the same lam.
-        if not work or lam.min() >= -1e-12:
-            break
-        work.pop(int(np.argmin(lam)))
-    return s
+@dataclass(frozen=True, eq=False)
+class StepProblem:
+    """The optimisation problem of one PFC step over its m coincident points."""
+
+    d: np.ndarray  # (2,) leg lengths d1, d2 at the step, m
+    points: np.ndarray  # (m,) coincident points n_i, steps ahead (int, sorted, last = N)
+    starts: np.ndarray  # (m,) first step of each control segment, steps ahead (int)
+    lengths: np.ndarray  # (m,) steps in each segment (int)
+    A: np.ndarray  # (m, m) s: leg length at the points = d + A u (segment_map)
+    # The previewed terrain at the points: "roll" (rad) of the plane the body rides and,
+    # for the dynamic stability prediction, the wrench terms of robot.model.terrain_terms.
+    terrain: dict[str, np.ndarray]
+    w_ref: np.ndarray  # (m,) reference of the controlled output at the points (eq 20), rad
+    sqrt_lambda_u: float  # weight of the control residuals sqrt(lambda_u) u (eq 23), s/m
 
 
 class PFC(Controller):
@@ -302,7 +240,7 @@ class PFC(Controller):
         return h, g1 - g2, np.minimum(g1, g2)
 
     # ------------------------------------------------------------------ one step
-    def problem(self, k: int, d: np.ndarray) -> dict:
+    def problem(self, k: int, d: np.ndarray) -> StepProblem:
         """The optimisation problem of step k: coincident points, segments, the map from
         segment controls to leg lengths at the points, terrain and reference there."""
         ctx, c = self.ctx, self.cfg
@@ -318,50 +256,49 @@ class PFC(Controller):
             max(1, int(round(c.min_spacing_s / T))),
         )
         starts = np.concatenate([[0], pts[:-1]])
-        lengths = pts - starts
-        m = pts.size
-        # d at coincident point i = d + T sum_j u_j overlap(j, i): lower-triangular.
-        A = np.tril(np.ones((m, m))) * lengths[None, :] * T
-        return {
-            "d": np.asarray(d, dtype=float),
-            "pts": pts,
-            "starts": starts,
-            "lengths": lengths,
-            "A": A,
-            "terr": {key: v[pts] for key, v in terr.items()},
-            "w_ref": -(self._alpha**pts) * (0.0 - y_free[0]),  # eq 20 with r = 0
-            "lam": float(np.sqrt(c.lambda_u)),
-        }
+        return StepProblem(
+            d=np.asarray(d, dtype=float),
+            points=pts,
+            starts=starts,
+            lengths=pts - starts,
+            A=segment_map(pts - starts, T),
+            terrain={key: v[pts] for key, v in terr.items()},
+            w_ref=-(self._alpha**pts) * (0.0 - y_free[0]),  # eq 20 with r = 0
+            sqrt_lambda_u=float(np.sqrt(c.lambda_u)),
+        )
 
-    def cost(self, prob: dict, u: np.ndarray) -> float:
+    def constraints(self, prob: StepProblem) -> Constraints:
+        """The speed bounds and the leg stroke of ``prob`` (:func:`leg_constraints`)."""
+        r = self.ctx.robot
+        return leg_constraints(prob.A, prob.d, r.u_max_m_s, r.stroke_min_m, r.stroke_max_m)
+
+    def cost(self, prob: StepProblem, u: np.ndarray) -> float:
         res, _ = self._residuals(
-            u, prob["d"], prob["A"], prob["terr"], prob["w_ref"], prob["lam"], None
+            u, prob.d, prob.A, prob.terrain, prob.w_ref, prob.sqrt_lambda_u, None
         )
         return float(res @ res)
 
-    def solve(self, prob: dict, u0: np.ndarray | None = None) -> np.ndarray:
+    def solve(self, prob: StepProblem, u0: np.ndarray | None = None) -> np.ndarray:
         """Gauss-Newton from ``u0`` (segments x 2), each step the constrained least-squares
-        step of :func:`_qp_step` (speed bounds and stroke); returns the segment controls."""
-        d, A, lengths = prob["d"], prob["A"], prob["lengths"]
-        args = (d, A, prob["terr"], prob["w_ref"], prob["lam"])
+        step of :func:`qp.lsq_step` (speed bounds, stroke, clearance band); returns the
+        segment controls."""
+        d, A, lengths = prob.d, prob.A, prob.lengths
+        args = (d, A, prob.terrain, prob.w_ref, prob.sqrt_lambda_u)
         # The terrain and reference three times over, for the stacked Jacobian evaluation.
         terr3 = (
-            {key: np.concatenate([v, v, v]) for key, v in prob["terr"].items()},
-            np.tile(prob["w_ref"], 3),
+            {key: np.concatenate([v, v, v]) for key, v in prob.terrain.items()},
+            np.tile(prob.w_ref, 3),
         )
         u = self._project(np.zeros((lengths.size, 2)) if u0 is None else u0, d, lengths)
-        G0, bounds0 = self._constraints(d, A)
-        G, bounds, row_norm = G0, bounds0, np.linalg.norm(G0, axis=1)
+        cons0 = cons = self.constraints(prob)
         if self.cfg.clearance_band_m is not None:
-            u = self._into_band(u, d, A, lengths, G0, bounds0)
+            u = self._into_band(u, d, A, lengths, cons0)
         for _ in range(10):
             res, J = self._residuals(u, *args, 1e-6, terr3)
             g = J.T @ res
             if self.cfg.clearance_band_m is not None:
-                Gh, bh = self._band_rows(u, d, A)
-                G, bounds = np.vstack([G0, Gh]), np.concatenate([bounds0, bh])
-                row_norm = np.linalg.norm(G, axis=1)
-            step_flat = _qp_step(J, res, u.T.ravel(), G, bounds, row_norm)
+                cons = cons0.with_rows(*self._band_rows(u, d, A))
+            step_flat = lsq_step(J, res, u.T.ravel(), cons).step
             step = step_flat.reshape(2, lengths.size).T
             cost0 = float(res @ res)
             # Converged when the Gauss-Newton model promises (almost) nothing more.
@@ -385,19 +322,19 @@ class PFC(Controller):
                 break
         return u
 
-    def warm_start(self, prob: dict) -> np.ndarray | None:
+    def warm_start(self, prob: StepProblem) -> np.ndarray | None:
         """Algorithm 1's initial guess: the rest of the previous solution, shifted one
         step and averaged over the new segments (None at the first step)."""
         if self.prev_u is None:
             return None
         prof = np.vstack([self.prev_u[1:], self.prev_u[-1:]])
-        return np.add.reduceat(prof, prob["starts"], axis=0) / prob["lengths"][:, None]
+        return np.add.reduceat(prof, prob.starts, axis=0) / prob.lengths[:, None]
 
     def step(self, k: int, d: np.ndarray) -> np.ndarray:
         prob = self.problem(k, d)
-        self.coincident.append(prob["pts"])
+        self.coincident.append(prob.points)
         u = self.solve(prob, self.warm_start(prob))
-        self.prev_u = np.repeat(u, prob["lengths"], axis=0)
+        self.prev_u = np.repeat(u, prob.lengths, axis=0)
         return u[0]
 
     def _residuals(self, u, d, A, terr, w_ref, lam, eps, terr3=None):
@@ -432,28 +369,7 @@ class PFC(Controller):
                 J[(2 + leg) * m : (3 + leg) * m, cols] = lam * np.eye(m)
         return res, J
 
-    def _constraints(self, d, A):
-        """The feasible set as G flat(u) <= b, flat(u) = (leg 1 segments, leg 2 segments):
-        |u| <= u_max, and each leg's length at every coincident point inside the stroke."""
-        r = self.ctx.robot
-        m = A.shape[0]
-        eye = np.eye(2 * m)
-        stroke = np.zeros((2 * m, 2 * m))
-        stroke[:m, :m] = A
-        stroke[m:, m:] = A
-        ends = np.repeat(np.asarray(d, dtype=float), m)
-        G = np.vstack([eye, -eye, stroke, -stroke])
-        b = np.concatenate(
-            [
-                np.full(2 * m, r.u_max_m_s),
-                np.full(2 * m, r.u_max_m_s),
-                r.stroke_max_m - ends,
-                ends - r.stroke_min_m,
-            ]
-        )
-        return G, b
-
-    def _into_band(self, u, d, A, lengths, G0, b0):
+    def _into_band(self, u, d, A, lengths, cons0: Constraints):
         """Restore the clearance band where the start ``u`` (the warm start) leaves it:
         least-squares steps on the violations alone, under the speed bounds and the
         stroke (the band rows of the Gauss-Newton steps then keep it)."""
@@ -464,7 +380,7 @@ class PFC(Controller):
             viol = over > 1e-9
             if not viol.any():
                 break
-            step = _qp_step(Gh[viol], over[viol], x, G0, b0)
+            step = lsq_step(Gh[viol], over[viol], x, cons0).step
             u = self._project(u + step.reshape(2, lengths.size).T, d, lengths)
         return u
 
