@@ -315,16 +315,20 @@ def test_closed_form_static_stability_matches_the_force_angle_measure():
     assert np.allclose(dg, dg_ref, atol=1e-12) and np.allclose(beta, beta_ref, atol=1e-12)
 
 
-def test_constrained_gauss_newton_step_meets_the_kkt_conditions():
-    """The PFC's step on random problems with the PFC's own constraints (leg_constraints:
-    speed bounds, the stroke at every segment end), from feasible points, degenerate ones
+@pytest.mark.parametrize("solver", ["constrained_step", "lsq_step"])
+def test_constrained_gauss_newton_step_meets_the_kkt_conditions(solver):
+    """The PFC's step (constrained_step: daqp, the reference where daqp fails) and the
+    reference's on random problems with the PFC's own constraints (leg_constraints: speed
+    bounds, the stroke at every segment end), from feasible points, degenerate ones
     included (a leg at its stroke end and its speed bound at once): feasible to 1e-10, and
     stationary with non-negative multipliers on the active constraints (NNLS, to 1e-6 of
     the gradient at the start)."""
     from scipy.optimize import nnls
 
-    from aamr_pipeline.control.pfc import leg_constraints, segment_map
-    from aamr_pipeline.control.qp import Status, lsq_step
+    from aamr_pipeline.control.pfc import constrained_step, leg_constraints, segment_map
+    from aamr_pipeline.control.qp import lsq_step
+
+    step = constrained_step if solver == "constrained_step" else (lambda *a: lsq_step(*a).step)
 
     rng = np.random.default_rng(5)
     T, umax, lo, hi = 0.02, 0.1, 0.3, 0.9
@@ -345,9 +349,7 @@ def test_constrained_gauss_newton_step_meets_the_kkt_conditions():
         assert (cons.violation(x) <= 1e-12).all()
         J = rng.normal(size=(int(rng.integers(n, 3 * n)), n)) * rng.choice([1.0, 100.0])
         r = rng.normal(size=J.shape[0]) + J @ (rng.normal(size=n) * 0.5)
-        out = lsq_step(J, r, x, cons)
-        assert out.status is Status.OPTIMAL
-        s = out.step
+        s = step(J, r, x, cons)
         worst_viol = max(worst_viol, float(cons.violation(x + s).max()))
         grad = 2 * J.T @ (J @ s + r)
         G = cons.stacked[0]

@@ -14,7 +14,7 @@ At step k, over the horizon t_h (N = t_h / T steps):
 - cost eq 25 (height & orientation) or eq 26 (height & stability, divided by beta), plus
   lambda u^2 (eq 23), the clearance error divided by height_scale_m; minimised by
   Gauss-Newton whose every step is the constrained least-squares step (speed bounds,
-  stroke and band, primal active set), warm-started with the rest of the previous
+  stroke and band; control.qp), warm-started with the rest of the previous
   solution; the first segment's value is applied (mu(0)).
 
 The outputs are predicted with the simulator's body model (robot.contact): the previewed
@@ -43,7 +43,7 @@ from ..robot.model import (
     terrain_tipover,
 )
 from .controllers import Context, Controller
-from .qp import Constraints, lsq_step
+from .qp import Constraints, SolverError, Status, lsq_step, lsq_step_daqp
 
 STEP_TOL = 1e-6  # m/s: over a 3 s horizon, 3 micrometres of leg travel
 COST_RTOL = 1e-3
@@ -114,6 +114,19 @@ def leg_constraints(
         G=np.vstack([stroke, -stroke]),
         b=np.concatenate([stroke_max_m - ends, ends - stroke_min_m]),
     )
+
+
+def constrained_step(J: np.ndarray, r: np.ndarray, x: np.ndarray, cons: Constraints) -> np.ndarray:
+    """The PFC's constrained least-squares step (control.qp's problem): daqp's
+    (bench/bench_qp.py: the same steps in under half the reference's time), the
+    reference's where daqp fails or stops short."""
+    try:
+        out = lsq_step_daqp(J, r, x, cons)
+        if out.status is Status.OPTIMAL:
+            return out.step
+    except SolverError:
+        pass
+    return lsq_step(J, r, x, cons).step
 
 
 @dataclass(frozen=True, eq=False)
@@ -280,7 +293,7 @@ class PFC(Controller):
 
     def solve(self, prob: StepProblem, u0: np.ndarray | None = None) -> np.ndarray:
         """Gauss-Newton from ``u0`` (segments x 2), each step the constrained least-squares
-        step of :func:`qp.lsq_step` (speed bounds, stroke, clearance band); returns the
+        step of :func:`constrained_step` (speed bounds, stroke, clearance band); returns the
         segment controls."""
         d, A, lengths = prob.d, prob.A, prob.lengths
         args = (d, A, prob.terrain, prob.w_ref, prob.sqrt_lambda_u)
@@ -298,7 +311,7 @@ class PFC(Controller):
             g = J.T @ res
             if self.cfg.clearance_band_m is not None:
                 cons = cons0.with_rows(*self._band_rows(u, d, A))
-            step_flat = lsq_step(J, res, u.T.ravel(), cons).step
+            step_flat = constrained_step(J, res, u.T.ravel(), cons)
             step = step_flat.reshape(2, lengths.size).T
             cost0 = float(res @ res)
             # Converged when the Gauss-Newton model promises (almost) nothing more.
@@ -380,7 +393,7 @@ class PFC(Controller):
             viol = over > 1e-9
             if not viol.any():
                 break
-            step = lsq_step(Gh[viol], over[viol], x, cons0).step
+            step = constrained_step(Gh[viol], over[viol], x, cons0)
             u = self._project(u + step.reshape(2, lengths.size).T, d, lengths)
         return u
 

@@ -1,4 +1,4 @@
-"""Bound- and inequality-constrained linear least squares, by the primal active-set method.
+"""Bound- and inequality-constrained linear least squares.
 
 The problem (one Gauss-Newton step of a constrained nonlinear least-squares problem): at
 a feasible point x with residuals r and their Jacobian J, the step s that solves
@@ -7,12 +7,18 @@ a feasible point x with residuals r and their Jacobian J, the step s that solves
     subject to  lower <= x + s <= upper,   G (x + s) <= b
 
 (eps, ``regularisation``, 1e-9 by default, keeps the Hessian H = J'J + eps I positive
-definite when J is rank-deficient). The method is Nocedal & Wright's Algorithm 16.3:
-solve the problem with the working set's constraints as equalities, step to the first
-constraint that blocks and add it, or drop the one whose multiplier is most negative.
-The bounds held in the working set fix their variables, which are eliminated; the
-general rows in it enter a KKT system, kept linearly independent (a row implied by the
-others, a duplicate or a combination, gets no multiplier of its own).
+definite when J is rank-deficient). Two solvers, one interface and result:
+
+- :func:`lsq_step`, the reference (numpy): the primal active-set method (Nocedal &
+  Wright, Algorithm 16.3): solve the problem with the working set's constraints as
+  equalities, step to the first constraint that blocks and add it, or drop the one whose
+  multiplier is most negative. The bounds held in the working set fix their variables,
+  which are eliminated; the general rows in it enter a KKT system, kept linearly
+  independent (a row implied by the others, a duplicate or a combination, gets no
+  multiplier of its own). Its iterates stay feasible.
+- :func:`lsq_step_daqp`, the same problem handed to daqp (a dual active-set method in C),
+  which the PFC uses: faster on the PFC's problems at the same accuracy
+  (bench/bench_qp.py, docs/control.md).
 
 Constraints are numbered in one stacked list: 0..n-1 the upper bounds (x_j + s_j <=
 upper_j), n..2n-1 the lower bounds (-(x_j + s_j) <= -lower_j), then the rows of G.
@@ -28,14 +34,20 @@ import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 
-FEASIBILITY_TOL = 1e-9  # a start may violate a row by this much times max(1, |b_i|)
+FEASIBILITY_TOL = 1e-9  # a start may violate a constraint by this much times 1 + |bound|
 ACTIVE_TOL = 1e-10  # a constraint within this of its bound at the start is active there
+DAQP_PRIMAL_TOL = 1e-10  # daqp's feasibility tolerance (its default, 1e-6, is m/s here)
 
 
 class InfeasibleError(ValueError):
     """The start violates the constraints, or a lower bound exceeds its upper bound."""
+
+
+class SolverError(RuntimeError):
+    """An external solver failed on a problem (its status or a non-finite result)."""
 
 
 class Status(enum.StrEnum):
@@ -88,14 +100,15 @@ class LsqResult:
     status: Status
 
 
-def _check_start(cons: Constraints, x: np.ndarray) -> None:
+def _require_feasible(cons: Constraints, slack: np.ndarray, bounds: np.ndarray) -> None:
+    """Raise InfeasibleError unless every stacked constraint's slack (its bound less its
+    value at the start) is at least -FEASIBILITY_TOL (1 + |bound|): a NaN start fails."""
     if (cons.lower > cons.upper).any():
         raise InfeasibleError("a lower bound exceeds its upper bound: the feasible set is empty")
-    _, bounds, _ = cons.stacked
-    over = cons.violation(x) - FEASIBILITY_TOL * np.maximum(1.0, np.abs(bounds))
-    if not np.isfinite(x).all() or (over > 0).any():
-        worst = int(np.argmax(over)) if np.isfinite(x).all() else -1
-        raise InfeasibleError(f"the start is not feasible (constraint {worst} violated)")
+    ok = slack >= -FEASIBILITY_TOL * (1.0 + np.abs(bounds))
+    if not ok.all():
+        i = int(np.argmin(ok))
+        raise InfeasibleError(f"the start is not feasible: constraint {i} has slack {slack[i]:.3g}")
 
 
 def lsq_step(
@@ -114,13 +127,14 @@ def lsq_step(
     steepest descent -J'r pushes into. ``max_iter`` (default 4n + 4) caps the subproblems;
     reaching it returns the feasible iterate with Status.ITERATION_LIMIT.
     Raises InfeasibleError if x is not feasible (to FEASIBILITY_TOL)."""
-    _check_start(cons, x)
     n = x.size
     G, b, row_norm = cons.stacked
+    slack = b - G @ x
+    _require_feasible(cons, slack, b)
     H = J.T @ J
     H.flat[:: n + 1] += regularisation
     g = J.T @ r
-    at_bound = b - G @ x <= ACTIVE_TOL
+    at_bound = slack <= ACTIVE_TOL
     if active is None:
         work = [int(i) for i in np.flatnonzero(at_bound & (G @ g < 0))]
     else:
@@ -131,6 +145,47 @@ def lsq_step(
         if (G @ (x + s) <= b + 1e-12).all():
             return LsqResult(s, (), np.zeros(0), 0, Status.OPTIMAL)
     return _active_set(H, g, G, b, row_norm, x, work, 4 * n + 4 if max_iter is None else max_iter)
+
+
+def lsq_step_daqp(
+    J: np.ndarray,
+    r: np.ndarray,
+    x: np.ndarray,
+    cons: Constraints,
+    regularisation: float = 1e-9,
+    max_iter: int | None = None,
+) -> LsqResult:
+    """The same step as :func:`lsq_step`, by daqp (a dual active-set method in C,
+    Arnström, Bemporad & Axehill 2022) on the standard form: minimise 1/2 s'Hs + f's,
+    H = J'J + eps I, f = J'r, lower - x <= s <= upper - x, G s <= b - G x; feasible to
+    DAQP_PRIMAL_TOL. ``max_iter`` caps daqp's iterations (default daqp's, 10000); at the
+    cap its dual iterate need not be feasible. The same InfeasibleError for an infeasible
+    start; SolverError where daqp fails (on ill-conditioned H, from a rank-deficient J, it
+    can report a feasible problem infeasible; tests/test_qp.py). No warm start: seeded
+    with a previous active set, daqp 0.11 returned NaN steps reported optimal."""
+    n = x.size
+    rows = cons.b - cons.G @ x
+    upper = np.concatenate([cons.upper - x, rows])
+    lower = np.concatenate([cons.lower - x, np.full(rows.size, -np.inf)])
+    slack = np.concatenate([upper[:n], -lower[:n], rows])
+    _require_feasible(cons, slack, np.concatenate([cons.upper, -cons.lower, cons.b]))
+    H = J.T @ J
+    H.flat[:: n + 1] += regularisation
+    kw = {} if max_iter is None else {"iter_limit": max_iter}
+    s, _, flag, info = daqp.solve(
+        H, J.T @ r, cons.G, upper, lower, primal_tol=DAQP_PRIMAL_TOL, **kw
+    )
+    if flag not in (1, -4) or not np.isfinite(s).all():  # optimal, iteration limit
+        raise SolverError(f"daqp failed (exit flag {flag})")
+    lam = info["lam"]
+    on = np.flatnonzero(lam)
+    lam_on = lam[on]
+    # To the stacked numbering: a bound's sign says its side (daqp: + upper, - lower).
+    low = (on < n) & (lam_on < 0)
+    stacked = on + n * ((on >= n) | low)
+    status = Status.OPTIMAL if flag == 1 else Status.ITERATION_LIMIT
+    mult = np.where(low, -lam_on, lam_on)
+    return LsqResult(s, tuple(stacked.tolist()), mult, int(info["iterations"]), status)
 
 
 def _active_set(H, g, G, b, row_norm, x, work: list[int], max_iter: int) -> LsqResult:
