@@ -46,6 +46,7 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_simulate.py
 	$(PY) bench/bench_pfc_policies.py
 	$(PY) bench/bench_pfc_nmpc.py
+	$(PY) bench/bench_qp.py
 	$(PY) bench/bench_batch.py
 
 lint: $(STAMP)
