@@ -32,7 +32,13 @@ import numpy as np
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.control import pfc as pfc_module
-from aamr_pipeline.control.qp import DAQP_PRIMAL_TOL, Constraints, lsq_step, lsq_step_daqp
+from aamr_pipeline.control.qp import (
+    DAQP_PRIMAL_TOL,
+    Constraints,
+    SolverError,
+    lsq_step,
+    lsq_step_daqp,
+)
 from aamr_pipeline.ingest.run import run_ingest
 from aamr_pipeline.model.run import run_model
 from aamr_pipeline.simulate.run import run_simulate
@@ -82,7 +88,10 @@ def solve_ours(p: Problem):
 
 
 def solve_ours_daqp(p: Problem):
-    return lsq_step_daqp(p.J, p.r, p.x, p.cons).step
+    try:
+        return lsq_step_daqp(p.J, p.r, p.x, p.cons).step
+    except SolverError:
+        return None
 
 
 def solve_daqp(p: Problem):
