@@ -102,7 +102,7 @@ def atomic_dir(path: Path | str, force: bool = False) -> Iterator[Path]:
     """
     path = Path(path)
     if path.exists() and not force:
-        raise AamrError(f"{path}: already exists (use --force to replace it)")
+        raise AamrError(f"{path}: already exists (not replaced unless asked to)")
     path.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(path)
     tmp = tmp_name(path)

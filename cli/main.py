@@ -163,6 +163,8 @@ def synth(
             format=format,
             ros_ins=ros_ins,
         )
+        if out.exists() and not force:
+            _fail(f"{out}: already exists (use --force to replace it)")
         summary = run_synth(out, opts, sensors, robot, force=force)
     except AamrError as err:
         _fail(str(err))

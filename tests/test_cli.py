@@ -56,7 +56,7 @@ def test_synth_refuses_to_overwrite_without_force(tmp_path):
         (["--scenario", "moon"], "moon"),
         (["--noise", "2"], "--noise"),
         (["--length", "-3"], "--length"),
-        (["--length", "3"], "soergel scenario needs at least 12 m"),
+        (["--length", "3"], "soergel scenario needs an analysed window of at least 12 m"),
         (["--resolution-deg", "0.7"], "--resolution-deg"),
         (["--vehicle-config", "/nonexistent/laurel.toml"], "/nonexistent/laurel.toml"),
     ],

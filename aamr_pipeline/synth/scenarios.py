@@ -117,9 +117,9 @@ def build_world(opts: SynthOptions, footprint) -> World:
     if event is not None and opts.window_m < event["min_window_m"]:
         bank = event["bank"]
         raise AamrError(
-            f"--length {opts.window_m:g}: the {opts.scenario} scenario needs at least "
-            f"{event['min_window_m']:g} m (its roll event is at l = {bank['s_on']:g}-"
-            f"{bank['s_plateau_end']:g} m)"
+            f"the {opts.scenario} scenario needs an analysed window of at least "
+            f"{event['min_window_m']:g} m, not {opts.window_m:g} m (its roll event is at "
+            f"l = {bank['s_on']:g}-{bank['s_plateau_end']:g} m)"
         )
     rng = _rng(opts.seed, 0)
     sc = opts.scenario
