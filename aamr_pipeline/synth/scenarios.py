@@ -111,6 +111,34 @@ def _rng(seed: int, stream: int) -> np.random.Generator:
 def build_world(opts: SynthOptions, footprint) -> World:
     """The true world of a scenario. ``footprint`` (aamr FootprintConfig) is used to
     calibrate the soergel event on the footprint's own terrain roll."""
+    event = _check_scenario(opts)
+    rng = _rng(opts.seed, 0)
+    sc = opts.scenario
+    azimuth = {"soergel": 0.35, "soergel-gentle": 0.35, "slope": 0.6, "flat": 0.0}.get(
+        sc, float(rng.uniform(-np.pi, np.pi))
+    )
+    lane = Lane(12.0, 6.0, azimuth)
+    s_start, s_end = -opts.run_in_m, opts.window_m + opts.run_out_m
+    s_min, s_max = s_start - 3.0, s_end + 9.0
+    notes: dict = {"scenario": sc}
+    if event is not None:
+        parts = _orchard_parts(opts, event, lane, s_start, s_end, s_min, s_max)
+    elif sc in ("slope", "flat"):
+        parts = _plane_parts(opts, lane, s_start, s_end, notes)
+    else:
+        parts = _random_parts(opts, rng, lane, s_start, s_end, s_min, s_max)
+    path, speed, terrain, trees, grass = parts
+    arc_l0 = float(path.arc_at(0.0))
+    grid = GridSpec.covering(lane, s_min, s_max, terrain.half_width_m, opts.terrain_cell_m)
+    world = World(opts, lane, terrain, path, speed, trees, grass, s_min, s_max, arc_l0, grid, notes)
+    if event is not None:
+        _calibrate_bank(world, footprint)
+    return world
+
+
+def _check_scenario(opts: SynthOptions) -> dict | None:
+    """The scenario's orchard roll event (None for the others), refused if the analysed
+    window is too short to hold it."""
     if opts.scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {opts.scenario!r}")
     event = ORCHARD.get(opts.scenario)
@@ -121,81 +149,76 @@ def build_world(opts: SynthOptions, footprint) -> World:
             f"{event['min_window_m']:g} m (its roll event is at l = {bank['s_on']:g}-"
             f"{bank['s_plateau_end']:g} m)"
         )
-    rng = _rng(opts.seed, 0)
-    sc = opts.scenario
-    azimuth = {"soergel": 0.35, "soergel-gentle": 0.35, "slope": 0.6, "flat": 0.0}.get(
-        sc, float(rng.uniform(-np.pi, np.pi))
+    return event
+
+
+def _orchard_parts(opts: SynthOptions, event: dict, lane, s_start, s_end, s_min, s_max):
+    """(path, speed, terrain, trees, grass) of a soergel lane with its bank event."""
+    path = Path(lane, s_start, s_end, amp_m=0.25, wavelength_m=30.0, phase=-2 * np.pi * 7.0 / 30.0)
+    speed = SpeedProfile(opts.speed_m_s or event["speed_m_s"], eps=0.08, period_s=11.0, phase=0.4)
+    terrain = TerrainModel(
+        lane,
+        roughness=Roughness.random(_rng(opts.seed, 1), n=40, rms_m=0.035),
+        bank=BankFeature(amp_m=0.35, **event["bank"]),
+        half_width_m=8.0,
     )
-    lane = Lane(12.0, 6.0, azimuth)
-    s_start, s_end = -opts.run_in_m, opts.window_m + opts.run_out_m
-    s_min, s_max = s_start - 3.0, s_end + 9.0
-    notes: dict = {"scenario": sc}
+    trees = plant_rows(_rng(opts.seed, 2), terrain, s_min, s_max)
+    grass = grow_grass(_rng(opts.seed, 3), lane, s_start, s_end)
+    return path, speed, terrain, trees, grass
 
-    if event is not None:
-        path = Path(
-            lane, s_start, s_end, amp_m=0.25, wavelength_m=30.0, phase=-2 * np.pi * 7.0 / 30.0
-        )
-        speed = SpeedProfile(
-            opts.speed_m_s or event["speed_m_s"], eps=0.08, period_s=11.0, phase=0.4
-        )
-        terrain = TerrainModel(
-            lane,
-            roughness=Roughness.random(_rng(opts.seed, 1), n=40, rms_m=0.035),
-            bank=BankFeature(amp_m=0.35, **event["bank"]),
-            half_width_m=8.0,
-        )
-        trees = plant_rows(_rng(opts.seed, 2), terrain, s_min, s_max)
-        grass = grow_grass(_rng(opts.seed, 3), lane, s_start, s_end)
-    elif sc in ("slope", "flat"):
-        path = Path(lane, s_start, s_end)
-        speed = SpeedProfile(opts.speed_m_s or 1.0)
-        slope = np.radians(opts.cross_slope_deg) if sc == "slope" else 0.0
-        terrain = TerrainModel(lane, cross_slope_rad=slope, half_width_m=8.0)
-        trees, grass = Trees.empty(), Grass.none(lane)
-        notes["cross_slope_deg"] = float(np.degrees(slope))
-    else:  # random
-        path = Path(
-            lane,
-            s_start,
-            s_end,
-            amp_m=float(rng.uniform(0.1, 0.4)),
-            wavelength_m=float(rng.uniform(25, 60)),
-            phase=float(rng.uniform(0, 6.3)),
-        )
-        speed = SpeedProfile(
-            opts.speed_m_s or float(rng.uniform(0.8, 1.2)),
-            eps=0.08,
-            period_s=float(rng.uniform(8, 15)),
-            phase=float(rng.uniform(0, 6.3)),
-        )
-        length = s_end - s_start
-        n_b = max(1, int(length / 8.0))
-        brng = _rng(opts.seed, 4)
-        bumps = [
-            Bump(
-                float(brng.uniform(s_start, s_end)),
-                float(brng.uniform(-1.2, 1.2)),
-                float(brng.choice([-1, 1]) * brng.uniform(0.05, 0.2)),
-                float(brng.uniform(0.3, 1.5)),
-                float(brng.uniform(0.3, 1.2)),
-            )
-            for _ in range(n_b)
-        ]
-        terrain = TerrainModel(
-            lane,
-            roughness=Roughness.random(_rng(opts.seed, 1), n=40, rms_m=0.035),
-            bumps=bumps,
-            half_width_m=8.0,
-        )
-        trees = plant_rows(_rng(opts.seed, 2), terrain, s_min, s_max)
-        grass = grow_grass(_rng(opts.seed, 3), lane, s_start, s_end)
 
-    arc_l0 = float(path.arc_at(0.0))
-    grid = GridSpec.covering(lane, s_min, s_max, terrain.half_width_m, opts.terrain_cell_m)
-    world = World(opts, lane, terrain, path, speed, trees, grass, s_min, s_max, arc_l0, grid, notes)
-    if event is not None:
-        _calibrate_bank(world, footprint)
-    return world
+def _plane_parts(opts: SynthOptions, lane, s_start, s_end, notes: dict):
+    """(path, speed, terrain, trees, grass) of a straight run on a plane, bare of trees
+    and grass; the plane's cross slope goes into ``notes``."""
+    path = Path(lane, s_start, s_end)
+    speed = SpeedProfile(opts.speed_m_s or 1.0)
+    slope = np.radians(opts.cross_slope_deg) if opts.scenario == "slope" else 0.0
+    terrain = TerrainModel(lane, cross_slope_rad=slope, half_width_m=8.0)
+    notes["cross_slope_deg"] = float(np.degrees(slope))
+    return path, speed, terrain, Trees.empty(), Grass.none(lane)
+
+
+def _random_parts(opts: SynthOptions, rng, lane, s_start, s_end, s_min, s_max):
+    """(path, speed, terrain, trees, grass) of a random lane: path and speed drawn from
+    ``rng``, bumps from their own stream."""
+    path = Path(
+        lane,
+        s_start,
+        s_end,
+        amp_m=float(rng.uniform(0.1, 0.4)),
+        wavelength_m=float(rng.uniform(25, 60)),
+        phase=float(rng.uniform(0, 6.3)),
+    )
+    speed = SpeedProfile(
+        opts.speed_m_s or float(rng.uniform(0.8, 1.2)),
+        eps=0.08,
+        period_s=float(rng.uniform(8, 15)),
+        phase=float(rng.uniform(0, 6.3)),
+    )
+    terrain = TerrainModel(
+        lane,
+        roughness=Roughness.random(_rng(opts.seed, 1), n=40, rms_m=0.035),
+        bumps=_random_bumps(_rng(opts.seed, 4), s_start, s_end),
+        half_width_m=8.0,
+    )
+    trees = plant_rows(_rng(opts.seed, 2), terrain, s_min, s_max)
+    grass = grow_grass(_rng(opts.seed, 3), lane, s_start, s_end)
+    return path, speed, terrain, trees, grass
+
+
+def _random_bumps(brng, s_start: float, s_end: float) -> list[Bump]:
+    """One bump per 8 m of lane (at least one), placed and sized by ``brng``."""
+    n_b = max(1, int((s_end - s_start) / 8.0))
+    return [
+        Bump(
+            float(brng.uniform(s_start, s_end)),
+            float(brng.uniform(-1.2, 1.2)),
+            float(brng.choice([-1, 1]) * brng.uniform(0.05, 0.2)),
+            float(brng.uniform(0.3, 1.5)),
+            float(brng.uniform(0.3, 1.2)),
+        )
+        for _ in range(n_b)
+    ]
 
 
 def _footprint_roll(grid: HeightGrid, x, y, yaw, footprint):
