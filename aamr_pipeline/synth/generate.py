@@ -83,17 +83,9 @@ def run_synth(
     """Write the dataset folder ``out`` and return a summary (counts, timings)."""
     t_start = time.perf_counter()
     out = Path(out)
-    if opts.resolution_deg is not None:
-        sensors = sensors.model_copy(
-            update={
-                "laser": sensors.laser.model_copy(update={"resolution_deg": opts.resolution_deg})
-            }
-        )
-        type(sensors.laser).model_validate(sensors.laser.model_dump())
-    fp = robot.footprint
-    world = build_world(opts, fp)
+    sensors = _with_resolution(sensors, opts.resolution_deg)
+    world = build_world(opts, robot.footprint)
     origin = EnuOrigin(*opts.origin) if opts.origin is not None else EnuOrigin(**SOERGEL_ORIGIN)
-    enu = LocalENU(origin)
     timings: dict[str, float] = {"world_s": time.perf_counter() - t_start}
 
     with atomic_dir(out, force=force) as tmp:
@@ -103,11 +95,7 @@ def run_synth(
         timings["poses_s"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        ins_rng = _rng(opts.seed, 10) if opts.noise else None
-        cols, injected = ins_records(
-            poses["t_ins"], poses["p_ins_grid"], poses["R_ins_grid"], sensors.ins, enu, ins_rng
-        )
-        _write_ins_csv(tmp / "ins.csv", cols)
+        injected = _ins_pass(tmp, opts, poses, sensors, LocalENU(origin))
         timings["ins_s"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -116,32 +104,11 @@ def run_synth(
         timings["laser_s"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        _write_truth_terrain(tmp / "truth" / "terrain.npz", world)
-        traj = _truth_trajectory(poses)
-        write_parquet(tmp / "truth" / "trajectory.parquet", traj)
-        planes = _truth_planes(world, traj, robot, planes_l, laser_summary.pop("wheel_first"))
-        write_parquet(tmp / "truth" / "planes.parquet", planes)
+        wheel_first = laser_summary.pop("wheel_first")
+        planes = _truth_pass(tmp, world, poses, robot, planes_l, wheel_first)
         timings["truth_s"] = time.perf_counter() - t0
 
-        window = [0.0, opts.window_m]
-        in_win = (planes["l"] >= window[0]) & (planes["l"] <= window[1])
-        k_peak = planes.loc[in_win, "roll"].abs().idxmax()
-        summary = {
-            "scenario": opts.scenario,
-            "seed": opts.seed,
-            "noise": opts.noise,
-            "duration_s": float(poses["t_ins"][-1] - poses["t_ins"][0]),
-            "path_length_m": float(world.path.length_m),
-            "window_l_m": window,
-            "roll_peak_deg": float(np.degrees(planes.loc[k_peak, "roll"])),
-            "roll_peak_l_m": float(planes.loc[k_peak, "l"]),
-            "ins_records": int(len(poses["t_ins"])),
-            "ins_injected_error": injected,
-            **laser_summary,
-            "world": world.notes,
-            "trees": len(world.trees),
-            "grass_patches": len(world.grass),
-        }
+        summary = _summary(world, poses, planes, injected, laser_summary)
         write_json(tmp / "truth" / "meta.json", _meta(world, summary, sensors))
         _write_dataset_toml(tmp / "dataset.toml", out.name, world, sensors, origin, poses)
         t0 = time.perf_counter()
@@ -151,6 +118,74 @@ def run_synth(
     timings["total_s"] = time.perf_counter() - t_start
     summary["timings"] = timings
     return summary
+
+
+def _with_resolution(
+    sensors: VehicleSensorsConfig, resolution_deg: float | None
+) -> VehicleSensorsConfig:
+    """``sensors`` with the laser's angular resolution replaced (validated), if given."""
+    if resolution_deg is None:
+        return sensors
+    sensors = sensors.model_copy(
+        update={"laser": sensors.laser.model_copy(update={"resolution_deg": resolution_deg})}
+    )
+    type(sensors.laser).model_validate(sensors.laser.model_dump())
+    return sensors
+
+
+def _ins_pass(
+    tmp: Path, opts: SynthOptions, poses: dict, sensors: VehicleSensorsConfig, enu: LocalENU
+) -> dict:
+    """Write ins.csv (with its errors if ``opts.noise``); return the injected errors."""
+    ins_rng = _rng(opts.seed, 10) if opts.noise else None
+    cols, injected = ins_records(
+        poses["t_ins"], poses["p_ins_grid"], poses["R_ins_grid"], sensors.ins, enu, ins_rng
+    )
+    _write_ins_csv(tmp / "ins.csv", cols)
+    return injected
+
+
+def _truth_pass(
+    tmp: Path,
+    world: World,
+    poses: dict,
+    robot: AamrConfig,
+    planes_l: dict,
+    wheel_first: np.ndarray,
+) -> pd.DataFrame:
+    """Write truth/ terrain, trajectory and theta(l); return theta(l)."""
+    _write_truth_terrain(tmp / "truth" / "terrain.npz", world)
+    traj = _truth_trajectory(poses)
+    write_parquet(tmp / "truth" / "trajectory.parquet", traj)
+    planes = _truth_planes(world, traj, robot, planes_l, wheel_first)
+    write_parquet(tmp / "truth" / "planes.parquet", planes)
+    return planes
+
+
+def _summary(
+    world: World, poses: dict, planes: pd.DataFrame, injected: dict, laser_summary: dict
+) -> dict:
+    """The run's summary: options, the true roll peak in the window, counts."""
+    opts = world.opts
+    window = [0.0, opts.window_m]
+    in_win = (planes["l"] >= window[0]) & (planes["l"] <= window[1])
+    k_peak = planes.loc[in_win, "roll"].abs().idxmax()
+    return {
+        "scenario": opts.scenario,
+        "seed": opts.seed,
+        "noise": opts.noise,
+        "duration_s": float(poses["t_ins"][-1] - poses["t_ins"][0]),
+        "path_length_m": float(world.path.length_m),
+        "window_l_m": window,
+        "roll_peak_deg": float(np.degrees(planes.loc[k_peak, "roll"])),
+        "roll_peak_l_m": float(planes.loc[k_peak, "l"]),
+        "ins_records": int(len(poses["t_ins"])),
+        "ins_injected_error": injected,
+        **laser_summary,
+        "world": world.notes,
+        "trees": len(world.trees),
+        "grass_patches": len(world.grass),
+    }
 
 
 # --------------------------------------------------------------------------- poses
@@ -254,6 +289,17 @@ def _plane_grid(world: World, poses: dict, robot: AamrConfig) -> dict:
     }
 
 
+@dataclasses.dataclass
+class _LaserTally:
+    """Counts over the laser pass, folded in chunk by chunk."""
+
+    counts: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(4, dtype=np.int64))
+    n_dropout: int = 0
+    noise_sq: float = 0.0
+    n_noise: int = 0
+    ground_fwd: list = dataclasses.field(default_factory=list)
+
+
 def _laser_pass(
     tmp: Path,
     world: World,
@@ -263,34 +309,15 @@ def _laser_pass(
     robot: AamrConfig,
     progress,
 ) -> dict:
+    """Ray-cast the scans chunk by chunk, writing scans.parquet and truth/returns.parquet."""
     opts = world.opts
     lc = sensors.laser
-    geo = scan_geometry(lc)
-    n_beams = geo["n_beams"]
-    bearings = beam_bearings(n_beams, geo["angle_min"], geo["angle_increment"])
-    offsets = beam_time_offsets(
-        n_beams, geo["time_increment"], geo["interlace"], geo["mirror_period_s"]
-    )
-    dirs_laser = beam_directions(bearings)
-    R_vl = euler_to_matrix(*np.radians(lc.mount_rpy_deg))
-    t_vl = np.asarray(lc.mount_xyz_m)
-    t_fine = poses["t_fine"]
-    # Scans start after and end before the INS log, as on a real vehicle.
-    first = t_fine[0] + 0.5
-    last = t_fine[-1] - 0.5 - offsets[-1]
-    n_scans = int(np.floor((last - first) / geo["scan_period_s"])) + 1
-    stamps_true = first + np.arange(n_scans) * geo["scan_period_s"]
-    week = poses["week"]
-    stamps_unix = gps_sow_to_unix(stamps_true - lc.time_offset_s, week, LEAP_S)
+    beams = _beam_model(lc)
+    geo = beams["geo"]
+    n_scans, stamps_true, stamps_unix = _scan_stamps(poses, beams, lc)
     scans_per_chunk = max(1, int(round(opts.chunk_s / geo["scan_period_s"])))
     tree_s, _ = world.lane.to_lane(world.trees.x, world.trees.y)
-    counts = np.zeros(4, dtype=np.int64)
-    n_dropout = 0
-    noise_sq = 0.0
-    n_noise = 0
-    ground_fwd = []
-    dem_cell = robot.terrain.dem_cell_m
-    fp = robot.footprint
+    tally = _LaserTally()
     label_dict = pa.array(LABELS, pa.string())
     with (
         ChunkedParquetWriter(tmp / "scans.parquet", SCAN_SCHEMA) as scans_w,
@@ -298,116 +325,180 @@ def _laser_pass(
     ):
         for ci, a in enumerate(range(0, n_scans, scans_per_chunk)):
             b = min(n_scans, a + scans_per_chunk)
-            tb = (stamps_true[a:b, None] + offsets[None, :]).ravel()
-            p_v, R_v = interpolate_poses(t_fine, poses["p_fine"], poses["R_fine"], tb)
-            origins = p_v + R_v @ t_vl
-            R_l = R_v @ R_vl
-            dirs = np.einsum("nij,nj->ni", R_l, np.tile(dirs_laser, (b - a, 1)))
-            win = world.grid.window(origins[:, 0], origins[:, 1], RAY_REACH_M)
-            tile = sample_grid(world.terrain, world.grid, win)
-            s_lo = world.grid.s0 + win[0] * world.grid.cell_m - 2.0
-            s_hi = world.grid.s0 + win[1] * world.grid.cell_m + 2.0
-            trees = world.trees.select((tree_s > s_lo) & (tree_s < s_hi))
-            trunk_all, canopy_all = tree_meshes(trees)
-            local0 = np.array([origins[:, 0].mean(), origins[:, 1].mean(), origins[:, 2].mean()])
-            scene = Scene(tile, trunk_all, canopy_all, local0)
-            hits = scene.cast(origins, dirs)
-            rng = _rng(opts.seed, 1000 + ci)
-            t_hit = hits.t_hit.copy()
-            kind = hits.kind.copy()
-            # Grass: some ground rays stop on blades 0-15 cm above the ground.
-            g = kind == GROUND
-            hp = origins[g] + t_hit[g, None] * dirs[g]
-            gh, gd = world.grass.at(hp[:, 0], hp[:, 1])
-            blade = rng.random(g.sum()) < gd
-            if blade.any():
-                idx = np.flatnonzero(g)[blade]
-                u = gh[blade] * rng.uniform(0.15, 1.0, blade.sum())
-                t_blade, ok = _grass_hit(
-                    world.terrain, origins[idx], dirs[idx], t_hit[idx], u, gh[blade]
-                )
-                t_hit[idx[ok]] = t_blade[ok]
-                kind[idx[ok]] = VEGETATION
-            too_far = np.isfinite(t_hit) & (t_hit > lc.range_max_m)
-            kind[too_far] = MISS
-            hit = kind != MISS
-            true_pts = origins + np.where(hit, t_hit, np.nan)[:, None] * dirs
-            # Measured range: noise and quantisation, dropouts, no-return value.
+            tb, origins, dirs, R_v = _chunk_rays(poses, beams, stamps_true[a:b])
+            hits = _cast_chunk(world, tree_s, origins, dirs)
+            t_hit, kind = _grass_returns(world, hits, origins, dirs, _rng(opts.seed, 1000 + ci))
             rng_noise = _rng(opts.seed, 5000 + ci)
-            meas = t_hit.copy()
-            if opts.noise:
-                e = rng_noise.standard_normal(meas.shape) * lc.range_noise_sigma_m
-                meas = meas + e
-                if lc.range_resolution_m > 0:
-                    meas = np.round(meas / lc.range_resolution_m) * lc.range_resolution_m
-                drop = hit & (rng_noise.random(meas.shape) < lc.dropout_probability)
-                n_dropout += int(drop.sum())
-                kind[drop] = MISS
-                hit &= ~drop
-                noise_sq += float(np.sum((meas[hit] - t_hit[hit]) ** 2))
-                n_noise += int(hit.sum())
-                true_pts[drop] = np.nan
-            meas = np.where(hit, meas, lc.no_return_value_m)
-            intensity = _intensity(
-                kind, dirs, hits.normal, t_hit, rng_noise if opts.noise else None
+            meas, intensity, true_pts = _measure(
+                lc, opts.noise, hits, t_hit, kind, origins, dirs, rng_noise, tally
             )
-            counts += np.bincount(kind, minlength=4)
-            # How far ahead of the laser the beam plane meets the ground (centre beams).
-            centre = np.tile(np.abs(bearings) < np.radians(5), b - a) & (kind == GROUND)
-            if centre.any():
-                head = R_v[centre][:, :, 0].copy()
-                head[:, 2] = 0.0
-                head /= np.linalg.norm(head, axis=1, keepdims=True)
-                fwd = np.einsum("ij,ij->i", true_pts[centre] - origins[centre], head)
-                ground_fwd.append(fwd)
+            tally.counts += np.bincount(kind, minlength=4)
+            _note_ground_ahead(tally, beams["bearings"], b - a, kind, R_v, true_pts, origins)
             # Ground first seen, for observed_at of theta(l).
             gmask = kind == GROUND
-            _update_first_seen(planes_l, true_pts[gmask], tb[gmask], dem_cell, fp)
-
-            nb = b - a
-            scans_w.write(
-                pa.table(
-                    {
-                        "stamp": stamps_unix[a:b],
-                        "angle_min": np.full(nb, geo["angle_min"]),
-                        "angle_increment": np.full(nb, geo["angle_increment"]),
-                        "time_increment": np.full(nb, geo["time_increment"]),
-                        "range_min": np.full(nb, lc.range_min_m),
-                        "range_max": np.full(nb, lc.range_max_m),
-                        "ranges": _list_array(meas.astype(np.float32), nb, n_beams),
-                        "intensities": _list_array(intensity.astype(np.float32), nb, n_beams),
-                    },
-                    schema=SCAN_SCHEMA,
-                )
+            _update_first_seen(
+                planes_l, true_pts[gmask], tb[gmask], robot.terrain.dem_cell_m, robot.footprint
             )
-            scan_idx = np.repeat(np.arange(a, b, dtype=np.int32), n_beams)
-            beam_idx = np.tile(np.arange(n_beams, dtype=np.int16), nb)
-            ret_w.write(
-                pa.table(
-                    {
-                        "scan": scan_idx,
-                        "beam": beam_idx,
-                        "t": tb,
-                        "label": pa.DictionaryArray.from_arrays(
-                            pa.array(kind, pa.int8()), label_dict
-                        ),
-                        "x": true_pts[:, 0],
-                        "y": true_pts[:, 1],
-                        "z": true_pts[:, 2],
-                    },
-                    schema=RETURNS_SCHEMA,
-                )
-            )
+            scans_w.write(_scan_table(stamps_unix[a:b], geo, lc, meas, intensity))
+            ret_w.write(_returns_table(a, b, geo["n_beams"], tb, kind, true_pts, label_dict))
             if progress is not None:
                 progress(b, n_scans)
-    fwd = np.concatenate(ground_fwd) if ground_fwd else np.zeros(0)
+    return _laser_summary(n_scans, geo["n_beams"], tally, planes_l)
+
+
+def _beam_model(lc) -> dict:
+    """The laser's scan geometry, beam bearings, time offsets, directions and mount."""
+    geo = scan_geometry(lc)
+    n_beams = geo["n_beams"]
+    bearings = beam_bearings(n_beams, geo["angle_min"], geo["angle_increment"])
+    offsets = beam_time_offsets(
+        n_beams, geo["time_increment"], geo["interlace"], geo["mirror_period_s"]
+    )
+    return {
+        "geo": geo,
+        "bearings": bearings,
+        "offsets": offsets,
+        "dirs_laser": beam_directions(bearings),
+        "R_vl": euler_to_matrix(*np.radians(lc.mount_rpy_deg)),
+        "t_vl": np.asarray(lc.mount_xyz_m),
+    }
+
+
+def _scan_stamps(poses: dict, beams: dict, lc) -> tuple[int, np.ndarray, np.ndarray]:
+    """The number of scans, their true start times (GPS SOW) and the laser's own stamps
+    (UNIX, with its time offset)."""
+    t_fine = poses["t_fine"]
+    period = beams["geo"]["scan_period_s"]
+    # Scans start after and end before the INS log, as on a real vehicle.
+    first = t_fine[0] + 0.5
+    last = t_fine[-1] - 0.5 - beams["offsets"][-1]
+    n_scans = int(np.floor((last - first) / period)) + 1
+    stamps_true = first + np.arange(n_scans) * period
+    stamps_unix = gps_sow_to_unix(stamps_true - lc.time_offset_s, poses["week"], LEAP_S)
+    return n_scans, stamps_true, stamps_unix
+
+
+def _chunk_rays(poses: dict, beams: dict, stamps: np.ndarray):
+    """Each beam's true time, the laser origin and the ray direction at it, and the
+    vehicle attitude, for a chunk of scans."""
+    tb = (stamps[:, None] + beams["offsets"][None, :]).ravel()
+    p_v, R_v = interpolate_poses(poses["t_fine"], poses["p_fine"], poses["R_fine"], tb)
+    origins = p_v + R_v @ beams["t_vl"]
+    R_l = R_v @ beams["R_vl"]
+    dirs = np.einsum("nij,nj->ni", R_l, np.tile(beams["dirs_laser"], (stamps.size, 1)))
+    return tb, origins, dirs, R_v
+
+
+def _cast_chunk(world: World, tree_s: np.ndarray, origins, dirs):
+    """Ray-cast a chunk against the terrain tile and the trees around its laser positions."""
+    win = world.grid.window(origins[:, 0], origins[:, 1], RAY_REACH_M)
+    tile = sample_grid(world.terrain, world.grid, win)
+    s_lo = world.grid.s0 + win[0] * world.grid.cell_m - 2.0
+    s_hi = world.grid.s0 + win[1] * world.grid.cell_m + 2.0
+    trees = world.trees.select((tree_s > s_lo) & (tree_s < s_hi))
+    trunk_all, canopy_all = tree_meshes(trees)
+    local0 = np.array([origins[:, 0].mean(), origins[:, 1].mean(), origins[:, 2].mean()])
+    scene = Scene(tile, trunk_all, canopy_all, local0)
+    return scene.cast(origins, dirs)
+
+
+def _grass_returns(world: World, hits, origins, dirs, rng):
+    """(t_hit, kind) with some ground rays stopped on grass blades 0-15 cm above the ground."""
+    t_hit = hits.t_hit.copy()
+    kind = hits.kind.copy()
+    g = kind == GROUND
+    hp = origins[g] + t_hit[g, None] * dirs[g]
+    gh, gd = world.grass.at(hp[:, 0], hp[:, 1])
+    blade = rng.random(g.sum()) < gd
+    if blade.any():
+        idx = np.flatnonzero(g)[blade]
+        u = gh[blade] * rng.uniform(0.15, 1.0, blade.sum())
+        t_blade, ok = _grass_hit(world.terrain, origins[idx], dirs[idx], t_hit[idx], u, gh[blade])
+        t_hit[idx[ok]] = t_blade[ok]
+        kind[idx[ok]] = VEGETATION
+    return t_hit, kind
+
+
+def _measure(lc, noise, hits, t_hit, kind, origins, dirs, rng_noise, tally: _LaserTally):
+    """(measured range, intensity, true point) per beam. Beyond the range limit and
+    dropped returns become misses in ``kind`` (changed in place)."""
+    too_far = np.isfinite(t_hit) & (t_hit > lc.range_max_m)
+    kind[too_far] = MISS
+    hit = kind != MISS
+    true_pts = origins + np.where(hit, t_hit, np.nan)[:, None] * dirs
+    # Measured range: noise and quantisation, dropouts, no-return value.
+    meas = t_hit.copy()
+    if noise:
+        e = rng_noise.standard_normal(meas.shape) * lc.range_noise_sigma_m
+        meas = meas + e
+        if lc.range_resolution_m > 0:
+            meas = np.round(meas / lc.range_resolution_m) * lc.range_resolution_m
+        drop = hit & (rng_noise.random(meas.shape) < lc.dropout_probability)
+        tally.n_dropout += int(drop.sum())
+        kind[drop] = MISS
+        hit &= ~drop
+        tally.noise_sq += float(np.sum((meas[hit] - t_hit[hit]) ** 2))
+        tally.n_noise += int(hit.sum())
+        true_pts[drop] = np.nan
+    meas = np.where(hit, meas, lc.no_return_value_m)
+    intensity = _intensity(kind, dirs, hits.normal, t_hit, rng_noise if noise else None)
+    return meas, intensity, true_pts
+
+
+def _note_ground_ahead(tally: _LaserTally, bearings, n_scans, kind, R_v, true_pts, origins):
+    """How far ahead of the laser the beam plane meets the ground (centre beams)."""
+    centre = np.tile(np.abs(bearings) < np.radians(5), n_scans) & (kind == GROUND)
+    if centre.any():
+        head = R_v[centre][:, :, 0].copy()
+        head[:, 2] = 0.0
+        head /= np.linalg.norm(head, axis=1, keepdims=True)
+        fwd = np.einsum("ij,ij->i", true_pts[centre] - origins[centre], head)
+        tally.ground_fwd.append(fwd)
+
+
+def _scan_table(stamps_unix, geo: dict, lc, meas, intensity) -> pa.Table:
+    nb = stamps_unix.size
+    n_beams = geo["n_beams"]
+    return pa.table(
+        {
+            "stamp": stamps_unix,
+            "angle_min": np.full(nb, geo["angle_min"]),
+            "angle_increment": np.full(nb, geo["angle_increment"]),
+            "time_increment": np.full(nb, geo["time_increment"]),
+            "range_min": np.full(nb, lc.range_min_m),
+            "range_max": np.full(nb, lc.range_max_m),
+            "ranges": _list_array(meas.astype(np.float32), nb, n_beams),
+            "intensities": _list_array(intensity.astype(np.float32), nb, n_beams),
+        },
+        schema=SCAN_SCHEMA,
+    )
+
+
+def _returns_table(a, b, n_beams, tb, kind, true_pts, label_dict) -> pa.Table:
+    return pa.table(
+        {
+            "scan": np.repeat(np.arange(a, b, dtype=np.int32), n_beams),
+            "beam": np.tile(np.arange(n_beams, dtype=np.int16), b - a),
+            "t": tb,
+            "label": pa.DictionaryArray.from_arrays(pa.array(kind, pa.int8()), label_dict),
+            "x": true_pts[:, 0],
+            "y": true_pts[:, 1],
+            "z": true_pts[:, 2],
+        },
+        schema=RETURNS_SCHEMA,
+    )
+
+
+def _laser_summary(n_scans: int, n_beams: int, tally: _LaserTally, planes_l: dict) -> dict:
+    fwd = np.concatenate(tally.ground_fwd) if tally.ground_fwd else np.zeros(0)
+    noise_rms = float(np.sqrt(tally.noise_sq / tally.n_noise)) if tally.n_noise else 0.0
     return {
         "scans": int(n_scans),
         "beams_per_scan": int(n_beams),
         "returns": int(n_scans * n_beams),
-        "labels": {name: int(c) for name, c in zip(LABELS, counts, strict=True)},
-        "dropouts": int(n_dropout),
-        "range_noise_rms_m": float(np.sqrt(noise_sq / n_noise)) if n_noise else 0.0,
+        "labels": {name: int(c) for name, c in zip(LABELS, tally.counts, strict=True)},
+        "dropouts": int(tally.n_dropout),
+        "range_noise_rms_m": noise_rms,
         "ground_ahead_of_laser_m": float(np.median(fwd)) if fwd.size else float("nan"),
         "wheel_first": planes_l["first"],
     }
