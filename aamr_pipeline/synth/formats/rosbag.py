@@ -161,55 +161,76 @@ def _ins_messages(
     bag: _BagWriter, ins: dict[str, np.ndarray], t_unix: np.ndarray, kind: str, origin: EnuOrigin
 ) -> Iterator[tuple[int, str, Any]]:
     """(bag time ns, topic, message) for the INS, in record order."""
-    T = bag.types
     sec, nsec = split_stamp(t_unix)
     stamp_ns = sec * 1_000_000_000 + nsec
-    lat, lon, h = ins["lat_deg"], ins["lon_deg"], ins["alt_m"]
     roll, pitch, yaw = ned_frd_to_enu_flu(
         np.radians(ins["roll_deg"]), np.radians(ins["pitch_deg"]), np.radians(ins["heading_deg"])
     )
     R_local = euler_to_matrix(roll, pitch, yaw)  # FLU body in the ENU at the INS position
+    if kind == "navsat_imu":
+        yield from _navsat_imu_messages(bag, ins, sec, nsec, stamp_ns, R_local)
+    else:
+        yield from _odometry_messages(bag, ins, sec, nsec, stamp_ns, R_local, origin)
+
+
+def _navsat_imu_messages(
+    bag: _BagWriter, ins: dict[str, np.ndarray], sec, nsec, stamp_ns, R_local: np.ndarray
+) -> Iterator[tuple[int, str, Any]]:
+    """A NavSatFix and an Imu message per INS record (attitude only, no rates)."""
+    T = bag.types
+    lat, lon, h = ins["lat_deg"], ins["lon_deg"], ins["alt_m"]
+    Vec3, Quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    q = Rotation.from_matrix(R_local).as_quat()
+    status = T["sensor_msgs/msg/NavSatStatus"](status=0, service=1)  # STATUS_FIX, GPS
+    Fix, Imu = T["sensor_msgs/msg/NavSatFix"], T["sensor_msgs/msg/Imu"]
+    zero3 = Vec3(x=0.0, y=0.0, z=0.0)
+    for i in range(sec.size):
+        ns = int(stamp_ns[i])
+        yield (
+            ns,
+            FIX_TOPIC,
+            Fix(
+                header=bag.header(FIX_TOPIC, sec[i], nsec[i], INS_FRAME),
+                status=status,
+                latitude=float(lat[i]),
+                longitude=float(lon[i]),
+                altitude=float(h[i]),
+                position_covariance=np.zeros(9),
+                position_covariance_type=0,  # COVARIANCE_TYPE_UNKNOWN
+            ),
+        )
+        yield (
+            ns,
+            IMU_TOPIC,
+            Imu(
+                header=bag.header(IMU_TOPIC, sec[i], nsec[i], INS_FRAME),
+                orientation=Quat(
+                    x=float(q[i, 0]), y=float(q[i, 1]), z=float(q[i, 2]), w=float(q[i, 3])
+                ),
+                orientation_covariance=np.zeros(9),
+                # The native log has no rates or accelerations.
+                angular_velocity=zero3,
+                angular_velocity_covariance=_NO_DATA_COV9,
+                linear_acceleration=zero3,
+                linear_acceleration_covariance=_NO_DATA_COV9,
+            ),
+        )
+
+
+def _odometry_messages(
+    bag: _BagWriter,
+    ins: dict[str, np.ndarray],
+    sec,
+    nsec,
+    stamp_ns,
+    R_local: np.ndarray,
+    origin: EnuOrigin,
+) -> Iterator[tuple[int, str, Any]]:
+    """An Odometry message per INS record, in the dataset's ENU frame."""
+    T = bag.types
+    lat, lon, h = ins["lat_deg"], ins["lon_deg"], ins["alt_m"]
     v_local = np.column_stack([ins["vel_east_m_s"], ins["vel_north_m_s"], -ins["vel_down_m_s"]])
     Vec3, Quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
-
-    if kind == "navsat_imu":
-        q = Rotation.from_matrix(R_local).as_quat()
-        status = T["sensor_msgs/msg/NavSatStatus"](status=0, service=1)  # STATUS_FIX, GPS
-        Fix, Imu = T["sensor_msgs/msg/NavSatFix"], T["sensor_msgs/msg/Imu"]
-        zero3 = Vec3(x=0.0, y=0.0, z=0.0)
-        for i in range(t_unix.size):
-            ns = int(stamp_ns[i])
-            yield (
-                ns,
-                FIX_TOPIC,
-                Fix(
-                    header=bag.header(FIX_TOPIC, sec[i], nsec[i], INS_FRAME),
-                    status=status,
-                    latitude=float(lat[i]),
-                    longitude=float(lon[i]),
-                    altitude=float(h[i]),
-                    position_covariance=np.zeros(9),
-                    position_covariance_type=0,  # COVARIANCE_TYPE_UNKNOWN
-                ),
-            )
-            yield (
-                ns,
-                IMU_TOPIC,
-                Imu(
-                    header=bag.header(IMU_TOPIC, sec[i], nsec[i], INS_FRAME),
-                    orientation=Quat(
-                        x=float(q[i, 0]), y=float(q[i, 1]), z=float(q[i, 2]), w=float(q[i, 3])
-                    ),
-                    orientation_covariance=np.zeros(9),
-                    # The native log has no rates or accelerations.
-                    angular_velocity=zero3,
-                    angular_velocity_covariance=_NO_DATA_COV9,
-                    linear_acceleration=zero3,
-                    linear_acceleration_covariance=_NO_DATA_COV9,
-                ),
-            )
-        return
-
     # The INS attitude is against its own local level; the odometry frame is the origin's.
     L = local_level_to_enu(lat, lon, origin)
     R = L @ R_local
@@ -224,7 +245,7 @@ def _ins_messages(
         T["geometry_msgs/msg/TwistWithCovariance"],
     )
     Twist = T["geometry_msgs/msg/Twist"]
-    for i in range(t_unix.size):
+    for i in range(sec.size):
         pose = Pose(
             position=Point(x=float(e[i]), y=float(n[i]), z=float(u[i])),
             orientation=Quat(
@@ -329,29 +350,14 @@ def write_rosbag_sources(
     native ones (times in UNIX seconds).
     """
     native_dir, out_dir = Path(native_dir), Path(out_dir)
-    if version not in (1, 2):
-        raise ConfigError(f"ROS bag version must be 1 or 2, not {version!r}")
-    if version == 2 and storage not in ("sqlite3", "mcap"):
-        raise ConfigError(f"ROS2 bag storage must be 'sqlite3' or 'mcap', not {storage!r}")
-    if ins_messages not in ("navsat_imu", "odometry"):
-        raise ConfigError(f"ins_messages must be 'navsat_imu' or 'odometry', not {ins_messages!r}")
-    if not out_dir.is_dir():
-        raise DataError(f"{out_dir}: output folder does not exist")
-
+    _check_bag_options(out_dir, version, storage, ins_messages)
     doc, ins_path, scan_path = _native_tables(native_dir)
     week = int(doc["time"]["gps_week"])
     leap = float(doc["time"].get("leap_seconds_s", 18.0))
     o = doc["frame"]["enu_origin"]
     origin = EnuOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o["h_m"]))
-
-    def to_unix_from(base: str):
-        if base == "unix":
-            return lambda t: np.asarray(t, dtype=np.float64)
-        return lambda t: gps_sow_to_unix(t, week, leap)
-
-    ins_to_unix = to_unix_from(doc["ins"].get("time_base", "gps_sow"))
-    laser_to_unix = to_unix_from(doc["laser"].get("time_base", "unix"))
-
+    ins_to_unix = _to_unix_from(doc["ins"].get("time_base", "gps_sow"), week, leap)
+    laser_to_unix = _to_unix_from(doc["laser"].get("time_base", "unix"), week, leap)
     ins = read_native_columns(ins_path)
     t_ins = ins_to_unix(ins["time_sow_s"])
 
@@ -361,12 +367,7 @@ def write_rosbag_sources(
     try:
         bag_path = staging / name
         with _BagWriter(bag_path, version, storage) as bag:
-            bag.add(SCAN_TOPIC, "sensor_msgs/msg/LaserScan")
-            if ins_messages == "navsat_imu":
-                bag.add(FIX_TOPIC, "sensor_msgs/msg/NavSatFix")
-                bag.add(IMU_TOPIC, "sensor_msgs/msg/Imu")
-            else:
-                bag.add(ODOM_TOPIC, "nav_msgs/msg/Odometry")
+            _add_topics(bag, ins_messages)
             # A recorder writes messages as they arrive: interleave the streams by time.
             for ns, topic, msg in heapq.merge(
                 _ins_messages(bag, ins, t_ins, ins_messages, origin),
@@ -377,7 +378,41 @@ def write_rosbag_sources(
         _replace(bag_path, out_dir / name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    return {
+        "ins": _ins_table(name, ins_messages),
+        "laser": _laser_table(name, doc),
+        "analysis": _analysis_table(native_dir, doc, ins_to_unix),
+    }
 
+
+def _check_bag_options(out_dir: Path, version: int, storage: str, ins_messages: str) -> None:
+    if version not in (1, 2):
+        raise ConfigError(f"ROS bag version must be 1 or 2, not {version!r}")
+    if version == 2 and storage not in ("sqlite3", "mcap"):
+        raise ConfigError(f"ROS2 bag storage must be 'sqlite3' or 'mcap', not {storage!r}")
+    if ins_messages not in ("navsat_imu", "odometry"):
+        raise ConfigError(f"ins_messages must be 'navsat_imu' or 'odometry', not {ins_messages!r}")
+    if not out_dir.is_dir():
+        raise DataError(f"{out_dir}: output folder does not exist")
+
+
+def _to_unix_from(base: str, week: int, leap: float):
+    """The function taking a native time column (``base``) to UNIX seconds."""
+    if base == "unix":
+        return lambda t: np.asarray(t, dtype=np.float64)
+    return lambda t: gps_sow_to_unix(t, week, leap)
+
+
+def _add_topics(bag: _BagWriter, ins_messages: str) -> None:
+    bag.add(SCAN_TOPIC, "sensor_msgs/msg/LaserScan")
+    if ins_messages == "navsat_imu":
+        bag.add(FIX_TOPIC, "sensor_msgs/msg/NavSatFix")
+        bag.add(IMU_TOPIC, "sensor_msgs/msg/Imu")
+    else:
+        bag.add(ODOM_TOPIC, "nav_msgs/msg/Odometry")
+
+
+def _ins_table(name: str, ins_messages: str) -> dict[str, Any]:
     ins_table: dict[str, Any] = {"format": "rosbag", "path": name, "time_base": "unix"}
     if ins_messages == "navsat_imu":
         ins_table |= {
@@ -388,13 +423,21 @@ def write_rosbag_sources(
         }
     else:
         ins_table |= {"position": "local_enu", "attitude": "enu_flu", "topic": ODOM_TOPIC}
-    laser_table = {
+    return ins_table
+
+
+def _laser_table(name: str, doc: dict) -> dict[str, Any]:
+    return {
         "format": "rosbag",
         "path": name,
         "time_base": "unix",
         "topic": SCAN_TOPIC,
         "interlace": int(doc["laser"].get("interlace", 1)),
     }
+
+
+def _analysis_table(native_dir: Path, doc: dict, ins_to_unix) -> dict[str, Any]:
+    """The native [analysis] table with its l origin time on the bag's UNIX clock."""
     analysis: dict[str, Any] = {}
     native_analysis = doc.get("analysis", {})
     if "l_origin_time_s" in native_analysis:
@@ -406,4 +449,4 @@ def write_rosbag_sources(
         analysis["l_origin_time_s"] = t0
     if "window_l_m" in native_analysis:
         analysis["window_l_m"] = [float(x) for x in native_analysis["window_l_m"]]
-    return {"ins": ins_table, "laser": laser_table, "analysis": analysis}
+    return analysis
