@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import json
 import time
 from pathlib import Path
 
@@ -677,7 +676,3 @@ def _write_dataset_toml(
         "sensors": to_plain(sensors),
     }
     write_text(path, tomli_w.dumps(doc))
-
-
-def describe(summary: dict) -> str:
-    return json.dumps(summary, indent=2, default=float)

@@ -140,10 +140,6 @@ def open_scan_file(path: Path) -> pq.ParquetFile:
     return f
 
 
-def count_native_scans(path: Path) -> int:
-    return int(open_scan_file(path).metadata.num_rows)
-
-
 def iter_native_scans(path: Path, chunk_scans: int = 2000) -> Iterator[ScanBlock]:
     """Blocks of at most ``chunk_scans`` scans, in file order (bounded memory)."""
     f = open_scan_file(path)
