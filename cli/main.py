@@ -18,6 +18,8 @@ from aamr_pipeline import __version__
 from aamr_pipeline.control.registry import CONTROLLERS, Plant, Preview
 from aamr_pipeline.errors import AamrError
 from aamr_pipeline.ingest.formats import INS_FORMATS, LASER_FORMATS
+from aamr_pipeline.synth.choices import FORMATS as SYNTH_FORMATS
+from aamr_pipeline.synth.choices import RESOLUTIONS_DEG, ROS_INS, SCENARIOS
 
 app = typer.Typer(
     name="aamr",
@@ -63,12 +65,47 @@ InsFormat = StrEnum("InsFormat", {f: f for f in ("auto", *INS_FORMATS)})
 LaserFormat = StrEnum("LaserFormat", {f: f for f in ("auto", *LASER_FORMATS)})
 
 
-class Scenario(StrEnum):
-    soergel = "soergel"
-    soergel_gentle = "soergel-gentle"
-    slope = "slope"
-    flat = "flat"
-    random = "random"
+Scenario = StrEnum("Scenario", {n.replace("-", "_"): n for n in SCENARIOS})
+SynthFormat = StrEnum("SynthFormat", {n.replace("-", "_"): n for n in SYNTH_FORMATS})
+RosIns = StrEnum("RosIns", {n: n for n in ROS_INS})
+
+
+def _parse_origin(origin: str | None) -> tuple[float, float, float] | None:
+    """--origin 'LAT,LON,H' (deg, deg, m), checked."""
+    if origin is None:
+        return None
+    try:
+        lat, lon, h = (float(v) for v in origin.split(","))
+    except ValueError:
+        _fail(f"--origin: expected 'LAT,LON,H' in degrees and metres, got {origin!r}")
+    if not (-90 < lat < 90 and -180 <= lon <= 180 and -500 < h < 9000):
+        _fail(
+            f"--origin: lat in (-90, 90), lon in [-180, 180], h in (-500, 9000) m; got {origin!r}"
+        )
+    return lat, lon, h
+
+
+def _synth_table(out: Path, summary: dict):
+    from rich.table import Table
+
+    table = Table(title=f"aamr synth -> {out}", show_header=False)
+    for key in (
+        "scenario",
+        "seed",
+        "noise",
+        "duration_s",
+        "path_length_m",
+        "scans",
+        "returns",
+        "roll_peak_deg",
+        "roll_peak_l_m",
+        "ground_ahead_of_laser_m",
+    ):
+        v = summary[key]
+        table.add_row(key, f"{v:.3f}" if isinstance(v, float) else str(v))
+    table.add_row("labels", ", ".join(f"{k} {v}" for k, v in summary["labels"].items()))
+    table.add_row("time", f"{summary['timings']['total_s']:.1f} s")
+    return table
 
 
 @app.command(rich_help_panel="Data")
@@ -100,15 +137,9 @@ def synth(
         typer.Option(help="ENU origin 'LAT,LON,H' (deg, deg, m) (default: Soergel orchard)."),
     ] = None,
     format: Annotated[
-        str,
-        typer.Option(
-            "--format",
-            help="Raw log format: native, sbet, pospac, rosbag1, rosbag2, rosbag2-mcap.",
-        ),
-    ] = "native",
-    ros_ins: Annotated[
-        str, typer.Option(help="INS messages in ROS bags: navsat_imu or odometry.")
-    ] = "navsat_imu",
+        SynthFormat, typer.Option("--format", help="Raw log format.")
+    ] = SynthFormat.native,
+    ros_ins: Annotated[RosIns, typer.Option(help="INS messages in ROS bags.")] = RosIns.navsat_imu,
     chunk_s: Annotated[
         float, typer.Option(min=1.0, max=600.0, help="Seconds of scans per processing chunk.")
     ] = 20.0,
@@ -120,37 +151,19 @@ def synth(
 ) -> None:
     """Make a field-like dataset with ground truth (raw files + truth/)."""
     from rich.console import Console
-    from rich.table import Table
 
     from aamr_pipeline.config import load_named
     from aamr_pipeline.synth.generate import run_synth
     from aamr_pipeline.synth.scenarios import SynthOptions
 
-    if resolution_deg is not None and resolution_deg not in (1.0, 0.5):
+    if resolution_deg is not None and resolution_deg not in RESOLUTIONS_DEG:
         _fail(f"--resolution-deg: must be 1.0 or 0.5, got {resolution_deg}")
-    from aamr_pipeline.synth.formats.convert import FORMATS, ROS_INS
-
-    if format not in FORMATS:
-        _fail(f"--format: must be one of {', '.join(FORMATS)}, got {format!r}")
-    if ros_ins not in ROS_INS:
-        _fail(f"--ros-ins: must be one of {', '.join(ROS_INS)}, got {ros_ins!r}")
-    origin_t = None
-    if origin is not None:
-        try:
-            lat, lon, h = (float(v) for v in origin.split(","))
-        except ValueError:
-            _fail(f"--origin: expected 'LAT,LON,H' in degrees and metres, got {origin!r}")
-        if not (-90 < lat < 90 and -180 <= lon <= 180 and -500 < h < 9000):
-            _fail(
-                f"--origin: lat in (-90, 90), lon in [-180, 180], h in (-500, 9000) m; "
-                f"got {origin!r}"
-            )
-        origin_t = (lat, lon, h)
+    origin_t = _parse_origin(origin)
+    if out.exists() and not force:
+        _fail(f"{out}: already exists (use --force to replace it)")
     try:
-        sensors = load_named("laurel", vehicle_config)
-        robot = load_named("aamr", robot_config)
         opts = SynthOptions(
-            scenario=scenario.value,
+            scenario=str(scenario),
             seed=seed,
             length_m=length,
             noise=bool(noise),
@@ -160,33 +173,15 @@ def synth(
             chunk_s=chunk_s,
             resolution_deg=resolution_deg,
             origin=origin_t,
-            format=format,
-            ros_ins=ros_ins,
+            format=str(format),
+            ros_ins=str(ros_ins),
         )
-        if out.exists() and not force:
-            _fail(f"{out}: already exists (use --force to replace it)")
+        sensors = load_named("laurel", vehicle_config)
+        robot = load_named("aamr", robot_config)
         summary = run_synth(out, opts, sensors, robot, force=force)
     except AamrError as err:
         _fail(str(err))
-    console = Console(stderr=True)
-    table = Table(title=f"aamr synth -> {out}", show_header=False)
-    for key in (
-        "scenario",
-        "seed",
-        "noise",
-        "duration_s",
-        "path_length_m",
-        "scans",
-        "returns",
-        "roll_peak_deg",
-        "roll_peak_l_m",
-        "ground_ahead_of_laser_m",
-    ):
-        v = summary[key]
-        table.add_row(key, f"{v:.3f}" if isinstance(v, float) else str(v))
-    table.add_row("labels", ", ".join(f"{k} {v}" for k, v in summary["labels"].items()))
-    table.add_row("time", f"{summary['timings']['total_s']:.1f} s")
-    console.print(table)
+    Console(stderr=True).print(_synth_table(out, summary))
 
 
 @app.command(rich_help_panel="Data")
@@ -513,6 +508,36 @@ def run(
     console.print(f"open with: aamr view {out}")
 
 
+def _batch_table(out: Path, rows: list[dict]):
+    """One row per dataset: its status, time and three of Table 1's cells."""
+    from rich.table import Table
+
+    table = Table(title=f"aamr batch -> {out} (batch.csv)")
+    for col in (
+        "dataset",
+        "status",
+        "seconds",
+        "std roll max",
+        "pfc-orient. roll max",
+        "pfc-stab. beta min",
+        "error",
+    ):
+        table.add_column(col)
+    for r in rows:
+        c = r.get("controllers", {})
+        f = lambda n, k, c=c: f"{c[n][k]:.1f}" if n in c else "–"  # noqa: E731
+        table.add_row(
+            Path(r["dataset"]).name,
+            r["status"],
+            f"{r['seconds']:.1f}",
+            f("std", "roll_max_deg"),
+            f("pfc-orientation", "roll_max_deg"),
+            f("pfc-stability", "beta_min_deg"),
+            r["error"].splitlines()[0] if r["error"] else "",
+        )
+    return table
+
+
 @app.command(rich_help_panel="Pipeline")
 def batch(
     root: Annotated[Path, typer.Argument(help="Folder of datasets (folders with dataset.toml).")],
@@ -529,7 +554,6 @@ def batch(
 ) -> None:
     """Many datasets on Dask distributed; an aggregate table in OUT/batch.csv."""
     from rich.console import Console
-    from rich.table import Table
 
     from aamr_pipeline.config import load_named
     from aamr_pipeline.pipeline import run_batch
@@ -554,30 +578,7 @@ def batch(
         )
     except AamrError as err:
         _fail(str(err))
-    table = Table(title=f"aamr batch -> {out} (batch.csv)")
-    for col in (
-        "dataset",
-        "status",
-        "seconds",
-        "std roll max",
-        "pfc-orient. roll max",
-        "pfc-stab. beta min",
-        "error",
-    ):
-        table.add_column(col)
-    for r in rows:
-        c = r.get("controllers", {})
-        f = lambda n, k, c=c: f"{c[n][k]:.1f}" if n in c else "–"  # noqa: E731
-        table.add_row(
-            Path(r["dataset"]).name,
-            r["status"],
-            f"{r['seconds']:.1f}",
-            f("std", "roll_max_deg"),
-            f("pfc-orientation", "roll_max_deg"),
-            f("pfc-stability", "beta_min_deg"),
-            r["error"].splitlines()[0] if r["error"] else "",
-        )
-    console.print(table)
+    console.print(_batch_table(out, rows))
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
         typer.secho(

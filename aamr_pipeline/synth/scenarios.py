@@ -23,11 +23,10 @@ from scipy.optimize import brentq
 from ..errors import AamrError
 from ..frames import plane_angles
 from ..model.contacts import HeightGrid, fit_planes, wheel_contacts
+from .choices import FORMATS, RESOLUTIONS_DEG, ROS_INS, SCENARIOS
 from .motion import Path, SpeedProfile
 from .scene import Grass, Trees, grow_grass, plant_rows
 from .terrain import BankFeature, Bump, GridSpec, Lane, Roughness, TerrainModel
-
-SCENARIOS = ("soergel", "soergel-gentle", "slope", "flat", "random")
 
 # The orchard lanes' events: the bank (its amplitude is calibrated on the footprint's
 # peak roll), the mean speed (m/s) and the shortest window (m) that holds the event.
@@ -80,8 +79,21 @@ class SynthOptions:
     roll_peak_deg: float = 16.0
     resolution_deg: float | None = None  # override the laser's angular resolution
     origin: tuple[float, float, float] | None = None  # ENU origin (lat deg, lon deg, h m)
-    format: str = "native"  # raw log format: see synth.formats.convert.FORMATS
+    format: str = "native"  # raw log format: synth.choices.FORMATS
     ros_ins: str = "navsat_imu"  # ROS bags: NavSatFix + Imu, or Odometry
+
+    def __post_init__(self) -> None:
+        for what, value, allowed in (
+            ("scenario", self.scenario, SCENARIOS),
+            ("format", self.format, FORMATS),
+            ("ros_ins", self.ros_ins, ROS_INS),
+        ):
+            if value not in allowed:
+                raise AamrError(
+                    f"synth: unknown {what} {value!r}; choose from {', '.join(allowed)}"
+                )
+        if self.resolution_deg is not None and self.resolution_deg not in RESOLUTIONS_DEG:
+            raise AamrError(f"synth: resolution_deg must be 1.0 or 0.5, got {self.resolution_deg}")
 
     @property
     def window_m(self) -> float:

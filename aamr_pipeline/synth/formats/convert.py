@@ -13,9 +13,7 @@ from pathlib import Path
 import tomli_w
 
 from ...io import write_text
-
-FORMATS = ("native", "sbet", "pospac", "rosbag1", "rosbag2", "rosbag2-mcap")
-ROS_INS = ("navsat_imu", "odometry")
+from ..choices import FORMATS, ROS_INS  # noqa: F401  (the names this module writes)
 
 
 def convert_in_place(ds: Path, fmt: str, ros_ins: str = "navsat_imu") -> None:

@@ -1,0 +1,10 @@
+"""The synthetic generator's choice lists, their one owner: the scenarios it builds, the
+raw log formats it writes and the INS messages of its ROS bags. The CLI's choices and
+the generator's checks read them. Light to import."""
+
+from __future__ import annotations
+
+SCENARIOS = ("soergel", "soergel-gentle", "slope", "flat", "random")
+FORMATS = ("native", "sbet", "pospac", "rosbag1", "rosbag2", "rosbag2-mcap")
+ROS_INS = ("navsat_imu", "odometry")
+RESOLUTIONS_DEG = (1.0, 0.5)
