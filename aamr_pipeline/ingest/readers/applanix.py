@@ -314,6 +314,52 @@ def _parse_rows(path: Path, body: str, first_line: int, ncols: int) -> np.ndarra
     return values[~blank]
 
 
+def _pospac_header(path: Path, lines: list[str]) -> int:
+    """Index of the line of column names (none before the first data row)."""
+    for i, line in enumerate(lines):
+        if _is_header(_split(line)):
+            return i
+        toks = line.split()
+        if len(toks) > 3 and all(_is_number(t) for t in toks):
+            break  # a data row before any header: there is none
+    raise DataError(
+        f"{path}: no header line of column names (TIME, LATITUDE, LONGITUDE, ...) "
+        "found before the data"
+    )
+
+
+def _pospac_units(path: Path, lines: list[str], start: int, n_cols: int):
+    """The optional units line after the header: (units or None, first data line)."""
+    i = start
+    while i < len(lines) and not lines[i].strip():
+        i += 1
+    if i < len(lines):
+        toks = _split(lines[i])
+        if toks and not any(_is_number(t) for t in toks):
+            if len(toks) != n_cols:
+                raise DataError(
+                    f"{path}: line {i + 1}: the units line has {len(toks)} entries, "
+                    f"the header {n_cols}"
+                )
+            return toks, i + 1
+    return None, i
+
+
+def _pospac_columns(path: Path, header: list[str], line_no: int) -> dict[str, int]:
+    """The column of each needed quantity. First alias wins over later ones, then the
+    first occurrence of that alias: "ELLIPSOID HEIGHT" is preferred to a bare "HEIGHT"."""
+    col: dict[str, int] = {}
+    for key, aliases in POSPAC_COLUMNS.items():
+        idx = next((header.index(a) for a in aliases if a in header), None)
+        if idx is None:
+            raise DataError(
+                f"{path}: no {key} column in the header on line {line_no} "
+                f"(accepted names: {', '.join(aliases)})"
+            )
+        col[key] = idx
+    return col
+
+
 def read_pospac(path: Path) -> InsRecords:
     """INS records from a POSPac MMS ASCII export (layout in the module docstring).
 
@@ -327,46 +373,11 @@ def read_pospac(path: Path) -> InsRecords:
     except OSError as err:
         raise DataError(f"{path}: cannot read POSPac export: {err.strerror}") from None
     lines = text.splitlines()
-    header_idx = None
-    for i, line in enumerate(lines):
-        if _is_header(_split(line)):
-            header_idx = i
-            break
-        toks = line.split()
-        if len(toks) > 3 and all(_is_number(t) for t in toks):
-            break  # a data row before any header: there is none
-    if header_idx is None:
-        raise DataError(
-            f"{path}: no header line of column names (TIME, LATITUDE, LONGITUDE, ...) "
-            "found before the data"
-        )
+    header_idx = _pospac_header(path, lines)
     _check_options(path, lines[:header_idx])
     header = [normalize_name(t) for t in _split(lines[header_idx])]
-    units: list[str] | None = None
-    data_idx = header_idx + 1
-    while data_idx < len(lines) and not lines[data_idx].strip():
-        data_idx += 1
-    if data_idx < len(lines):
-        toks = _split(lines[data_idx])
-        if toks and not any(_is_number(t) for t in toks):
-            units = toks
-            if len(units) != len(header):
-                raise DataError(
-                    f"{path}: line {data_idx + 1}: the units line has {len(units)} entries, "
-                    f"the header {len(header)}"
-                )
-            data_idx += 1
-    col: dict[str, int] = {}
-    for key, aliases in POSPAC_COLUMNS.items():
-        # First alias wins over later ones, then the first occurrence of that alias:
-        # "ELLIPSOID HEIGHT" is preferred to a bare "HEIGHT".
-        idx = next((header.index(a) for a in aliases if a in header), None)
-        if idx is None:
-            raise DataError(
-                f"{path}: no {key} column in the header on line {header_idx + 1} "
-                f"(accepted names: {', '.join(aliases)})"
-            )
-        col[key] = idx
+    units, data_idx = _pospac_units(path, lines, header_idx + 1, len(header))
+    col = _pospac_columns(path, header, header_idx + 1)
     values = _parse_rows(path, "\n".join(lines[data_idx:]), data_idx + 1, len(header))
     if values.shape[0] == 0:
         raise DataError(f"{path}: no data rows after the header")
