@@ -1,7 +1,8 @@
 """Benchmark of `aamr ingest`, with ratios measured in this one run.
 
-1. Core (locate + interpolate + transform, per beam) on a 1 km synthetic run, one core:
-   points per second.
+1. Core: the stage's registration of a block of scans (ingest.register.register_block:
+   beam times, range checks, locate + interpolate + transform, per beam) over blocks
+   read beforehand, on a 1 km synthetic run, one core: points per second.
 2. End to end (read -> register -> write points.parquet, cloud.ply, trajectory) on the
    same run, in a fresh subprocess: points per second and peak memory (RSS).
 3. A per-scan Python loop written the way the Oxford RobotCar SDK builds its clouds
@@ -10,18 +11,19 @@
    ratio; and the accuracy of both against the truth on an exact (--noise 0) soergel
    run, where the baseline's error is the vehicle's motion during each 6.7 ms sweep.
 
-The 1 km dataset is made once under runs/bench/ (about 6 minutes) and reused.
-Usage: python bench/bench_ingest.py [--length 1000] [--baseline-scans 3000]
+The 1 km dataset is made once under runs/bench/ (about 6 minutes; --work DIR to put it
+elsewhere) and reused. --quick: every figure on one exact 2 m lane, in a temporary folder.
+Usage: python bench/bench_ingest.py [--length 1000] [--baseline-scans 3000] [--quick]
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
 import sys
 import time
+from dataclasses import fields, replace
 from pathlib import Path
 
 # One core: keep any threaded library to a single thread.
@@ -30,22 +32,19 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from benchkit import ROOT, parser, synth, work_dir  # noqa: E402
 
 from aamr_pipeline.config import load_named  # noqa: E402
 from aamr_pipeline.frames import euler_to_matrix  # noqa: E402
-from aamr_pipeline.ingest.dataset import Dataset  # noqa: E402
-from aamr_pipeline.ingest.poses import order_records, vehicle_poses  # noqa: E402
-from aamr_pipeline.ingest.register import (  # noqa: E402
-    PoseInterpolator,
-    beam_times,
-    laser_to_vehicle,
-    locate_scans,
-    sanitise_ranges,
+from aamr_pipeline.ingest.register import register_block  # noqa: E402
+from aamr_pipeline.ingest.run import (  # noqa: E402
+    IngestOptions,
+    open_sources,
+    read_navigation,
+    registration,
 )
-from aamr_pipeline.ingest.run import _laser_to_ins_time  # noqa: E402
-from aamr_pipeline.ingest.sources import guess_format, iter_scans, read_ins  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
+from aamr_pipeline.ingest.sources import iter_scans  # noqa: E402
+from aamr_pipeline.ingest.types import ScanBlock  # noqa: E402
 
 END_TO_END = r"""
 import json, resource, sys, time
@@ -60,97 +59,56 @@ print(json.dumps({"wall_s": wall, "peak_rss_mb": rss, "points": m["counts"]["poi
 """
 
 
-def ensure_dataset(path: Path, scenario: str, length: float, seed: int, noise: bool) -> Path:
-    if not (path / "dataset.toml").is_file():
-        from aamr_pipeline.synth.generate import run_synth
-        from aamr_pipeline.synth.scenarios import SynthOptions
-
-        t0 = time.perf_counter()
-        run_synth(
-            path,
-            SynthOptions(scenario=scenario, seed=seed, length_m=length, noise=noise),
-            load_named("laurel"),
-            load_named("aamr"),
-            force=True,
-        )
-        print(f"made {path} in {time.perf_counter() - t0:.0f} s")
-    return path
-
-
 class Prepared:
-    """A dataset read into memory: poses and every scan block (the I/O is not timed)."""
+    """A dataset read into memory as the ingest stage reads it (ingest.run: its sources,
+    navigation and registration) and every scan block (the I/O is not timed)."""
 
-    def __init__(self, root: Path, max_scans: int | None = None):
-        ds = Dataset(root)
-        spec = ds.spec
-        ins_path = ds.source(spec.ins.path, "ins")
-        laser_path = ds.source(spec.laser.path, "laser")
-        fmt_i = guess_format(ins_path) if spec.ins.format == "auto" else spec.ins.format
-        fmt_l = guess_format(laser_path) if spec.laser.format == "auto" else spec.laser.format
-        ins = order_records(read_ins(ins_path, spec.ins, fmt_i), [])
-        self.poses = vehicle_poses(ins, spec.sensors.ins, spec.frame.enu_origin.origin())
-        self.lc = spec.sensors.laser
+    def __init__(self, root: Path, cfg, max_scans: int | None = None):
+        opts = IngestOptions()
+        src = open_sources(root, opts)
+        nav = read_navigation(src)
+        self.poses = nav.poses
+        self.reg = registration(src, nav, cfg.ingest, opts)
+        self.lc = src.spec.sensors.laser
         self.blocks = []
         n = 0
-        for block in iter_scans(laser_path, spec.laser, fmt_l, 2000):
-            stamps = _laser_to_ins_time(
-                block.stamps,
-                spec.laser.time_base,
-                spec.ins.time_base,
-                spec.time.gps_week,
-                spec.time.leap_seconds_s,
-                ds.toml,
-            )
-            self.blocks.append((block, stamps + self.lc.time_offset_s))
+        for block in iter_scans(src.laser_path, src.spec.laser, src.laser_format, 2000):
+            self.blocks.append((block, self.reg.clock.to_ins(block.stamps)))
             n += len(block)
             if max_scans is not None and n >= max_scans:
                 break
-        self.interlace = spec.laser.interlace
         self.root = root
 
 
-def core(prep: Prepared, cfg, max_scans: int | None = None):
-    """Per-beam registration of every valid beam; returns (points, seconds, table)."""
-    lc = prep.lc
-    t_vl, R_vl = laser_to_vehicle(lc.mount_xyz_m, lc.mount_rpy_deg)
-    interp = PoseInterpolator(prep.poses.position, prep.poses.quat)
+def head(block: ScanBlock, s: int) -> ScanBlock:
+    """The first ``s`` scans of a block."""
+    return replace(
+        block,
+        **{f.name: getattr(block, f.name)[:s] for f in fields(block) if f.name != "first_scan"},
+    )
+
+
+def core(prep: Prepared, max_scans: int | None = None):
+    """Registration of every beam by the stage's own function (ingest.register.
+    register_block); returns (points, seconds, table)."""
     total = 0
     spent = 0.0
     out = []
     done = 0
-    for block, stamps in prep.blocks:
-        s, b = block.ranges.shape
+    for block, _ in prep.blocks:
         if max_scans is not None:
-            s = min(s, max_scans - done)
+            s = min(len(block), max_scans - done)
             if s <= 0:
                 break
-        ranges = block.ranges[:s]
-        ok, _ = sanitise_ranges(
-            ranges, block.range_min[:s], block.range_max[:s], lc.no_return_value_m
-        )
-        bearing = block.angle_min[:s, None] + block.angle_increment[:s, None] * np.arange(b)
-        cb, sb = np.cos(bearing), np.sin(bearing)
+            if s < len(block):
+                block = head(block, s)
         t0 = time.perf_counter()
-        tb = beam_times(stamps[:s], block.time_increment[:s], b, prep.interlace, 1 / lc.mirror_hz)
-        idx, frac, why = locate_scans(prep.poses.t, tb, cfg.ingest.max_pose_gap_s)
-        sel = np.flatnonzero(ok.ravel() & (why < 0))
-        xyz = interp.transform(
-            idx[sel], frac[sel], ranges.ravel()[sel], cb.ravel()[sel], sb.ravel()[sel], t_vl, R_vl
-        )
+        r = register_block(block, prep.reg)
         spent += time.perf_counter() - t0
-        total += sel.size
-        out.append(
-            pd.DataFrame(
-                {
-                    "scan": block.first_scan + sel // b,
-                    "beam": sel % b,
-                    "x": xyz[:, 0],
-                    "y": xyz[:, 1],
-                    "z": xyz[:, 2],
-                }
-            )
-        )
-        done += s
+        total += r.n_points
+        p = r.points
+        out.append(pd.DataFrame({k: p[k] for k in ("scan", "beam", "x", "y", "z")}))
+        done += len(block)
     return total, spent, pd.concat(out, ignore_index=True)
 
 
@@ -217,9 +175,7 @@ def error_vs_truth(root: Path, table: pd.DataFrame) -> np.ndarray:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = parser(__doc__)
     ap.add_argument("--length", type=float, default=1000.0, help="synthetic run length, m")
     ap.add_argument(
         "--baseline-scans",
@@ -228,14 +184,28 @@ def main() -> None:
         help="scans on which the per-scan loop is timed against the core",
     )
     args = ap.parse_args()
-    cfg = load_named("aamr")
-    big = ensure_dataset(
-        ROOT / "runs" / "bench" / f"random-{args.length:g}", "random", args.length, 1, True
-    )
-    exact = ensure_dataset(ROOT / "runs" / "bench" / "soergel-exact", "soergel", 13.4, 7, False)
+    with work_dir(args.work, None if args.quick else ROOT / "runs" / "bench") as work:
+        bench(args, work)
 
-    prep = Prepared(big)
-    runs = [core(prep, cfg)[:2] for _ in range(3)]
+
+def bench(args, work: Path) -> None:
+    cfg = load_named("aamr")
+    if args.quick:  # one short exact lane for every figure
+        length, scans = 2.0, 200
+        big = exact = synth(
+            work / "random-2-exact", True, scenario="random", seed=1, length_m=length, noise=False
+        )
+    else:
+        scans = args.baseline_scans
+        big = work / f"random-{args.length:g}"
+        if not (big / "dataset.toml").is_file():
+            t0 = time.perf_counter()
+            synth(big, scenario="random", seed=1, length_m=args.length)
+            print(f"made {big} in {time.perf_counter() - t0:.0f} s")
+        exact = synth(work / "soergel-exact", scenario="soergel", seed=7, noise=False)
+
+    prep = Prepared(big, cfg)
+    runs = [core(prep)[:2] for _ in range(3)]
     n = runs[0][0]
     rates = sorted(k / s / 1e6 for k, s in runs)
     n_beams = sum(b.ranges.size for b, _ in prep.blocks)
@@ -244,17 +214,17 @@ def main() -> None:
         f"{rates[1]:.2f}, slowest {rates[0]:.2f}, fastest {rates[2]:.2f} M points/s (one core)"
     )
 
-    nb, sb, _ = robotcar_baseline(prep, args.baseline_scans)
-    nc, sc, _ = core(prep, cfg, args.baseline_scans)
+    nb, sb, _ = robotcar_baseline(prep, scans)
+    nc, sc, _ = core(prep, scans)
     print(
-        f"per-scan loop (RobotCar SDK style) on the first {args.baseline_scans} scans: "
+        f"per-scan loop (RobotCar SDK style) on the first {scans} scans: "
         f"{nb / sb / 1e6:.3f} M points/s; core {nc / sc / 1e6:.2f} M points/s; "
         f"core / loop speed ratio {(nc / sc) / (nb / sb):.0f}x"
     )
     del prep
 
-    pe = Prepared(exact)
-    _, _, t_core = core(pe, cfg)
+    pe = Prepared(exact, cfg)
+    _, _, t_core = core(pe)
     _, _, t_loop = robotcar_baseline(pe, 10**9)
     e_core, e_loop = error_vs_truth(exact, t_core), error_vs_truth(exact, t_loop)
     print(
@@ -264,7 +234,7 @@ def main() -> None:
         f"{np.quantile(e_loop, 0.999) * 1e3:.2f} mm"
     )
 
-    out = ROOT / "runs" / "bench" / "ingest-run"
+    out = work / "ingest-run"
     proc = subprocess.run(
         [sys.executable, "-c", END_TO_END, str(big), str(out)],
         capture_output=True,

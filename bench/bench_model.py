@@ -2,20 +2,19 @@
 step (grid, mesh, simplify, contacts and planes, observed_at), and ingest + model of the
 run end to end in one fresh subprocess, with its peak memory.
 
-The 1 km dataset is the one bench/bench_ingest.py makes (runs/bench/random-1000).
+The 1 km dataset is the one bench/bench_ingest.py makes (runs/bench/random-1000, or
+under the same --work DIR). --quick: the bundled sample, the run in a temporary folder.
 Budget: ingest + model <= 60 s, peak memory <= 4 GB.
-Usage: python bench/bench_model.py [--length 1000]
+Usage: python bench/bench_model.py [--length 1000] [--quick] [--work DIR]
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from benchkit import BUNDLED, ROOT, parser, work_dir
 
 CHILD = r"""
 import json, resource, sys, time
@@ -36,24 +35,27 @@ print(json.dumps({"ingest_s": t1 - t0, "model_s": t2 - t1, "peak_rss_mb": rss,
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = parser(__doc__)
     ap.add_argument("--length", type=float, default=1000.0)
     args = ap.parse_args()
-    ds = ROOT / "runs" / "bench" / f"random-{args.length:g}"
-    if not (ds / "dataset.toml").is_file():
-        sys.exit(f"{ds}: missing; run bench/bench_ingest.py first (it makes the dataset)")
-    run = ROOT / "runs" / "bench" / "model-run"
-    proc = subprocess.run(
-        [sys.executable, "-c", CHILD, str(ds), str(run)], capture_output=True, text=True, check=True
-    )
+    with work_dir(args.work, None if args.quick else ROOT / "runs" / "bench") as work:
+        ds = BUNDLED if args.quick else work / f"random-{args.length:g}"
+        if not (ds / "dataset.toml").is_file():
+            sys.exit(f"{ds}: missing; run bench/bench_ingest.py first (it makes the dataset)")
+        run = work / "model-run"
+        proc = subprocess.run(
+            [sys.executable, "-c", CHILD, str(ds), str(run)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     m = r["model"]
     length = m["planes"]["l_range_m"][1] - m["planes"]["l_range_m"][0]
     print(f"model of {ds.name} ({length:.0f} m of trajectory, {m['dem']['tiles']} tiles):")
-    for step, sec in m["timings"].items():
-        print(f"  {step:<20} {sec:7.2f} s  {m['seconds_per_metre'][step] * 1e3:7.2f} ms/m")
+    for step, per_m in m["seconds_per_metre"].items():
+        sec = m["timings"][step]
+        print(f"  {step:<20} {sec:7.2f} s  {per_m * 1e3:7.2f} ms/m")
     me = m["mesh"]
     print(
         f"  mesh: {me['triangles_full']} -> {me['triangles_simplified']} triangles "

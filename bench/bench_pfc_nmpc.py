@@ -5,27 +5,25 @@ the clearance band at every segment end, as hard constraints). Problems are take
 10th step of the PFC's own closed loop on the bundled sample; cost reached and time per
 solve are printed as ratios (PFC / IPOPT).
 
-Usage: python bench/bench_pfc_nmpc.py
+--quick: a 2.5 m window.
+
+Usage: python bench/bench_pfc_nmpc.py ['{"height_scale_m": 1.0}'] [--quick] [--work DIR]
+(the optional argument: PFC settings to try, as JSON)
 """
 
 from __future__ import annotations
 
 import json
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
+from benchkit import QUICK_WINDOW, parser, prepared, work_dir
 
-from aamr_pipeline.along import enveloped_planes, terrain_along
 from aamr_pipeline.config import load_named
 from aamr_pipeline.control.pfc import PFC
-from aamr_pipeline.ingest.run import run_ingest
-from aamr_pipeline.model.run import run_model
-from aamr_pipeline.simulate.run import run_simulate
-
-ROOT = Path(__file__).resolve().parent.parent
+from aamr_pipeline.rundir import RunDir
+from aamr_pipeline.simulate.run import Options, load_terrain, make_context, time_grid
 
 
 def ipopt_solve(pfc: PFC, prob: dict, u0: np.ndarray):
@@ -93,40 +91,21 @@ def main() -> None:
         import casadi  # noqa: F401
     except ImportError:
         sys.exit("casadi is not installed: pip install -e '.[bench]'")
+    ap = parser(__doc__)
+    ap.add_argument("settings", nargs="?", help="PFC settings to try, as JSON")
+    args = ap.parse_args()
     cfg, ccfg = load_named("aamr"), load_named("controllers")
-    if len(sys.argv) > 1:  # PFC settings to try, as JSON: '{"height_scale_m": 1.0}'
-        ccfg = ccfg.model_copy(update={"pfc": ccfg.pfc.model_copy(update=json.loads(sys.argv[1]))})
-    with tempfile.TemporaryDirectory() as tmp:
-        run = Path(tmp)
-        run_ingest(ROOT / "data" / "soergel-sim", run, cfg)
-        run_model(run, cfg)
-        run_simulate(run, cfg, ccfg, ["std"])  # builds the step grid below
-        from aamr_pipeline.simulate import run as sim
-
-        traj, planes, _, man = sim._load(run, "estimate")
-        planes = enveloped_planes(planes, cfg.contact.tyre_patch_m)
-        win = tuple(man["config"]["window_l_m"])
+    if args.settings:
+        pfc_cfg = ccfg.pfc.model_copy(update=json.loads(args.settings))
+        ccfg = ccfg.model_copy(update={"pfc": pfc_cfg})
+    with work_dir(args.work) as tmp:
+        run = prepared(tmp / "run", cfg)
+        # The simulator's own steps and controller context, over the model's window.
+        opts = Options.checked(window=QUICK_WINDOW if args.quick else None)
+        terrain = load_terrain(RunDir(run), cfg, opts)
         T = cfg.simulation.step_s
-        l_traj = traj.l.to_numpy()
-        keep = np.concatenate([[True], np.diff(l_traj) > 1e-9])
-        t0, t1 = np.interp(win, l_traj[keep], traj.t.to_numpy()[keep])
-        t_grid = t0 + np.arange(int(np.floor((t1 - t0) / T)) + 1) * T
-        seen = terrain_along(t_grid, traj, planes)
-        v = planes.valid
-        ctx = sim.Context(
-            T=T,
-            robot=cfg.robot,
-            t=t_grid,
-            l=seen["l"],
-            yaw=seen["yaw"],
-            preview_l=planes.l[v].to_numpy(),
-            preview_h=planes.h[v].to_numpy(),
-            preview_roll=planes.roll[v].to_numpy(),
-            preview_pitch=planes.pitch[v].to_numpy(),
-            x=seen["x"],
-            y=seen["y"],
-            contact=cfg.contact,
-        )
+        t_grid = time_grid(terrain.traj, terrain.window, T)
+        ctx = make_context(t_grid, terrain, cfg)
         r = cfg.robot
         for objective in ("orientation", "stability"):
             for warm in (True, False):

@@ -4,20 +4,18 @@ solve time per step, beside the P controllers (the baseline run in the same call
 the same for the clearance term's scale (height_scale_m) and the stability prediction
 (the terrain's wrench or gravity alone) with the default policy.
 
-Usage: python bench/bench_pfc_policies.py
+--quick: a 2.5 m window, the first two policies and scales.
+
+Usage: python bench/bench_pfc_policies.py [--quick] [--work DIR]
 """
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
+from benchkit import QUICK_WINDOW, parser, prepared, work_dir
 
 from aamr_pipeline.config import load_named
-from aamr_pipeline.ingest.run import run_ingest
-from aamr_pipeline.model.run import run_model
 from aamr_pipeline.simulate.run import run_simulate
 
-ROOT = Path(__file__).resolve().parent.parent
 POLICIES = [
     ("extrema", 0, 16, 0.1),
     ("extrema+uniform", 6, 16, 0.1),
@@ -55,12 +53,15 @@ def _with(base, **update):
 
 
 def main() -> None:
+    args = parser(__doc__).parse_args()
     cfg, base = load_named("aamr"), load_named("controllers")
-    with tempfile.TemporaryDirectory() as tmp:
-        run = Path(tmp)
-        run_ingest(ROOT / "data" / "soergel-sim", run, cfg)
-        run_model(run, cfg)
-        ref = run_simulate(run, cfg, base, ["std", "p-orientation", "p-stability"])["controllers"]
+    window = QUICK_WINDOW if args.quick else None
+    policies, scales = (POLICIES[:2], SCALES[:2]) if args.quick else (POLICIES, SCALES)
+    pfcs = ["pfc-orientation", "pfc-stability"]
+    with work_dir(args.work) as tmp:
+        run = prepared(tmp / "run", cfg)
+        ref = run_simulate(run, cfg, base, ["std", "p-orientation", "p-stability"], window=window)
+        ref = ref["controllers"]
         print(
             f"std: roll max {ref['std']['roll_max_deg']:.2f} deg, beta min "
             f"{ref['std']['beta_min_deg']:.2f} deg; p-orientation roll max "
@@ -72,16 +73,16 @@ def main() -> None:
             f"{'/P':>5} {'dh cm':>6} {'ms/step':>7} | {'beta min':>8} {'/P':>5} {'dh cm':>6} "
             f"{'ms/step':>7}"
         )
-        for pol, nu, cap, sp in POLICIES:
+        for pol, nu, cap, sp in policies:
             c = _with(
                 base, coincident_policy=pol, uniform_points=nu, max_points=cap, min_spacing_s=sp
             )
-            o = run_simulate(run, cfg, c, ["pfc-orientation", "pfc-stability"])["controllers"]
+            o = run_simulate(run, cfg, c, pfcs, window=window)["controllers"]
             print(f"{pol:<16} {nu:>4} {cap:>4} {sp:>7.2f} | {_row(o, ref)}")
         print(f"\n{'height scale m':>14} {'prediction':>18} | (columns as above)")
-        for hs, pred in SCALES:
+        for hs, pred in scales:
             c = _with(base, height_scale_m=hs, stability_prediction=pred)
-            o = run_simulate(run, cfg, c, ["pfc-orientation", "pfc-stability"])["controllers"]
+            o = run_simulate(run, cfg, c, pfcs, window=window)["controllers"]
             print(f"{hs:>14.2f} {pred:>18} | {_row(o, ref)}")
 
 

@@ -4,52 +4,48 @@ controller over the analysed window, and the per-step cost (controller + model
 step (median, 99th percentile) over three repeats, and against p-stability's controller
 time in the same process (this machine's timings drift by up to 2x between runs).
 
-Usage: python bench/bench_simulate.py
+--quick: a 2.5 m window, one repeat.
+
+Usage: python bench/bench_simulate.py [--quick] [--work DIR]
 """
 
 from __future__ import annotations
 
-import tempfile
 import time
-from pathlib import Path
+
+from benchkit import QUICK_WINDOW, parser, prepared, work_dir
 
 from aamr_pipeline.config import load_named
-from aamr_pipeline.ingest.run import run_ingest
-from aamr_pipeline.model.run import run_model
 from aamr_pipeline.robot.model import pose, static_wrench, tipover_angles
 from aamr_pipeline.simulate.run import run_simulate
 
-ROOT = Path(__file__).resolve().parent.parent
-
 
 def main() -> None:
+    args = parser(__doc__).parse_args()
     cfg, ccfg = load_named("aamr"), load_named("controllers")
-    with tempfile.TemporaryDirectory() as tmp:
-        run = Path(tmp)
-        run_ingest(ROOT / "data" / "soergel-sim", run, cfg)
-        run_model(run, cfg)
+    window = QUICK_WINDOW if args.quick else None
+    with work_dir(args.work) as tmp:
+        run = prepared(tmp / "run", cfg)
         t0 = time.perf_counter()
-        out = run_simulate(run, cfg, ccfg)
+        out = run_simulate(run, cfg, ccfg, window=window)
         wall = time.perf_counter() - t0
-    steps = out["steps"]
-    print(
-        f"simulate all controllers over l in {out['window_l_m']} m: "
-        f"{steps} steps of {out['step_s'] * 1e3:.0f} ms, {wall:.2f} s in all"
-    )
-    for name, s in out["controllers"].items():
-        per = out["timings"][f"{name}_s"] / steps
+        steps = out["steps"]
         print(
-            f"  {name:<14} {per * 1e3:7.3f} ms per step ({per / 0.02:.4f} x the 20 ms budget);"
-            f" controller alone mean {s['solve_s_mean'] * 1e3:.3f} ms, median "
-            f"{s['solve_s_median'] * 1e3:.3f} ms, p99 {s['solve_s_p99'] * 1e3:.3f} ms, max "
-            f"{s['solve_s_max'] * 1e3:.3f} ms"
+            f"simulate all controllers over l in {out['window_l_m']} m: "
+            f"{steps} steps of {out['step_s'] * 1e3:.0f} ms, {wall:.2f} s in all"
         )
-    with tempfile.TemporaryDirectory() as tmp:
-        run = Path(tmp)
-        run_ingest(ROOT / "data" / "soergel-sim", run, cfg)
-        run_model(run, cfg)
-        for rep in range(3):
-            c = run_simulate(run, cfg, ccfg, ["p-stability", "pfc-orientation", "pfc-stability"])
+        for name, s in out["controllers"].items():
+            per = out["timings"][f"{name}_s"] / steps
+            print(
+                f"  {name:<14} {per * 1e3:7.3f} ms per step ({per / 0.02:.4f} x the 20 ms "
+                f"budget); controller alone mean {s['solve_s_mean'] * 1e3:.3f} ms, median "
+                f"{s['solve_s_median'] * 1e3:.3f} ms, p99 {s['solve_s_p99'] * 1e3:.3f} ms, max "
+                f"{s['solve_s_max'] * 1e3:.3f} ms"
+            )
+        for rep in range(1 if args.quick else 3):
+            c = run_simulate(
+                run, cfg, ccfg, ["p-stability", "pfc-orientation", "pfc-stability"], window=window
+            )
             c = c["controllers"]
             base = c["p-stability"]["solve_s_median"]
             print(
@@ -62,7 +58,7 @@ def main() -> None:
                 )
             )
     # One step of the model + metrics on its own (pose, static wrench, tip-over angles).
-    n = 2000
+    n = 200 if args.quick else 2000
     t0 = time.perf_counter()
     for _ in range(n):
         _, R = pose(0.0, 0.0, 0.1, 0.0, 0.2, 0.05, 0.55, 0.65, 1.0)

@@ -7,17 +7,20 @@ they compare across machines:
 - peak memory of `random` lanes of growing length against the shortest one: a ratio
   near 1 means memory does not grow with length (the generator works in chunks).
 
-Usage: python bench/bench_synth.py [--lengths 100,300,1000]
+--quick: a 0.5 m lane in place of the bundled sample and lanes of 0.5 and 1 m, with
+short run-in and run-out.
+
+Usage: python bench/bench_synth.py [--lengths 100,300,1000] [--quick] [--work DIR]
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
+
+from benchkit import QUICK_SYNTH, parser, work_dir
 
 CHILD = r"""
 import json, resource, sys, time
@@ -25,9 +28,8 @@ from pathlib import Path
 from aamr_pipeline.config import load_named
 from aamr_pipeline.synth.generate import run_synth
 from aamr_pipeline.synth.scenarios import SynthOptions
-out, scenario, length, seed = sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])
 t0 = time.perf_counter()
-s = run_synth(Path(out), SynthOptions(scenario=scenario, seed=seed, length_m=length),
+s = run_synth(Path(sys.argv[1]), SynthOptions(**json.loads(sys.argv[2])),
               load_named("laurel"), load_named("aamr"))
 wall = time.perf_counter() - t0
 rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -36,9 +38,10 @@ print(json.dumps({"wall_s": wall, "peak_rss_mb": rss, "returns": s["returns"],
 """
 
 
-def run(out: Path, scenario: str, length: float, seed: int) -> dict:
+def run(out: Path, **opts) -> dict:
+    """run_synth with SynthOptions ``opts`` in a fresh subprocess."""
     proc = subprocess.run(
-        [sys.executable, "-c", CHILD, str(out), scenario, str(length), str(seed)],
+        [sys.executable, "-c", CHILD, str(out), json.dumps(opts)],
         capture_output=True,
         text=True,
         check=True,
@@ -47,22 +50,31 @@ def run(out: Path, scenario: str, length: float, seed: int) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--lengths", default="100,300,1000", help="random-lane window lengths, m")
     args = ap.parse_args()
-    lengths = [float(v) for v in args.lengths.split(",")]
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        base = run(tmp / "soergel", "soergel", 13.4, 7)
-        du = sum(p.stat().st_size for p in (tmp / "soergel").rglob("*") if p.is_file()) / 1e6
+    lengths = [0.5, 1.0] if args.quick else [float(v) for v in args.lengths.split(",")]
+    short = QUICK_SYNTH if args.quick else {}
+    with work_dir(args.work) as tmp:
+        if args.quick:
+            name, base = (
+                "random 0.5 m, seed 7",
+                run(tmp / "base", scenario="random", seed=7, length_m=0.5, **short),
+            )
+        else:
+            name, base = (
+                "bundled sample (soergel, seed 7)",
+                run(tmp / "base", scenario="soergel", seed=7, length_m=13.4),
+            )
+        du = sum(p.stat().st_size for p in (tmp / "base").rglob("*") if p.is_file()) / 1e6
         print(
-            f"bundled sample (soergel, seed 7): {base['wall_s']:.1f} s "
+            f"{name}: {base['wall_s']:.1f} s "
             f"({base['wall_s'] / 30.0:.2f} x the 30 s budget), {base['returns']} returns, "
             f"{du:.1f} MB on disk, peak RSS {base['peak_rss_mb']:.0f} MB"
         )
         rows = []
         for length in lengths:
-            r = run(tmp / f"random-{length:g}", "random", length, 1)
+            r = run(tmp / f"random-{length:g}", scenario="random", seed=1, length_m=length, **short)
             rows.append((length, r))
             for p in (tmp / f"random-{length:g}").rglob("*"):
                 if p.is_file():
