@@ -6,28 +6,25 @@ and the ceiling share one model, robot.contact with quasi-static legs), and what
 model leaves out: the legs' own speed terms (2 n' h_R' in the CM's acceleration, rho' in
 the body's rotation), measured on the simulated runs.
 
-Usage: python bench/bench_stability_ceiling.py [SPEED_M_S]
+--quick: a 2.5 m window, the assumed stroke and |dh| <= 2 cm only.
+
+Usage: python bench/bench_stability_ceiling.py [SPEED_M_S] [--quick] [--work DIR]
 (with a speed, the bundled lane is generated again at that speed, same seed)
 """
 
 from __future__ import annotations
 
-import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from benchkit import BUNDLED, QUICK_WINDOW, parser, prepared, synth, work_dir
 
-from aamr_pipeline.along import enveloped_planes, terrain_along
+from aamr_pipeline.along import terrain_along
 from aamr_pipeline.config import load_named
-from aamr_pipeline.ingest.run import run_ingest
-from aamr_pipeline.model.run import run_model
-from aamr_pipeline.simulate import run as sim
+from aamr_pipeline.rundir import RunDir
 from aamr_pipeline.simulate.ceiling import predicted_beta, stability_ceiling
-
-ROOT = Path(__file__).resolve().parent.parent
+from aamr_pipeline.simulate.run import Options, load_terrain, run_simulate
 
 
 def legs_speed_effect(terrain: dict, T: float, cfg, g: pd.DataFrame) -> np.ndarray:
@@ -64,29 +61,29 @@ def legs_speed_effect(terrain: dict, T: float, cfg, g: pd.DataFrame) -> np.ndarr
 
 
 def main() -> None:
+    ap = parser(__doc__)
+    ap.add_argument("speed", nargs="?", type=float, help="generate the lane again at this speed")
+    args = ap.parse_args()
     cfg, ccfg = load_named("aamr"), load_named("controllers")
     T = cfg.simulation.step_s
-    with tempfile.TemporaryDirectory() as tmp:
-        run = Path(tmp) / "run"
-        dataset = ROOT / "data" / "soergel-sim"
-        if len(sys.argv) > 1:
-            from aamr_pipeline.synth.generate import run_synth
-            from aamr_pipeline.synth.scenarios import SynthOptions
-
-            dataset = Path(tmp) / "ds"
-            opts = SynthOptions(scenario="soergel", seed=7, speed_m_s=float(sys.argv[1]))
-            run_synth(dataset, opts, load_named("laurel"), cfg)
-        run_ingest(dataset, run, cfg)
-        run_model(run, cfg)
+    window = QUICK_WINDOW if args.quick else None
+    strokes = [(cfg.robot.stroke_min_m, cfg.robot.stroke_max_m)] + (
+        [] if args.quick else [(0.2, 1.1)]
+    )
+    bounds = (0.02,) if args.quick else (0.01, 0.02, 0.05)
+    with work_dir(args.work) as tmp:
+        dataset = BUNDLED
+        if args.speed is not None:
+            dataset = synth(tmp / "ds", scenario="soergel", seed=7, speed_m_s=args.speed)
+        run = prepared(tmp / "run", cfg, dataset)
+        rd = RunDir(run)
         for plant in ("estimate", "truth"):
-            out = sim.run_simulate(run, cfg, ccfg, plant=plant)["controllers"]
-            traj, planes, truth, _ = sim._load(run, plant)
-            chosen = enveloped_planes(
-                truth if truth is not None else planes, cfg.contact.tyre_patch_m
-            )
-            ts = pd.read_parquet(run / "simulate" / "timeseries.parquet")
+            out = run_simulate(run, cfg, ccfg, plant=plant, window=window)["controllers"]
+            # The plant's terrain as the simulator rode it (enveloped by the tyres).
+            chosen = load_terrain(rd, cfg, Options.checked(plant=plant, window=window))
+            ts = rd.read_table("simulate/timeseries.parquet")
             t = ts[ts.controller == "std"].t.to_numpy()
-            terrain = terrain_along(t, traj, chosen)
+            terrain = terrain_along(t, chosen.traj, chosen.plant)
             print(f"plant: {plant}")
             for name, s in out.items():
                 g = ts[ts.controller == name]
@@ -100,11 +97,11 @@ def main() -> None:
                     f"median {np.median(legs):.3f}, max {legs.max():.3f} deg"
                 )
             print(f"  3 x std = {3 * out['std']['beta_min_deg']:.2f} deg")
-            for stroke in ((cfg.robot.stroke_min_m, cfg.robot.stroke_max_m), (0.2, 1.1)):
+            for stroke in strokes:
                 robot = cfg.robot.model_copy(
                     update={"stroke_min_m": stroke[0], "stroke_max_m": stroke[1]}
                 )
-                for dh in (0.01, 0.02, 0.05):
+                for dh in bounds:
                     t0 = time.perf_counter()
                     c = stability_ceiling(terrain, T, robot, cfg.contact, dh)
                     el = time.perf_counter() - t0

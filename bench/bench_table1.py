@@ -11,16 +11,19 @@ roll / P's and / std's; PFC h&s beta / std's and / P stability's), as a markdown
   and the event (speed, crest, the footprint's wheelbase), regenerated where the data
   depend on it.
 
-Usage: python bench/bench_table1.py [seeds|sensitivity] ...
+--quick: the bundled sample only (seed 7), over a 2.5 m window; for ``sensitivity``, the
+first value of each choice and none of those that regenerate the data.
+
+Usage: python bench/bench_table1.py [seeds|sensitivity] [--quick] [--work DIR]
 """
 
 from __future__ import annotations
 
 import copy
-import sys
-import tempfile
 import time
 from pathlib import Path
+
+from benchkit import BUNDLED, QUICK_WINDOW, parser, work_dir
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
@@ -31,7 +34,6 @@ from aamr_pipeline.synth.generate import run_synth
 from aamr_pipeline.synth.scenarios import SynthOptions
 from aamr_pipeline.table1 import shape_ratios
 
-ROOT = Path(__file__).resolve().parent.parent
 HEADER = (
     "| variant | std roll | std dgamma | std beta | P o. roll | P s. beta | PFC h&o roll "
     "| PFC h&s beta | PFC dh [cm] | ceiling | h&o/P | h&o/std | h&s/std | h&s/P |\n"
@@ -62,7 +64,7 @@ def prepared(tmp: Path, name: str, cfg, opts: SynthOptions | None = None) -> Pat
     """A run directory with ingest and model done: the bundled sample, or a dataset made
     with ``opts``."""
     run = tmp / name / "run"
-    dataset = ROOT / "data" / "soergel-sim"
+    dataset = BUNDLED
     if opts is not None:
         dataset = tmp / name / "ds"
         run_synth(dataset, opts, load_named("laurel"), cfg)
@@ -78,23 +80,29 @@ def with_bank(**bank):
     return saved
 
 
-def seeds(tmp: Path, cfg, ccfg) -> None:
+def seeds(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
     print(HEADER)
-    for seed in (7, 8, 9, 10):
+    window = QUICK_WINDOW if quick else None
+    for seed in (7,) if quick else (7, 8, 9, 10):
         opts = None if seed == 7 else SynthOptions(scenario="soergel", seed=seed)
         run = prepared(tmp, f"seed{seed}", cfg, opts)
         for plant in ("estimate", "truth"):
-            out = run_simulate(run, cfg, ccfg, plant=plant, ceiling_dh_m=0.02)
+            out = run_simulate(run, cfg, ccfg, plant=plant, window=window, ceiling_dh_m=0.02)
             print(row(f"seed {seed}, {plant}", out), flush=True)
 
 
-def sensitivity(tmp: Path, cfg, ccfg) -> None:
+def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
     print(HEADER)
     run = prepared(tmp, "base", cfg)
+    window = QUICK_WINDOW if quick else None
+
+    def each(values):
+        """The values of one choice (the first only in a quick run)."""
+        return values[:1] if quick else values
 
     def sim(label, c=cfg, cc=ccfg, r=run):
         t0 = time.perf_counter()
-        out = run_simulate(r, c, cc, ceiling_dh_m=0.02)
+        out = run_simulate(r, c, cc, window=window, ceiling_dh_m=0.02)
         print(row(label, out) + f" <!-- {time.perf_counter() - t0:.1f} s -->", flush=True)
 
     sim("defaults")
@@ -105,36 +113,38 @@ def sensitivity(tmp: Path, cfg, ccfg) -> None:
     def pfc(**kw):
         return ccfg.model_copy(update={"pfc": ccfg.pfc.model_copy(update=kw)})
 
-    for f in (2.0, 4.0):
+    for f in each((2.0, 4.0)):
         sim(f"heave {f:g} Hz", contact(heave_hz=f))
-    for f in (1.8, 3.0):
+    for f in each((1.8, 3.0)):
         sim(f"roll {f:g} Hz", contact(roll_hz=f))
-    for z in (0.25, 0.6):
+    for z in each((0.25, 0.6)):
         sim(
             f"damping ratios {z:g}",
             contact(heave_damping_ratio=z, roll_damping_ratio=z, pitch_damping_ratio=z),
         )
     sim("pitch 1.5 Hz", contact(pitch_hz=1.5))
-    for p in (0.0, 0.3):
+    for p in each((0.0, 0.3)):
         sim(f"tyre patch {p:g} m", contact(tyre_patch_m=p))
-    for w in (0.25, 1.0):
+    for w in each((0.25, 1.0)):
         sim(f"path window {w:g} s", contact(path_window_s=w))
-    for band in (0.01, 0.03, None):
+    for band in each((0.01, 0.03, None)):
         sim(f"PFC clearance band {band}", cc=pfc(clearance_band_m=band))
-    for scale in (0.01, 0.05):
+    for scale in each((0.01, 0.05)):
         sim(f"PFC height scale {scale:g} m", cc=pfc(height_scale_m=scale))
-    for th in (1.0, 3.0):
+    for th in each((1.0, 3.0)):
         sim(f"PFC h&s horizon {th:g} s", cc=pfc(horizon_stability_s=th))
-    for tau in (0.1, 0.53):
+    for tau in each((0.1, 0.53)):
         sim(f"eq 20 tau {tau:g} s", cc=pfc(reference_tau_s=tau))
     sim("PFC stability prediction static", cc=pfc(stability_prediction="static"))
     static_p = ccfg.model_copy(
         update={"proportional": ccfg.proportional.model_copy(update={"stability_wrench": "static"})}
     )
     sim("P stability on gravity alone", cc=static_p)
-    for lo, hi in ((0.4, 0.8), (0.2, 1.1)):
+    for lo, hi in each(((0.4, 0.8), (0.2, 1.1))):
         robot = cfg.robot.model_copy(update={"stroke_min_m": lo, "stroke_max_m": hi})
         sim(f"stroke [{lo:g}, {hi:g}] m", c=cfg.model_copy(update={"robot": robot}))
+    if quick:
+        return
     # The event and the robot's footprint: the data change, so they are made again.
     for v in (1.25, 1.75):
         r = prepared(tmp, f"v{v}", cfg, SynthOptions(scenario="soergel", seed=7, speed_m_s=v))
@@ -156,10 +166,12 @@ def sensitivity(tmp: Path, cfg, ccfg) -> None:
 
 
 def main() -> None:
-    what = sys.argv[1] if len(sys.argv) > 1 else "seeds"
+    ap = parser(__doc__)
+    ap.add_argument("what", nargs="?", default="seeds", choices=("seeds", "sensitivity"))
+    args = ap.parse_args()
     cfg, ccfg = load_named("aamr"), load_named("controllers")
-    with tempfile.TemporaryDirectory() as tmp:
-        {"seeds": seeds, "sensitivity": sensitivity}[what](Path(tmp), cfg, ccfg)
+    with work_dir(args.work) as tmp:
+        {"seeds": seeds, "sensitivity": sensitivity}[args.what](tmp, cfg, ccfg, args.quick)
 
 
 if __name__ == "__main__":
