@@ -1,14 +1,15 @@
 """Figure: terrain roll and pitch error of theta(l) with and without the grass/trunk
 rejection, on the bundled sample against its truth (docs/figures/model-rejection.png).
 
-Usage: python bench/figure_model_rejection.py [RUN_DIR]
+--quick: the same figure written under the work folder (a temporary one by default),
+not over docs/figures/.
+
+Usage: python bench/figure_model_rejection.py [OUT_PNG] [--quick] [--work DIR]
 """
 
 from __future__ import annotations
 
 import shutil
-import sys
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -17,31 +18,50 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from benchkit import BUNDLED as DATA  # noqa: E402
+from benchkit import ROOT, parser, work_dir  # noqa: E402
 
 from aamr_pipeline.config import load_named  # noqa: E402
 from aamr_pipeline.ingest.run import run_ingest  # noqa: E402
 from aamr_pipeline.model.run import run_model  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
-DATA = ROOT / "data" / "soergel-sim"
+from aamr_pipeline.rundir import RunDir  # noqa: E402
 
 
 def errors(run: Path) -> pd.DataFrame:
-    est = pd.read_parquet(run / "model" / "planes.parquet")
+    est = RunDir(run).read_table("model/planes.parquet")
     truth = pd.read_parquet(DATA / "truth" / "planes.parquet")
     m = est.merge(truth, on="l", suffixes=("", "_true"))
     return m[(m.l >= 0) & (m.l <= 13.4)]
 
 
 def main() -> None:
+    ap = parser(__doc__)
+    ap.add_argument("out", nargs="?", type=Path, help="the figure (PNG) to write")
+    args = ap.parse_args()
     cfg = load_named("aamr")
-    with tempfile.TemporaryDirectory() as tmp:
-        a, b = Path(tmp) / "reject", Path(tmp) / "raw"
+    with work_dir(args.work) as tmp:
+        a, b = tmp / "reject", tmp / "raw"
         run_ingest(DATA, a, cfg)
-        shutil.copytree(a / "ingest", b / "ingest")
+        shutil.copytree(RunDir(a).folder("ingest"), RunDir(b).folder("ingest"), dirs_exist_ok=True)
         run_model(a, cfg)
         run_model(b, cfg, reject=False)
         ea, eb = errors(a), errors(b)
+        out = args.out or (
+            tmp / "model-rejection.png"
+            if args.quick
+            else ROOT / "docs" / "figures" / "model-rejection.png"
+        )
+        figure(ea, eb, out)
+    for e, name in ((ea, "with rejection"), (eb, "without rejection")):
+        v = e.valid
+        print(
+            f"{name}: valid {v.mean():.1%}; roll RMS "
+            f"{np.sqrt(np.mean(np.degrees(e.roll - e.roll_true)[v] ** 2)):.3f} deg, pitch RMS "
+            f"{np.sqrt(np.mean(np.degrees(e.pitch - e.pitch_true)[v] ** 2)):.3f} deg"
+        )
+
+
+def figure(ea: pd.DataFrame, eb: pd.DataFrame, out: Path) -> None:
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     axes[0].plot(ea.l, np.degrees(ea.roll_true), "k-", lw=1.5, label="truth")
     axes[0].plot(ea.l, np.degrees(ea.roll), "-", lw=1, label="with rejection")
@@ -63,21 +83,9 @@ def main() -> None:
         "theta(l) on data/soergel-sim: ground extraction with and without the grass/trunk rejection"
     )
     fig.tight_layout()
-    out = (
-        Path(sys.argv[1])
-        if len(sys.argv) > 1
-        else ROOT / "docs" / "figures" / "model-rejection.png"
-    )
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=90)
     print(f"wrote {out}")
-    for e, name in ((ea, "with rejection"), (eb, "without rejection")):
-        v = e.valid
-        print(
-            f"{name}: valid {v.mean():.1%}; roll RMS "
-            f"{np.sqrt(np.mean(np.degrees(e.roll - e.roll_true)[v] ** 2)):.3f} deg, pitch RMS "
-            f"{np.sqrt(np.mean(np.degrees(e.pitch - e.pitch_true)[v] ** 2)):.3f} deg"
-        )
 
 
 if __name__ == "__main__":
