@@ -47,6 +47,8 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_pfc_policies.py
 	$(PY) bench/bench_pfc_nmpc.py
 	$(PY) bench/bench_batch.py
+	$(PY) bench/bench_table1.py
+	$(PY) bench/bench_stability_ceiling.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check aamr_pipeline cli tests bench

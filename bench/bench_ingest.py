@@ -12,7 +12,7 @@
    run, where the baseline's error is the vehicle's motion during each 6.7 ms sweep.
 
 The 1 km dataset is made once under runs/bench/ (about 6 minutes; --work DIR to put it
-elsewhere) and reused. --quick: every figure on one exact 2 m lane, in a temporary folder.
+elsewhere) and reused. --quick: every figure on one exact 1 m lane, in a temporary folder.
 Usage: python bench/bench_ingest.py [--length 1000] [--baseline-scans 3000] [--quick]
 """
 
@@ -191,10 +191,10 @@ def main() -> None:
 def bench(args, work: Path) -> None:
     cfg = load_named("aamr")
     if args.quick:  # one short exact lane for every figure
-        length, scans = 2.0, 200
         big = exact = synth(
-            work / "random-2-exact", True, scenario="random", seed=1, length_m=length, noise=False
+            work / "random-1-exact", True, scenario="random", seed=1, length_m=1.0, noise=False
         )
+        scans = 200
     else:
         scans = args.baseline_scans
         big = work / f"random-{args.length:g}"

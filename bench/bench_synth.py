@@ -7,8 +7,8 @@ they compare across machines:
 - peak memory of `random` lanes of growing length against the shortest one: a ratio
   near 1 means memory does not grow with length (the generator works in chunks).
 
---quick: a 0.5 m lane in place of the bundled sample and lanes of 0.5 and 1 m, with
-short run-in and run-out.
+--quick: lanes of 0.5 m (seeds 7 and 1) in place of the bundled sample and the growing
+lanes, with short run-in and run-out.
 
 Usage: python bench/bench_synth.py [--lengths 100,300,1000] [--quick] [--work DIR]
 """
@@ -53,7 +53,7 @@ def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--lengths", default="100,300,1000", help="random-lane window lengths, m")
     args = ap.parse_args()
-    lengths = [0.5, 1.0] if args.quick else [float(v) for v in args.lengths.split(",")]
+    lengths = [0.5] if args.quick else [float(v) for v in args.lengths.split(",")]
     short = QUICK_SYNTH if args.quick else {}
     with work_dir(args.work) as tmp:
         if args.quick:

@@ -1,0 +1,72 @@
+"""Every bench in bench/ runs in quick mode (the same code paths on a small run) and
+prints figures: benchmarks that no longer run with the code fail here, not on the day
+they are needed. Two at a time, each a subprocess, each in its own work folder."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCH = ROOT / "bench"
+# Each bench with its arguments; the slowest first, so the two lanes end together.
+BENCHES = [
+    ("bench_batch.py",),
+    ("bench_synth.py",),
+    ("bench_stability_ceiling.py",),
+    ("bench_ingest.py",),
+    ("bench_pfc_nmpc.py",),
+    ("figure_model_rejection.py",),
+    ("bench_pfc_policies.py",),
+    ("bench_model.py",),
+    ("bench_simulate.py",),
+    ("bench_table1.py", "seeds"),
+]
+# A figure: a number with a decimal point.
+FIGURE = re.compile(r"\d\.\d")
+
+
+def run_bench(args: tuple[str, ...], work: Path) -> tuple[str, subprocess.CompletedProcess, float]:
+    path = [str(ROOT), os.environ.get("PYTHONPATH", "")]
+    env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in path if p)}
+    work.mkdir(parents=True)
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / args[0]), *args[1:], "--quick", "--work", str(work)],
+        capture_output=True,
+        text=True,
+        cwd=work,
+        env=env,
+        timeout=300,
+    )
+    return args[0], proc, time.perf_counter() - t0
+
+
+def snapshot() -> dict[Path, int]:
+    """The figures of docs/ (a full figure script writes there) and their times."""
+    return {p: p.stat().st_mtime_ns for p in (ROOT / "docs" / "figures").glob("*")}
+
+
+def test_every_bench_runs_quick(tmp_path):
+    listed = {a[0] for a in BENCHES}
+    present = {p.name for p in BENCH.glob("*.py") if p.name != "benchkit.py"}
+    assert present <= listed | {"bench_qp.py"}, f"benches not run here: {present - listed}"
+    before = snapshot()
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = list(
+            pool.map(lambda a: run_bench(a, tmp_path / a[0].removesuffix(".py")), BENCHES)
+        )
+    problems = []
+    for name, proc, wall in results:
+        print(f"{name}: {wall:.1f} s")
+        if proc.returncode != 0:
+            problems.append(f"{name} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}")
+        elif not FIGURE.search(proc.stdout):
+            problems.append(f"{name} printed no figure:\n{proc.stdout}\n{proc.stderr}")
+    assert not problems, "\n\n".join(problems)
+    assert snapshot() == before, "a quick bench wrote into docs/figures"
