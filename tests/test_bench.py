@@ -18,6 +18,7 @@ BENCH = ROOT / "bench"
 BENCHES = [
     ("bench_batch.py",),
     ("bench_synth.py",),
+    ("bench_table1.py", "sensitivity"),
     ("bench_stability_ceiling.py",),
     ("bench_ingest.py",),
     ("bench_pfc_nmpc.py",),
@@ -44,7 +45,7 @@ def run_bench(args: tuple[str, ...], work: Path) -> tuple[str, subprocess.Comple
         env=env,
         timeout=300,
     )
-    return args[0], proc, time.perf_counter() - t0
+    return " ".join(args), proc, time.perf_counter() - t0
 
 
 def snapshot() -> dict[Path, int]:
@@ -59,7 +60,7 @@ def test_every_bench_runs_quick(tmp_path):
     before = snapshot()
     with ThreadPoolExecutor(max_workers=2) as pool:
         results = list(
-            pool.map(lambda a: run_bench(a, tmp_path / a[0].removesuffix(".py")), BENCHES)
+            pool.map(lambda a: run_bench(a, tmp_path / "-".join(a).replace(".py", "")), BENCHES)
         )
     problems = []
     for name, proc, wall in results:
