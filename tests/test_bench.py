@@ -12,6 +12,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "bench"
 # Each bench with its arguments; the slowest first, so the two lanes end together.
@@ -21,13 +23,14 @@ BENCHES = [
     ("bench_table1.py", "sensitivity"),
     ("bench_stability_ceiling.py",),
     ("bench_ingest.py",),
-    ("bench_pfc_nmpc.py",),
     ("figure_model_rejection.py",),
     ("bench_pfc_policies.py",),
     ("bench_model.py",),
     ("bench_simulate.py",),
     ("bench_table1.py", "seeds"),
 ]
+# Needs the `bench` extra (casadi), which `make test` does not install: its own test.
+NMPC = ("bench_pfc_nmpc.py",)
 # A figure: a number with a decimal point.
 FIGURE = re.compile(r"\d\.\d")
 
@@ -53,15 +56,7 @@ def snapshot() -> dict[Path, int]:
     return {p: p.stat().st_mtime_ns for p in (ROOT / "docs" / "figures").glob("*")}
 
 
-def test_every_bench_runs_quick(tmp_path):
-    listed = {a[0] for a in BENCHES}
-    present = {p.name for p in BENCH.glob("*.py") if p.name != "benchkit.py"}
-    assert present <= listed | {"bench_qp.py"}, f"benches not run here: {present - listed}"
-    before = snapshot()
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        results = list(
-            pool.map(lambda a: run_bench(a, tmp_path / "-".join(a).replace(".py", "")), BENCHES)
-        )
+def check(results) -> None:
     problems = []
     for name, proc, wall in results:
         print(f"{name}: {wall:.1f} s")
@@ -70,4 +65,21 @@ def test_every_bench_runs_quick(tmp_path):
         elif not FIGURE.search(proc.stdout):
             problems.append(f"{name} printed no figure:\n{proc.stdout}\n{proc.stderr}")
     assert not problems, "\n\n".join(problems)
+
+
+def test_every_bench_runs_quick(tmp_path):
+    listed = {a[0] for a in (*BENCHES, NMPC)}
+    present = {p.name for p in BENCH.glob("*.py") if p.name != "benchkit.py"}
+    assert present <= listed | {"bench_qp.py"}, f"benches not run here: {present - listed}"
+    before = snapshot()
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        results = list(
+            pool.map(lambda a: run_bench(a, tmp_path / "-".join(a).replace(".py", "")), BENCHES)
+        )
+    check(results)
     assert snapshot() == before, "a quick bench wrote into docs/figures"
+
+
+def test_nmpc_bench_runs_quick(tmp_path):
+    pytest.importorskip("casadi", reason="the bench extra (casadi) is not installed")
+    check([run_bench(NMPC, tmp_path / "nmpc")])
