@@ -21,13 +21,12 @@ Usage: python bench/bench_qp.py [--quick]   (--quick: a few hundred problems)
 
 from __future__ import annotations
 
-import argparse
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from unittest import mock
 
+import benchkit
 import numpy as np
 
 from aamr_pipeline.config import load_named
@@ -39,11 +38,8 @@ from aamr_pipeline.control.qp import (
     lsq_step,
     lsq_step_daqp,
 )
-from aamr_pipeline.ingest.run import run_ingest
-from aamr_pipeline.model.run import run_model
 from aamr_pipeline.simulate.run import run_simulate
 
-ROOT = Path(__file__).resolve().parent.parent
 EPS = 1e-9  # lsq_step's regularisation: the same problem for every solver
 FEAS_TOL = 1e-9
 
@@ -56,8 +52,9 @@ class Problem:
     cons: Constraints
 
 
-def collect(quick: bool) -> list[Problem]:
-    """The PFCs' QPs over the bundled sample's closed loop (every 10th with --quick)."""
+def collect(quick: bool, work: Path | None = None) -> list[Problem]:
+    """The PFCs' QPs over the bundled sample's closed loop (with --quick: every 4th over
+    the short window of benchkit.QUICK_WINDOW)."""
     cfg, ccfg = load_named("aamr"), load_named("controllers")
     problems: list[Problem] = []
 
@@ -65,13 +62,12 @@ def collect(quick: bool) -> list[Problem]:
         problems.append(Problem(J.copy(), r.copy(), x.copy(), cons))
         return lsq_step_daqp(J, r, x, cons, *args, **kw)
 
-    with tempfile.TemporaryDirectory() as tmp:
-        run = Path(tmp)
-        run_ingest(ROOT / "data" / "soergel-sim", run, cfg)
-        run_model(run, cfg)
+    with benchkit.work_dir(work) as folder:
+        run = benchkit.prepared(folder / "run", cfg)
+        window = benchkit.QUICK_WINDOW if quick else None
         with mock.patch.object(pfc_module, "lsq_step_daqp", record):
-            run_simulate(run, cfg, ccfg, ["pfc-orientation", "pfc-stability"])
-    return problems[::10] if quick else problems
+            run_simulate(run, cfg, ccfg, ["pfc-orientation", "pfc-stability"], window=window)
+    return problems[::4] if quick else problems
 
 
 def standard_form(p: Problem):
@@ -211,11 +207,10 @@ def report(problems, solvers, times, steps, obj, viol) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="every 10th problem only")
-    quick = ap.parse_args().quick
+    args = benchkit.parser(__doc__).parse_args()
+    quick = args.quick
     t0 = time.perf_counter()
-    problems = collect(quick)
+    problems = collect(quick, args.work)
     solvers = available()
     n = np.array([p.x.size for p in problems])
     gn = sum(p.J.shape[0] == 2 * p.x.size for p in problems)
