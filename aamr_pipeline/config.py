@@ -338,3 +338,17 @@ def load_named(name: str, path: Path | str | None = None):
 def to_plain(cfg: BaseModel) -> dict[str, Any]:
     """The resolved config as plain JSON/TOML-serialisable data."""
     return cfg.model_dump(mode="json")
+
+
+def _without_none(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _without_none(v) for k, v in d.items() if v is not None}
+    return d
+
+
+def to_toml(cfg: BaseModel) -> str:
+    """``cfg`` as TOML; a setting that is unset (None) is left out, as in configs/ (TOML
+    has no null), so the text loads back to the same config."""
+    import tomli_w
+
+    return tomli_w.dumps(_without_none(to_plain(cfg)))

@@ -596,9 +596,7 @@ def config_show(
     path: Annotated[Path | None, typer.Option(help="Read this file instead of configs/.")] = None,
 ) -> None:
     """Print the resolved (validated, defaults filled) configuration as TOML."""
-    import tomli_w
-
-    from aamr_pipeline.config import DEFAULT_FILES, load_named, to_plain
+    from aamr_pipeline.config import DEFAULT_FILES, load_named, to_toml
 
     names = [name] if name else list(DEFAULT_FILES)
     for n in names:
@@ -609,7 +607,7 @@ def config_show(
         except AamrError as err:
             _fail(str(err))
         typer.echo(f"# {n} ({DEFAULT_FILES[n][0]})")
-        typer.echo(tomli_w.dumps(to_plain(cfg)))
+        typer.echo(to_toml(cfg))
 
 
 def main() -> None:

@@ -88,3 +88,15 @@ def test_config_files_state_the_code_defaults():
 
     for name, (_, model) in DEFAULT_FILES.items():
         assert load_named(name) == model(), name
+
+
+def test_config_show_loads_back_to_the_same_config(tmp_path):
+    """Every config printed by `aamr config show` (unset settings included) reads back
+    as the configuration it printed."""
+    from aamr_pipeline.config import DEFAULT_FILES, load_named
+
+    for name in DEFAULT_FILES:
+        proc = aamr("config", "show", name)
+        path = tmp_path / f"{name}.toml"
+        path.write_text(proc.stdout.split("\n", 1)[1])
+        assert load_named(name, path) == load_named(name), name
