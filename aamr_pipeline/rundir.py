@@ -254,6 +254,11 @@ class RunDir:
         if missing or man.get("stage") != stage:
             what = f"lacks {', '.join(missing)}" if missing else "names another stage"
             raise DataError(f"{f}: not a {stage} manifest ({what}); {_rerun(stage)}")
+        records = man["inputs"], man["outputs"]
+        if not all(isinstance(r, dict) for r in records) or not all(
+            isinstance(v, dict) and isinstance(v.get("sha256"), str) for v in man["inputs"].values()
+        ):
+            raise DataError(f"{f}: its inputs or outputs are not tables of hashes; {_rerun(stage)}")
         return man
 
     def verified(self, stage: str) -> dict:

@@ -250,3 +250,32 @@ def test_choice_lists_have_one_owner(tmp_path):
     _refused(proc, "empty controller name")
     proc = aamr("simulate", str(tmp_path), "--plant", "model", check=False)
     assert proc.returncode == 2 and "estimate" in proc.stderr and "truth" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("text", "why"),
+    [
+        ('{"stage": "model"', "not valid JSON"),
+        ("\udcff", "not valid JSON"),
+        ("[1, 2]", "not a model manifest"),
+        ('{"stage": "model"}', "lacks fingerprint"),
+        ("SHAPE-ingest", "names another stage"),
+        ("SHAPE-outputs", "not tables of hashes"),
+    ],
+)
+def test_a_broken_manifest_is_refused_with_its_name(done_run, tmp_path, text, why):
+    import json
+
+    from aamr_pipeline.errors import DataError
+
+    run = _copy(done_run, tmp_path)
+    f = run / "model" / "manifest.json"
+    man = json.loads(f.read_text())
+    if text == "SHAPE-ingest":
+        text = json.dumps(man | {"stage": "ingest"})
+    elif text == "SHAPE-outputs":
+        text = json.dumps(man | {"outputs": 5})
+    f.write_bytes(text.encode("utf-8", "surrogateescape"))
+    with pytest.raises(DataError, match=why) as err:
+        RunDir(run).verified("simulate")
+    assert str(f) in str(err.value)
