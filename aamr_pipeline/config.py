@@ -36,7 +36,7 @@ Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 # --------------------------------------------------------------------------- vehicle

@@ -7,6 +7,7 @@ configs) print one line naming the file and the problem and exit with status 2.
 
 from __future__ import annotations
 
+import math
 import sys
 from enum import StrEnum
 from pathlib import Path
@@ -232,6 +233,8 @@ def ingest(
     from aamr_pipeline.ingest.run import IngestOptions, run_ingest
     from aamr_pipeline.rundir import RunDir
 
+    if time_offset_s is not None and not math.isfinite(time_offset_s):
+        _fail(f"--time-offset-s: must be a finite number of seconds, got {time_offset_s!r}")
     opts = IngestOptions(
         None if ins_format is None else str(ins_format),
         None if laser_format is None else str(laser_format),

@@ -18,7 +18,7 @@ from .formats import INS_FORMATS, LASER_FORMATS
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class OriginSpec(_Model):

@@ -9,6 +9,7 @@ RUN/ingest/ as it was.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +51,13 @@ class IngestOptions:
     laser_format: str | None = None
     time_offset_s: float | None = None
     extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.time_offset_s is not None and not math.isfinite(self.time_offset_s):
+            raise DataError(
+                f"ingest: the laser's clock offset must be a finite number of seconds, "
+                f"got {self.time_offset_s!r}"
+            )
 
     def recorded(self) -> dict:
         return {

@@ -6,6 +6,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import DataError
 from .dataset import InsSource, LaserSource
 from .formats import FORMATS, INS_FORMATS, LASER_FORMATS
@@ -85,4 +87,28 @@ def iter_scans(path: Path, spec: LaserSource, fmt: str, chunk_scans: int) -> Ite
         raise DataError(
             f"{path}: unknown or unsupported laser format {fmt!r} ({', '.join(LASER_FORMATS)})"
         )
-    return SCAN_READERS[fmt](path, spec, chunk_scans)
+    return (check_block(path, b) for b in SCAN_READERS[fmt](path, spec, chunk_scans))
+
+
+SCAN_FIELDS = ("stamps", "angle_min", "angle_increment", "time_increment", "range_min", "range_max")
+OPEN_ENDED = ("range_max",)  # an infinite range_max is a scanner without one
+
+
+def check_block(path: Path, block: ScanBlock) -> ScanBlock:
+    """A block whose per-scan fields are finite (range_max may be infinite) and whose
+    beams have a bearing step; the first bad scan is named (a NaN stamp or angle would
+    put every return at NaN)."""
+    for name in SCAN_FIELDS:
+        v = np.asarray(getattr(block, name), dtype=float)
+        bad = np.isnan(v) | (np.isinf(v) & (name not in OPEN_ENDED))
+        if name == "angle_increment":
+            bad |= block.angle_increment == 0
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            value = float(v[k])
+            what = name.removesuffix("s") if name == "stamps" else name
+            raise DataError(
+                f"{path}: scan {block.first_scan + k}: {what} is {value!r} "
+                "(finite values needed, and a non-zero angle_increment)"
+            )
+    return block
