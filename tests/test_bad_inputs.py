@@ -44,9 +44,7 @@ def _dataset(small_native: Path, tmp_path: Path) -> Path:
         ("mount_rpy_deg = [\n    0.0,", "mount_rpy_deg = [\n    inf,", "mount_rpy_deg.0"),
     ],
 )
-def test_non_finite_extrinsics_in_dataset_toml(
-    good_run, small_native, tmp_path, old, new, field
-):
+def test_non_finite_extrinsics_in_dataset_toml(good_run, small_native, tmp_path, old, new, field):
     """A NaN or infinite mount used to register every point at NaN with exit 0, and
     `aamr run` then replaced the good ingest/."""
     ds = _dataset(small_native, tmp_path)
