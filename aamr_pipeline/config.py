@@ -32,6 +32,14 @@ def _config_dir() -> Path:
 CONFIG_DIR = _config_dir()
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+# A lever arm or mount offset on a vehicle: metres, within 20 m of its reference point
+# (a value in millimetres is refused); boresight and mount angles in degrees.
+Offset3 = Annotated[
+    list[Annotated[float, Field(ge=-20.0, le=20.0)]], Field(min_length=3, max_length=3)
+]
+Angles3 = Annotated[
+    list[Annotated[float, Field(ge=-180.0, le=180.0)]], Field(min_length=3, max_length=3)
+]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
@@ -56,8 +64,8 @@ class VehicleConfig(_Model):
 class InsConfig(_Model):
     model: str = "Applanix POS LV 220"
     rate_hz: float = Field(100.0, gt=0.0, le=2000.0)
-    lever_arm_m: Vec3 = [-0.30, 0.0, 1.10]
-    boresight_rpy_deg: Vec3 = [0.0, 0.0, 0.0]
+    lever_arm_m: Offset3 = [-0.30, 0.0, 1.10]
+    boresight_rpy_deg: Angles3 = [0.0, 0.0, 0.0]
     position_drift_sigma_m: Vec3 = [0.02, 0.02, 0.03]
     position_drift_tau_s: float = Field(100.0, gt=0.0)
     position_white_sigma_m: float = Field(0.003, ge=0.0, le=10.0)
@@ -68,8 +76,8 @@ class InsConfig(_Model):
 
 class LaserConfig(_Model):
     model: str = "SICK LMS 291"
-    mount_xyz_m: Vec3 = [1.20, 0.0, 1.46]
-    mount_rpy_deg: Vec3 = [0.0, 20.0, 0.0]
+    mount_xyz_m: Offset3 = [1.20, 0.0, 1.46]
+    mount_rpy_deg: Angles3 = [0.0, 20.0, 0.0]
     fov_deg: float = Field(180.0, gt=0.0, le=360.0)
     resolution_deg: float = Field(1.0, gt=0.0, le=10.0)
     mirror_hz: float = Field(75.0, gt=0.0, le=1000.0)
@@ -320,6 +328,12 @@ def read_toml(path: Path | str) -> dict[str, Any]:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: a folder, not a TOML file") from None
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read it ({err.strerror or err})") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {err.start})") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
 

@@ -101,8 +101,15 @@ def atomic_dir(path: Path | str, force: bool = False) -> Iterator[Path]:
     the new directory is complete.
     """
     path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise AamrError(f"{path}: a file stands where this folder goes (it is not replaced)")
     if path.exists() and not force:
         raise AamrError(f"{path}: already exists (not replaced unless asked to)")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise AamrError(f"{parent}: not a folder, so {path} cannot be made in it")
+            break
     path.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(path)
     tmp = tmp_name(path)

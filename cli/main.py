@@ -53,8 +53,31 @@ def _main(
         bool,
         typer.Option("--version", callback=_version, is_eager=True, help="Print the version."),
     ] = False,
+    debug: Annotated[
+        bool, typer.Option("--debug", help="Show the traceback of an unexpected error.")
+    ] = False,
 ) -> None:
     """aamr: ingest -> model -> simulate -> report."""
+    _STATE["debug"] = debug
+
+
+_STATE = {"debug": False}
+
+
+def _describe(err: BaseException) -> tuple[str, int]:
+    """One line for an error no command turned into a message, and the exit status:
+    2 for what bad files, folders or resources cause, 1 for anything else (a defect)."""
+    if isinstance(err, UnicodeDecodeError):
+        return f"a file is not UTF-8 text ({err.reason} at byte {err.start})", 2
+    if isinstance(err, OSError):
+        where = err.filename if err.filename is not None else "a file or folder"
+        return f"{where}: {err.strerror or err}", 2
+    if isinstance(err, MemoryError):
+        return "out of memory (the input asks for more than this machine has)", 2
+    return (
+        f"unexpected {type(err).__name__}: {err} (run with --debug for the traceback)",
+        1,
+    )
 
 
 def _fail(message: str, code: int = 2) -> None:
@@ -618,6 +641,12 @@ def main() -> None:
         app()
     except KeyboardInterrupt:
         sys.exit(130)
+    except Exception as err:  # noqa: BLE001  (one line, not a traceback; --debug shows it)
+        if _STATE["debug"]:
+            raise
+        message, code = _describe(err)
+        typer.secho(f"error: {message}", err=True, fg="red")
+        sys.exit(code)
 
 
 if __name__ == "__main__":

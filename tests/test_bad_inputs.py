@@ -100,3 +100,69 @@ def test_non_finite_robot_parameter(good_run, tmp_path):
     proc = aamr("simulate", str(run), "--robot-config", str(cfg), check=False)
     _refused(proc, str(cfg), "robot.inertia_kg_m2.0", "finite")
     assert _snapshot(run) == before
+
+
+def test_damaged_scans_parquet(good_run, small_native, tmp_path):
+    """A byte flipped inside the data pages used to end in `OSError: Unexpected end of
+    stream` (a traceback)."""
+    ds = _dataset(small_native, tmp_path)
+    scans = next(ds.rglob("scans.parquet"))
+    raw = bytearray(scans.read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 64] = bytes(64)
+    scans.write_bytes(bytes(raw))
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("ingest", str(ds), "--out", str(run), check=False)
+    _refused(proc, str(scans))
+    assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda t: t.encode() + b"\n# \xff\n", "not UTF-8 text"),
+        (lambda t: t.replace("mount_xyz_m = [\n    1.2,", "mount_xyz_m = [\n    1200.0,"), "20"),
+    ],
+)
+def test_bad_dataset_toml(small_native, tmp_path, edit, fragment):
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    out = edit(toml.read_text())
+    toml.write_bytes(out if isinstance(out, bytes) else out.encode())
+    _refused(aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False), str(toml))
+    assert not (tmp_path / "run").exists()
+
+
+def test_config_that_is_a_folder(good_run, tmp_path):
+    _refused(
+        aamr("simulate", str(good_run), "--robot-config", str(tmp_path), check=False),
+        str(tmp_path),
+        "a folder",
+    )
+
+
+def test_outputs_where_a_file_stands(good_run, small_native, tmp_path):
+    """--out naming a file, and a file where a stage's folder goes: refused, never moved."""
+    f = tmp_path / "a-file"
+    f.write_text("mine")
+    _refused(aamr("ingest", str(small_native), "--out", str(f), check=False), str(f))
+    assert f.read_text() == "mine"
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "ingest").write_text("mine too")
+    _refused(aamr("ingest", str(small_native), "--out", str(run), check=False), "ingest")
+    assert (run / "ingest").read_text() == "mine too"
+    assert sorted(p.name for p in run.iterdir()) == ["ingest"]
+
+
+def test_an_error_no_command_caught_is_one_line():
+    from cli.main import _describe
+
+    msg, code = _describe(PermissionError(13, "Permission denied", "/data/x.bag"))
+    assert (msg, code) == ("/data/x.bag: Permission denied", 2)
+    msg, code = _describe(UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"))
+    assert code == 2 and "not UTF-8" in msg
+    msg, code = _describe(RuntimeError("a defect"))
+    assert code == 1 and "a defect" in msg and "--debug" in msg

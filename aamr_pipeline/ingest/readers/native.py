@@ -140,13 +140,26 @@ def open_scan_file(path: Path) -> pq.ParquetFile:
     return f
 
 
+def _batches(path: Path, f: pq.ParquetFile, chunk_scans: int, cols: list[str]):
+    """The file's record batches; a damaged file is refused with its name."""
+    it = f.iter_batches(batch_size=chunk_scans, columns=cols)
+    while True:
+        try:
+            batch = next(it)
+        except StopIteration:
+            return
+        except (OSError, pa.ArrowException) as err:
+            raise DataError(f"{path}: damaged Parquet data ({err})") from None
+        yield batch
+
+
 def iter_native_scans(path: Path, chunk_scans: int = 2000) -> Iterator[ScanBlock]:
     """Blocks of at most ``chunk_scans`` scans, in file order (bounded memory)."""
     f = open_scan_file(path)
     cols = [c for c in (*SCAN_COLUMNS, "intensities") if c in f.schema_arrow.names]
     first = 0
     n_beams = None
-    for batch in f.iter_batches(batch_size=chunk_scans, columns=cols):
+    for batch in _batches(path, f, chunk_scans, cols):
         ranges_col = batch.column("ranges")
         lengths = np.diff(ranges_col.offsets.to_numpy())
         if lengths.size == 0:
