@@ -149,14 +149,15 @@ def run_batch(
 
     root, out = Path(root), Path(out)
     datasets = find_datasets(root)
-    out.mkdir(parents=True, exist_ok=True)
     names = [d.name for d in datasets]
     if len(set(names)) != len(names):
         raise DataError(
             f"{root}: two datasets share a folder name; run directories are named after it"
         )
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: not a folder (the batch's run directories go in it)")
     if scheduler:
-        client = Client(scheduler)
+        client = connect(scheduler)
         cluster = None
     else:
         cluster = LocalCluster(
@@ -167,6 +168,7 @@ def run_batch(
             dashboard_address=None,
         )
         client = Client(cluster)
+    out.mkdir(parents=True, exist_ok=True)
     rows = []
     try:
         futures = [
@@ -194,6 +196,27 @@ def run_batch(
     rows.sort(key=lambda r: r["dataset"])
     write_batch_csv(out / "batch.csv", rows)
     return rows
+
+
+SCHEDULER_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+
+
+def connect(address: str, timeout_s: float = 5.0):
+    """A client of the Dask scheduler at ``address`` (scheme://host:port), refused with
+    one message when the address is malformed or nothing answers within ``timeout_s``."""
+    from dask.distributed import Client
+
+    scheme, sep, rest = address.partition("://")
+    host, _, port = rest.rpartition(":")
+    if not sep or scheme not in SCHEDULER_SCHEMES or not host or not port.isdigit():
+        raise DataError(
+            f"{address}: not a Dask scheduler address (expected scheme://host:port, "
+            f"scheme one of {', '.join(SCHEDULER_SCHEMES)})"
+        )
+    try:
+        return Client(address, timeout=f"{timeout_s}s")
+    except (OSError, TimeoutError) as err:
+        raise DataError(f"{address}: no Dask scheduler answers ({err})") from None
 
 
 def write_batch_csv(path: Path, rows: list[dict]) -> None:

@@ -166,3 +166,21 @@ def test_an_error_no_command_caught_is_one_line():
     assert code == 2 and "not UTF-8" in msg
     msg, code = _describe(RuntimeError("a defect"))
     assert code == 1 and "a defect" in msg and "--debug" in msg
+
+
+@pytest.mark.parametrize(
+    ("address", "why"),
+    [("notaurl", "not a Dask scheduler address"), ("tcp://127.0.0.1:9", "no Dask scheduler")],
+)
+def test_batch_scheduler_that_cannot_be_used(small_native, tmp_path, address, why):
+    """A malformed address was a ValueError traceback; an unreachable one hung 30 s."""
+    import time
+
+    root = tmp_path / "root"
+    shutil.copytree(small_native, root / "lane")
+    out = tmp_path / "runs"
+    t0 = time.perf_counter()
+    proc = aamr("batch", str(root), "--out", str(out), "--scheduler", address, check=False)
+    _refused(proc, address, why)
+    assert time.perf_counter() - t0 < 20.0
+    assert not out.exists()

@@ -106,6 +106,14 @@ def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile
         near = (l_traj >= la - 1.0) & (l_traj <= lb + 1.0)
         bx0, bx1 = tx[near].min() - w, tx[near].max() + w
         by0, by1 = ty[near].min() - w, ty[near].max() + w
+        cells = (bx1 - bx0) * (by1 - by0) / cell_m**2
+        if cells > tc.max_single_grid_cells:
+            raise DataError(
+                f"{cloud.source.with_name('trajectory.parquet')}: near l in [{la:.1f}, "
+                f"{lb:.1f}] m the trajectory spans {bx1 - bx0:.0f} x {by1 - by0:.0f} m, a "
+                f"ground grid of {cells:.3g} cells (limit {tc.max_single_grid_cells:.3g}); "
+                "a jump in the INS positions?"
+            )
         sel = (cloud.x >= bx0) & (cloud.x <= bx1) & (cloud.y >= by0) & (cloud.y <= by1)
         if not sel.any():
             raise DataError(
