@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import time
 import traceback
+from dataclasses import dataclass
 from pathlib import Path
 
 from .config import AamrConfig, ControllersConfig, to_plain
@@ -143,9 +144,13 @@ def run_batch(
     scheduler: str | None = None,
     force: bool = False,
     on_result=None,
+    tls: TlsFiles | None = None,
 ) -> list[dict]:
-    """Every dataset under ``root`` on Dask; writes ``out/batch.csv``; returns the rows."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    """Every dataset under ``root`` on Dask; writes ``out/batch.csv``; returns the rows.
+
+    ``scheduler``: the address of a running scheduler (``tls``: the certificate files to
+    reach it); else a LocalCluster of ``workers`` processes (local_cluster)."""
+    from dask.distributed import as_completed
 
     root, out = Path(root), Path(out)
     datasets = find_datasets(root)
@@ -157,17 +162,10 @@ def run_batch(
     if out.exists() and not out.is_dir():
         raise DataError(f"{out}: not a folder (the batch's run directories go in it)")
     if scheduler:
-        client = connect(scheduler)
+        client = connect(scheduler, tls=tls)
         cluster = None
     else:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-        )
-        client = Client(cluster)
+        cluster, client = local_cluster(workers)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     try:
@@ -201,7 +199,52 @@ def run_batch(
 SCHEDULER_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
 
 
-def connect(address: str, timeout_s: float = 5.0):
+@dataclass(frozen=True)
+class TlsFiles:
+    """The client's TLS files for a scheduler that requires them (PEM): the CA that
+    signed the scheduler's certificate, and the client's certificate and key."""
+
+    ca_file: Path
+    cert: Path
+    key: Path
+
+    def security(self):
+        from distributed.security import Security
+
+        for f in (self.ca_file, self.cert, self.key):
+            if not Path(f).is_file():
+                raise DataError(f"{f}: missing (a TLS file for the scheduler)")
+        return Security(
+            tls_ca_file=str(self.ca_file),
+            tls_client_cert=str(self.cert),
+            tls_client_key=str(self.key),
+            require_encryption=True,
+        )
+
+
+def local_cluster(workers: int):
+    """A LocalCluster of ``workers`` single-threaded processes on 127.0.0.1 that speaks
+    TLS with credentials made for it alone (distributed.Security.temporary): no other
+    process can submit work to it. No dashboard; the scheduler's own HTTP endpoints
+    (health, metrics) listen on a free port of 127.0.0.1. Returns (cluster, client)."""
+    from dask.distributed import Client, LocalCluster
+    from distributed.security import Security
+
+    sec = Security.temporary()
+    cluster = LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        protocol="tls://",
+        security=sec,
+        dashboard_address=None,
+        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+    )
+    return cluster, Client(cluster, security=sec)
+
+
+def connect(address: str, timeout_s: float = 5.0, tls: TlsFiles | None = None):
     """A client of the Dask scheduler at ``address`` (scheme://host:port), refused with
     one message when the address is malformed or nothing answers within ``timeout_s``."""
     from dask.distributed import Client
@@ -213,8 +256,11 @@ def connect(address: str, timeout_s: float = 5.0):
             f"{address}: not a Dask scheduler address (expected scheme://host:port, "
             f"scheme one of {', '.join(SCHEDULER_SCHEMES)})"
         )
+    security = tls.security() if tls is not None else None
+    if scheme == "tls" and security is None:
+        raise DataError(f"{address}: a TLS scheduler; give the TLS files to reach it")
     try:
-        return Client(address, timeout=f"{timeout_s}s")
+        return Client(address, timeout=f"{timeout_s}s", security=security)
     except (OSError, TimeoutError) as err:
         raise DataError(f"{address}: no Dask scheduler answers ({err})") from None
 

@@ -572,8 +572,16 @@ def batch(
         int, typer.Option(min=1, max=256, help="LocalCluster worker processes.")
     ] = 2,
     scheduler: Annotated[
-        str | None, typer.Option(help="Address of an existing Dask scheduler (tcp://host:port).")
+        str | None,
+        typer.Option(help="Address of an existing Dask scheduler (tcp:// or tls://host:port)."),
     ] = None,
+    tls_ca_file: Annotated[
+        Path | None, typer.Option(help="TLS scheduler: the CA certificate (PEM).")
+    ] = None,
+    tls_cert: Annotated[
+        Path | None, typer.Option(help="TLS scheduler: this client's certificate.")
+    ] = None,
+    tls_key: Annotated[Path | None, typer.Option(help="TLS scheduler: this client's key.")] = None,
     force: Annotated[bool, typer.Option(help="Redo every stage of every dataset.")] = False,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
@@ -582,8 +590,12 @@ def batch(
     from rich.console import Console
 
     from aamr_pipeline.config import load_named
-    from aamr_pipeline.pipeline import run_batch
+    from aamr_pipeline.pipeline import TlsFiles, run_batch
 
+    files = (tls_ca_file, tls_cert, tls_key)
+    if any(files) and not all(files):
+        _fail("--tls-ca-file, --tls-cert and --tls-key: give all three or none")
+    tls = TlsFiles(*files) if all(files) else None
     console = Console(stderr=True)
     try:
         cfg = load_named("aamr", robot_config)
@@ -601,6 +613,7 @@ def batch(
                 + (f" — {r['error'].splitlines()[0]}" if r["error"] else ""),
                 err=True,
             ),
+            tls=tls,
         )
     except AamrError as err:
         _fail(str(err))

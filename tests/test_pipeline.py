@@ -204,3 +204,25 @@ def test_a_killed_writers_leftovers_are_swept_by_the_next_writer(tmp_path):
     assert live.exists() and other.exists()
     assert (out / "x").read_text() == "done"
     assert (tmp_path / "fingerprint.json").read_text() == "{}"
+
+
+def test_the_batch_cluster_refuses_a_plain_client_and_serves_no_dashboard():
+    """The LocalCluster speaks TLS with credentials of its own: another local process
+    without them cannot submit work. Nothing listens on the dashboard's port 8787."""
+    import socket
+
+    from dask.distributed import Client
+
+    from aamr_pipeline.pipeline import local_cluster
+
+    cluster, client = local_cluster(1)
+    try:
+        assert cluster.scheduler_address.startswith("tls://127.0.0.1:")
+        assert client.submit(lambda: 41 + 1).result(timeout=30) == 42
+        with pytest.raises((TypeError, OSError, TimeoutError)):
+            Client(cluster.scheduler_address, timeout="3s")
+        with socket.socket() as s:
+            assert s.connect_ex(("127.0.0.1", 8787)) != 0
+    finally:
+        client.close()
+        cluster.close()
