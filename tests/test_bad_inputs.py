@@ -184,3 +184,36 @@ def test_batch_scheduler_that_cannot_be_used(small_native, tmp_path, address, wh
     _refused(proc, address, why)
     assert time.perf_counter() - t0 < 20.0
     assert not out.exists()
+
+
+def test_a_fifo_source_is_refused_without_blocking(small_native, tmp_path):
+    import os
+
+    ds = _dataset(small_native, tmp_path)
+    (ds / "ins.csv").unlink()
+    os.mkfifo(ds / "ins.csv")
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(ds / "ins.csv"), "not a regular file")
+
+
+def test_a_link_out_of_a_bag_folder_is_refused(tmp_path):
+    """A ROS 2 bag is a folder: a link inside it leading out of the dataset was followed."""
+    ds = tmp_path / "ds"
+    aamr(
+        "synth",
+        str(ds),
+        "--scenario",
+        "flat",
+        "--length",
+        "0.5",
+        "--noise",
+        "0",
+        "--format",
+        "rosbag2",
+    )
+    bag = next(p for p in ds.iterdir() if p.is_dir() and (p / "metadata.yaml").is_file())
+    outside = tmp_path / "secret.txt"
+    outside.write_text("not yours")
+    (bag / "extra.db3").symlink_to(outside)
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(bag / "extra.db3"), "outside the dataset folder")

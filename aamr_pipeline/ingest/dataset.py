@@ -105,4 +105,17 @@ class Dataset:
             raise DataError(f"{self.toml}: {what}.path {rel!r} points outside the dataset folder")
         if not full.exists():
             raise DataError(f"{full}: {what} source named in {self.toml} does not exist")
+        if full.is_dir():
+            for f in sorted(full.rglob("*")):
+                self._confined(f, f"a file of the {what} source {full}")
+        elif not full.is_file():
+            raise DataError(f"{full}: {what} source is not a regular file (a FIFO or device?)")
         return full
+
+    def _confined(self, f: Path, what: str) -> None:
+        """``f`` resolves inside the dataset folder and is a regular file or a folder."""
+        r = f.resolve()
+        if not r.is_relative_to(self.root.resolve()):
+            raise DataError(f"{f}: {what}, points outside the dataset folder {self.root}")
+        if not (r.is_file() or r.is_dir()):
+            raise DataError(f"{f}: {what}, is not a regular file (a FIFO or device?)")
