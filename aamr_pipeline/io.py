@@ -110,6 +110,7 @@ def atomic_dir(path: Path | str, force: bool = False) -> Iterator[Path]:
             if not parent.is_dir():
                 raise AamrError(f"{parent}: not a folder, so {path} cannot be made in it")
             break
+    made = [p for p in (path.parent, *path.parent.parents) if not p.exists()]
     path.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale(path)
     tmp = tmp_name(path)
@@ -126,6 +127,11 @@ def atomic_dir(path: Path | str, force: bool = False) -> Iterator[Path]:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+        # A failure leaves no new empty folder behind (those this call made, innermost
+        # first, while they are empty).
+        for p in made:
+            with contextlib.suppress(OSError):
+                p.rmdir()
 
 
 def save_npz(path: Path | str, **arrays: Any) -> None:

@@ -217,3 +217,12 @@ def test_a_link_out_of_a_bag_folder_is_refused(tmp_path):
     (bag / "extra.db3").symlink_to(outside)
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     _refused(proc, str(bag / "extra.db3"), "outside the dataset folder")
+
+
+def test_a_failing_command_leaves_no_new_folder(small_native, tmp_path):
+    out = tmp_path / "new" / "run"
+    proc = aamr(
+        "ingest", str(small_native), "--out", str(out), "--time-offset-s", "1000", check=False
+    )
+    _refused(proc, "no laser beam falls inside the INS span")
+    assert not (tmp_path / "new").exists()
