@@ -72,6 +72,18 @@ def run_pipeline(
         "report": lambda: run_report(root),
     }
     rd = RunDir(root)
+    with rd.lock():
+        status = _run_stages(rd, dataset, cfg, ccfg, force, funcs, progress)
+    return {
+        "dataset": str(dataset),
+        "run": str(root),
+        "stages": status,
+        "controllers": rd.read_json("simulate/summary.json")["controllers"],
+    }
+
+
+def _run_stages(rd: RunDir, dataset: Path, cfg, ccfg, force: bool, funcs, progress) -> dict:
+    """Each stage that is not current, in order; what ran and what was skipped."""
     status: dict[str, dict] = {}
     for stage in ORDER:
         if not force and rd.is_current(stage, planned(stage, dataset, rd, cfg, ccfg)):
@@ -87,12 +99,7 @@ def run_pipeline(
         status[stage] = {"ran": True, "seconds": time.perf_counter() - t0}
         if progress:
             progress(stage, f"done in {status[stage]['seconds']:.1f} s")
-    return {
-        "dataset": str(dataset),
-        "run": str(root),
-        "stages": status,
-        "controllers": rd.read_json("simulate/summary.json")["controllers"],
-    }
+    return status
 
 
 def find_datasets(root: Path) -> list[Path]:

@@ -29,8 +29,10 @@ and what to rerun; nothing computes on an edited or mismatched input.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import json
+import os
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -189,6 +191,7 @@ MANIFEST_KEYS = (
     "packages",
 )
 TRUTH_FILES = ("planes.parquet", "returns.parquet")
+_HELD: dict[str, int] = {}  # run directories this process holds, and how deeply
 
 
 def digest(obj: Any) -> str:
@@ -357,10 +360,43 @@ class RunDir:
 
     # --- writing ---------------------------------------------------------------------
     @contextlib.contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold the run directory for this process (an advisory lock on the folder,
+        re-entrant within the process): a second command on the same run directory
+        fails at once with one message. A folder that does not exist yet needs none."""
+        if not self.root.is_dir():
+            yield
+            return
+        key = str(self.root.resolve())
+        if key in _HELD:
+            _HELD[key] += 1
+            try:
+                yield
+            finally:
+                _HELD[key] -= 1
+            return
+        fd = os.open(key, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise DataError(
+                f"{self.root}: another aamr command is working on this run directory; "
+                "wait for it to finish"
+            ) from None
+        _HELD[key] = 1
+        try:
+            yield
+        finally:
+            del _HELD[key]
+            os.close(fd)  # releases the lock
+
+    @contextlib.contextmanager
     def writer(self, stage: str) -> Iterator[StageWriter]:
         """Build ``stage``'s folder under a temporary name; it replaces the old one
-        only when :meth:`StageWriter.finish` has written the manifest."""
-        with atomic_dir(self.folder(stage), force=True) as tmp:
+        only when :meth:`StageWriter.finish` has written the manifest. The run
+        directory is locked meanwhile (:meth:`lock`)."""
+        with atomic_dir(self.folder(stage), force=True) as tmp, self.lock():
             w = StageWriter(stage, tmp)
             yield w
             if not w.finished:

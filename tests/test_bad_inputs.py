@@ -226,3 +226,16 @@ def test_a_failing_command_leaves_no_new_folder(small_native, tmp_path):
     )
     _refused(proc, "no laser beam falls inside the INS span")
     assert not (tmp_path / "new").exists()
+
+
+def test_a_second_command_on_the_same_run_fails_at_once(good_run, small_native, tmp_path):
+    from aamr_pipeline.rundir import RunDir
+
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    with RunDir(run).lock():
+        for args in (("model", str(run)), ("run", str(small_native), "--out", str(run), "--force")):
+            _refused(aamr(*args, check=False), str(run), "another aamr command")
+    assert _snapshot(run) == before
+    aamr("model", str(run))  # released
