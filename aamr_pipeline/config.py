@@ -204,6 +204,8 @@ class IngestConfig(_Model):
     max_dropped_share: float = Field(0.02, ge=0.0, le=1.0)
     chunk_scans: int = Field(2000, ge=1, le=1_000_000)
     l_smoothing_s: float = Field(0.5, ge=0.0, le=60.0)
+    # A ground vehicle's INS: faster between two records is a position jump, refused.
+    max_speed_m_s: float = Field(50.0, gt=0.0, le=1000.0)
 
 
 class AamrConfig(_Model):

@@ -239,3 +239,21 @@ def test_a_second_command_on_the_same_run_fails_at_once(good_run, small_native, 
             _refused(aamr(*args, check=False), str(run), "another aamr command")
     assert _snapshot(run) == before
     aamr("model", str(run))  # released
+
+
+def test_an_ins_position_jump_is_refused(good_run, small_native, tmp_path):
+    """One record 1.1 km off used to pass without a word (l grew from 9 m to 225 m)."""
+    import pandas as pd
+
+    ds = _dataset(small_native, tmp_path)
+    ins = pd.read_csv(ds / "ins.csv")
+    k = len(ins) // 2
+    ins.loc[k, "lat_deg"] += 0.01
+    ins.to_csv(ds / "ins.csv", index=False, float_format="%.12f")
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("ingest", str(ds), "--out", str(run), check=False)
+    t = ins.time_sow_s.iloc[k - 1]
+    _refused(proc, str(ds / "ins.csv"), "position jumps", f"after t = {t:.3f} s")
+    assert _snapshot(run) == before

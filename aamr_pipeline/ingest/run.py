@@ -135,8 +135,23 @@ def unwrap_week(t: np.ndarray, warnings: list[str], source: str) -> np.ndarray:
     return t
 
 
-def read_navigation(src: Sources) -> Navigation:
-    """INS records -> checked, ordered vehicle poses in ENU."""
+def check_speed(poses: PoseTable, source: Path, max_speed_m_s: float) -> None:
+    """Refuse a position jump: two records further apart than a ground vehicle moves
+    between them (``max_speed_m_s``), with the first such record named."""
+    dp = np.linalg.norm(np.diff(poses.position, axis=0), axis=1)
+    dt = np.diff(poses.t)
+    fast = dp > max_speed_m_s * dt
+    if fast.any():
+        k = int(np.flatnonzero(fast)[0])
+        raise DataError(
+            f"{source}: the position jumps {dp[k]:.2f} m in {dt[k]:.3f} s after t = "
+            f"{poses.t[k]:.3f} s ({dp[k] / max(dt[k], 1e-12):.0f} m/s; limit "
+            f"[ingest] max_speed_m_s = {max_speed_m_s:g}): a bad INS record?"
+        )
+
+
+def read_navigation(src: Sources, icfg: IngestConfig | None = None) -> Navigation:
+    """INS records -> checked, ordered vehicle poses in ENU (no position jumps)."""
     warnings: list[str] = []
     ins = read_ins(src.ins_path, src.spec.ins, src.ins_format)
     check_ins(ins)
@@ -145,7 +160,9 @@ def read_navigation(src: Sources) -> Navigation:
     ins = order_records(ins, warnings)
     spec = src.spec
     origin = spec.frame.enu_origin.origin() if spec.frame.enu_origin else default_origin(ins)
-    return Navigation(vehicle_poses(ins, spec.sensors.ins, origin), origin, warnings)
+    poses = vehicle_poses(ins, spec.sensors.ins, origin)
+    check_speed(poses, src.ins_path, (icfg or IngestConfig()).max_speed_m_s)
+    return Navigation(poses, origin, warnings)
 
 
 def registration(src: Sources, nav: Navigation, icfg: IngestConfig, opts) -> Registration:
@@ -306,7 +323,7 @@ def run_ingest(
     opts = opts or IngestOptions()
     t0 = time.perf_counter()
     src = open_sources(dataset_dir, opts)
-    nav = read_navigation(src)
+    nav = read_navigation(src, cfg.ingest)
     timings = {"ins_s": time.perf_counter() - t0}
     reg = registration(src, nav, cfg.ingest, opts)
     with RunDir(run_dir).writer("ingest") as out:
