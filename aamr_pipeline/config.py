@@ -139,6 +139,13 @@ class RobotConfig(_Model):
                 )
         if any(i <= 0 for i in self.inertia_kg_m2):
             raise ValueError("inertia_kg_m2 entries must be positive")
+        # Level on flat ground h_R = d (eq 7 with d1 = d2 = d): the set point must be a
+        # height the legs reach, or every controller misses it by the difference.
+        if not self.stroke_min_m <= self.h_star_m <= self.stroke_max_m:
+            raise ValueError(
+                f"h_star_m {self.h_star_m:g} m is out of the legs' reach: it must lie in "
+                f"the stroke [{self.stroke_min_m:g}, {self.stroke_max_m:g}] m"
+            )
         return self
 
 

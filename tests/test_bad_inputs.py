@@ -257,3 +257,13 @@ def test_an_ins_position_jump_is_refused(good_run, small_native, tmp_path):
     t = ins.time_sow_s.iloc[k - 1]
     _refused(proc, str(ds / "ins.csv"), "position jumps", f"after t = {t:.3f} s")
     assert _snapshot(run) == before
+
+
+def test_a_set_point_the_legs_cannot_reach(good_run, tmp_path):
+    """`h_star_m = 2.0` with a 0.3-0.9 m stroke gave |dh| of 140 cm with exit 0."""
+    cfg = tmp_path / "aamr.toml"
+    text = (ROOT / "configs" / "aamr.toml").read_text()
+    assert "h_star_m = 0.60" in text
+    cfg.write_text(text.replace("h_star_m = 0.60", "h_star_m = 2.0"))
+    proc = aamr("simulate", str(good_run), "--robot-config", str(cfg), check=False)
+    _refused(proc, str(cfg), "h_star_m 2 m is out of the legs' reach")
