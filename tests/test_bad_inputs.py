@@ -267,3 +267,16 @@ def test_a_set_point_the_legs_cannot_reach(good_run, tmp_path):
     cfg.write_text(text.replace("h_star_m = 0.60", "h_star_m = 2.0"))
     proc = aamr("simulate", str(good_run), "--robot-config", str(cfg), check=False)
     _refused(proc, str(cfg), "h_star_m 2 m is out of the legs' reach")
+
+
+def test_an_l_origin_outside_the_ins_span_names_its_file(small_native, tmp_path):
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    text = toml.read_text()
+    new, n = re.subn(r"l_origin_time_s = [0-9.e+-]+", "l_origin_time_s = 1.0", text)
+    assert n == 1
+    toml.write_text(new)
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(toml), "l_origin_time_s", "outside the INS span")

@@ -144,8 +144,11 @@ def vehicle_poses(ins: InsRecords, cfg: InsConfig, origin: EnuOrigin | None) -> 
     )
 
 
-def travelled_distance(t, position, l_origin_time: float | None, smooth_s: float = 0.5):
-    """l: planar distance travelled by the reference point, zero at ``l_origin_time``.
+def travelled_distance(
+    t, position, l_origin_time: float | None, smooth_s: float = 0.5, source: str = "dataset.toml"
+):
+    """l: planar distance travelled by the reference point, zero at ``l_origin_time``
+    (a setting of ``source``, named in the error when it lies outside the INS span).
 
     Summing |dp| over raw 100 Hz positions would add the INS's white noise on every step
     (a bias of sigma^2 / step, metres over a run), so the positions are smoothed first
@@ -164,7 +167,7 @@ def travelled_distance(t, position, l_origin_time: float | None, smooth_s: float
     if l_origin_time is not None:
         if not t[0] <= l_origin_time <= t[-1]:
             raise DataError(
-                f"analysis.l_origin_time_s {l_origin_time:.3f} lies outside the INS "
+                f"{source}: analysis.l_origin_time_s {l_origin_time:.3f} lies outside the INS "
                 f"span [{t[0]:.3f}, {t[-1]:.3f}] s"
             )
         l = l - np.interp(l_origin_time, t, l)

@@ -280,7 +280,9 @@ def trajectory_table(nav: Navigation, src: Sources, icfg: IngestConfig) -> pd.Da
     """The vehicle's poses with ZYX angles and travelled distance l."""
     p = nav.poses
     roll, pitch, yaw = p.euler()
-    l = travelled_distance(p.t, p.position, src.spec.analysis.l_origin_time_s, icfg.l_smoothing_s)
+    l = travelled_distance(
+        p.t, p.position, src.spec.analysis.l_origin_time_s, icfg.l_smoothing_s, str(src.ds.toml)
+    )
     x, y, z = p.position.T
     return pd.DataFrame(
         {"t": p.t, "x": x, "y": y, "z": z, "roll": roll, "pitch": pitch, "yaw": yaw, "l": l}
