@@ -22,7 +22,7 @@ from pathlib import Path
 from .config import AamrConfig, ControllersConfig, to_plain
 from .control.registry import CONTROLLERS
 from .errors import AamrError, DataError
-from .io import atomic_path
+from .io import atomic_path, sweep_stale
 from .rundir import ORDER, RunDir, fingerprint, stage_config
 
 
@@ -87,6 +87,7 @@ def _run_stages(rd: RunDir, dataset: Path, cfg, ccfg, force: bool, funcs, progre
     status: dict[str, dict] = {}
     for stage in ORDER:
         if not force and rd.is_current(stage, planned(stage, dataset, rd, cfg, ccfg)):
+            sweep_stale(rd.folder(stage))  # what a killed earlier run left half-written
             status[stage] = {"ran": False, "seconds": 0.0}
             if progress:
                 progress(stage, "skipped")

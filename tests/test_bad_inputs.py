@@ -280,3 +280,27 @@ def test_an_l_origin_outside_the_ins_span_names_its_file(small_native, tmp_path)
     toml.write_text(new)
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     _refused(proc, str(toml), "l_origin_time_s", "outside the INS span")
+
+
+def test_a_killed_stages_leftover_goes_even_when_the_stage_is_skipped(
+    good_run, small_native, tmp_path
+):
+    import subprocess
+    import sys
+
+    from aamr_pipeline import io as aio
+
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    leftover = run / f".model.tmp-{aio._HOST}-{dead.stdout.strip()}-0000abcd"
+    leftover.mkdir()
+    (leftover / "planes.parquet").write_bytes(b"half")
+    proc = aamr("run", str(small_native), "--out", str(run))
+    assert "model     skipped" in proc.stderr
+    assert not leftover.exists()
