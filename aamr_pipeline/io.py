@@ -202,7 +202,24 @@ def write_text(path: Path | str, text: str) -> None:
 
 
 def write_json(path: Path | str, data: Any) -> None:
-    write_text(path, json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
+    """Strict JSON (a NaN or infinite number is written as null, never as the invalid
+    ``NaN`` / ``Infinity``), sorted keys, atomic."""
+    text = json.dumps(
+        _finite(data), indent=2, sort_keys=True, default=_json_default, allow_nan=False
+    )
+    write_text(path, text + "\n")
+
+
+def _finite(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_finite(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _finite(o.tolist())
+    if isinstance(o, float | np.floating):
+        return float(o) if np.isfinite(o) else None
+    return o
 
 
 def _json_default(o: Any) -> Any:

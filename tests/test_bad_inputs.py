@@ -304,3 +304,24 @@ def test_a_killed_stages_leftover_goes_even_when_the_stage_is_skipped(
     proc = aamr("run", str(small_native), "--out", str(run))
     assert "model     skipped" in proc.stderr
     assert not leftover.exists()
+
+
+def test_manifests_are_strict_json(tmp_path):
+    """A manifest could contain `Infinity`, which is not JSON."""
+    import json
+
+    import numpy as np
+
+    from aamr_pipeline.io import write_json
+
+    f = tmp_path / "m.json"
+    write_json(f, {"rate": float("inf"), "span": np.array([1.0, np.nan]), "n": np.int64(3)})
+
+    def refuse(c):
+        raise ValueError(c)
+
+    assert json.loads(f.read_text(), parse_constant=refuse) == {
+        "n": 3,
+        "rate": None,
+        "span": [1.0, None],
+    }
