@@ -325,3 +325,27 @@ def test_manifests_are_strict_json(tmp_path):
         "rate": None,
         "span": [1.0, None],
     }
+
+
+def test_non_finite_planes_inside_the_window(good_run, tmp_path):
+    """A consistent model/ (re-hashed by another tool) whose valid planes hold a NaN h
+    used to give `beta min = nan` with exit 0."""
+    import json
+
+    from aamr_pipeline.io import sha256_file
+
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    planes = run / "model" / "planes.parquet"
+    man_path = run / "model" / "manifest.json"
+    man = json.loads(man_path.read_text())
+    lo, hi = man["window_l_m"]
+    t = pq.read_table(planes).to_pandas()
+    inside = t.index[(t.l > lo) & (t.l < hi) & t.valid]
+    t.loc[inside[len(inside) // 2], "h"] = float("nan")
+    pq.write_table(pq.read_table(planes).from_pandas(t, preserve_index=False), planes)
+    man["outputs"]["planes.parquet"] = sha256_file(planes)
+    man_path.write_text(json.dumps(man))
+    before = _snapshot(run)
+    _refused(aamr("simulate", str(run), check=False), str(planes), "non-finite planes")
+    assert _snapshot(run) == before
