@@ -213,6 +213,8 @@ class IngestConfig(_Model):
     l_smoothing_s: float = Field(0.5, ge=0.0, le=60.0)
     # A ground vehicle's INS: faster between two records is a position jump, refused.
     max_speed_m_s: float = Field(50.0, gt=0.0, le=1000.0)
+    # ... and turning faster than this between two records is an attitude jump, refused.
+    max_rate_deg_s: float = Field(360.0, gt=0.0, le=100000.0)
 
 
 class AamrConfig(_Model):

@@ -349,3 +349,17 @@ def test_non_finite_planes_inside_the_window(good_run, tmp_path):
     before = _snapshot(run)
     _refused(aamr("simulate", str(run), check=False), str(planes), "non-finite planes")
     assert _snapshot(run) == before
+
+
+def test_an_ins_attitude_jump_is_refused(small_native, tmp_path):
+    """One record's heading 90 deg off in 10 ms: a bad record, not a turn."""
+    import pandas as pd
+
+    ds = _dataset(small_native, tmp_path)
+    ins = pd.read_csv(ds / "ins.csv")
+    k = len(ins) // 2
+    ins.loc[k, "heading_deg"] += 90.0
+    ins.to_csv(ds / "ins.csv", index=False, float_format="%.12f")
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    t = ins.time_sow_s.iloc[k - 1]
+    _refused(proc, str(ds / "ins.csv"), "attitude jumps", f"after t = {t:.3f} s")

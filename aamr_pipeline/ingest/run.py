@@ -135,19 +135,26 @@ def unwrap_week(t: np.ndarray, warnings: list[str], source: str) -> np.ndarray:
     return t
 
 
-def check_speed(poses: PoseTable, source: Path, max_speed_m_s: float) -> None:
-    """Refuse a position jump: two records further apart than a ground vehicle moves
-    between them (``max_speed_m_s``), with the first such record named."""
-    dp = np.linalg.norm(np.diff(poses.position, axis=0), axis=1)
+def check_motion(poses: PoseTable, source: Path, icfg: IngestConfig) -> None:
+    """Refuse a position or attitude jump: two records further apart, or turned further
+    from each other, than a ground vehicle moves between them (``max_speed_m_s``,
+    ``max_rate_deg_s``); the first such record is named."""
     dt = np.diff(poses.t)
-    fast = dp > max_speed_m_s * dt
-    if fast.any():
-        k = int(np.flatnonzero(fast)[0])
-        raise DataError(
-            f"{source}: the position jumps {dp[k]:.2f} m in {dt[k]:.3f} s after t = "
-            f"{poses.t[k]:.3f} s ({dp[k] / max(dt[k], 1e-12):.0f} m/s; limit "
-            f"[ingest] max_speed_m_s = {max_speed_m_s:g}): a bad INS record?"
-        )
+    dp = np.linalg.norm(np.diff(poses.position, axis=0), axis=1)
+    dot = np.abs(np.einsum("ij,ij->i", poses.quat[:-1], poses.quat[1:]))
+    turn = np.degrees(2.0 * np.arccos(np.clip(dot, -1.0, 1.0)))
+    for value, limit, unit, what, key in (
+        (dp, icfg.max_speed_m_s, "m", "position", "max_speed_m_s"),
+        (turn, icfg.max_rate_deg_s, "deg", "attitude", "max_rate_deg_s"),
+    ):
+        fast = value > limit * dt
+        if fast.any():
+            k = int(np.flatnonzero(fast)[0])
+            raise DataError(
+                f"{source}: the {what} jumps {value[k]:.2f} {unit} in {dt[k]:.3f} s after "
+                f"t = {poses.t[k]:.3f} s ({value[k] / max(dt[k], 1e-12):.0f} {unit}/s; limit "
+                f"[ingest] {key} = {limit:g}): a bad INS record?"
+            )
 
 
 def read_navigation(src: Sources, icfg: IngestConfig | None = None) -> Navigation:
@@ -161,7 +168,7 @@ def read_navigation(src: Sources, icfg: IngestConfig | None = None) -> Navigatio
     spec = src.spec
     origin = spec.frame.enu_origin.origin() if spec.frame.enu_origin else default_origin(ins)
     poses = vehicle_poses(ins, spec.sensors.ins, origin)
-    check_speed(poses, src.ins_path, (icfg or IngestConfig()).max_speed_m_s)
+    check_motion(poses, src.ins_path, icfg or IngestConfig())
     return Navigation(poses, origin, warnings)
 
 
