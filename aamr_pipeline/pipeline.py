@@ -153,11 +153,14 @@ def run_batch(
     force: bool = False,
     on_result=None,
     tls: TlsFiles | None = None,
+    dashboard: bool = False,
+    on_dashboard=None,
 ) -> list[dict]:
     """Every dataset under ``root`` on Dask; writes ``out/batch.csv``; returns the rows.
 
     ``scheduler``: the address of a running scheduler (``tls``: the certificate files to
-    reach it); else a LocalCluster of ``workers`` processes (local_cluster)."""
+    reach it); else a LocalCluster of ``workers`` processes (local_cluster), with Dask's
+    dashboard when ``dashboard`` (its address goes to ``on_dashboard``)."""
     from dask.distributed import as_completed
 
     root, out = Path(root), Path(out)
@@ -169,11 +172,18 @@ def run_batch(
         )
     if out.exists() and not out.is_dir():
         raise DataError(f"{out}: not a folder (the batch's run directories go in it)")
+    if scheduler and dashboard:
+        raise DataError(
+            f"{scheduler}: --dashboard serves the batch's own cluster; a running "
+            "scheduler's dashboard is its own (dask scheduler --dashboard-address)"
+        )
     if scheduler:
         client = connect(scheduler, tls=tls)
         cluster = None
     else:
-        cluster, client = local_cluster(workers)
+        cluster, client = local_cluster(workers, dashboard=dashboard)
+        if dashboard and on_dashboard:
+            on_dashboard(cluster.dashboard_link)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     try:
@@ -230,14 +240,27 @@ class TlsFiles:
         )
 
 
-def local_cluster(workers: int):
+DASHBOARD_ADDRESS = "127.0.0.1:8787"
+
+
+def local_cluster(workers: int, dashboard: bool = False):
     """A LocalCluster of ``workers`` single-threaded processes on 127.0.0.1 that speaks
     TLS with credentials made for it alone (distributed.Security.temporary): no other
-    process can submit work to it. No dashboard; the scheduler's own HTTP endpoints
-    (health, metrics) listen on a free port of 127.0.0.1. Returns (cluster, client)."""
+    process can submit work to it. Without ``dashboard`` the scheduler's own HTTP
+    endpoints (health, metrics) listen on a free port of 127.0.0.1; with it, Dask's
+    dashboard (which needs Bokeh) is served on 127.0.0.1:8787, or on a free port when that
+    one is taken (``cluster.dashboard_link``). Returns (cluster, client)."""
     from dask.distributed import Client, LocalCluster
     from distributed.security import Security
 
+    if dashboard:
+        try:
+            import bokeh  # noqa: F401
+        except ImportError:
+            raise DataError(
+                "--dashboard: Dask's dashboard needs Bokeh (pip install 'aamr-pipeline[dashboard]')"
+            ) from None
+    address = DASHBOARD_ADDRESS if dashboard else "127.0.0.1:0"
     sec = Security.temporary()
     cluster = LocalCluster(
         n_workers=workers,
@@ -246,8 +269,8 @@ def local_cluster(workers: int):
         host="127.0.0.1",
         protocol="tls://",
         security=sec,
-        dashboard_address=None,
-        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+        dashboard_address=address if dashboard else None,
+        scheduler_kwargs={"dashboard": dashboard, "dashboard_address": address},
     )
     return cluster, Client(cluster, security=sec)
 

@@ -583,6 +583,10 @@ def batch(
     ] = None,
     tls_key: Annotated[Path | None, typer.Option(help="TLS scheduler: this client's key.")] = None,
     force: Annotated[bool, typer.Option(help="Redo every stage of every dataset.")] = False,
+    dashboard: Annotated[
+        bool,
+        typer.Option(help="Serve Dask's dashboard of the LocalCluster on 127.0.0.1:8787."),
+    ] = False,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
 ) -> None:
@@ -614,6 +618,8 @@ def batch(
                 err=True,
             ),
             tls=tls,
+            dashboard=dashboard,
+            on_dashboard=lambda link: typer.echo(f"Dask dashboard: {link}", err=True),
         )
     except AamrError as err:
         _fail(str(err))

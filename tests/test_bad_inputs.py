@@ -363,3 +363,15 @@ def test_an_ins_attitude_jump_is_refused(small_native, tmp_path):
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     t = ins.time_sow_s.iloc[k - 1]
     _refused(proc, str(ds / "ins.csv"), "attitude jumps", f"after t = {t:.3f} s")
+
+
+def test_a_missing_ins_column_lists_every_name_accepted(small_native, tmp_path):
+    """An angle may come in degrees or radians: the message names both columns."""
+    import pandas as pd
+
+    ds = _dataset(small_native, tmp_path)
+    ins = pd.read_csv(ds / "ins.csv").rename(columns={"heading_deg": "yaw_deg"})
+    ins.to_csv(ds / "ins.csv", index=False, float_format="%.12f")
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(ds / "ins.csv"), "no heading column", "heading_deg, heading_rad")
+    assert not (tmp_path / "run").exists()

@@ -74,22 +74,69 @@ def test_batch_on_a_local_cluster(batch_root, tmp_path):
     check_batch(out, proc)
 
 
-def test_batch_on_a_dask_scheduler_with_two_workers(batch_root, tmp_path):
+def _pki(folder: Path) -> dict[str, Path]:
+    """A certificate authority and one certificate it signed for 127.0.0.1 (PEM files),
+    as a site's own PKI would issue them to a scheduler, its workers and its clients."""
+    import datetime
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    now = datetime.datetime.now(datetime.UTC)
+
+    def cert(subject, issuer, key, sign_key, ca):
+        b = (
+            x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
+            .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer)]))
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(days=1))
+            .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
+        )
+        if not ca:
+            b = b.add_extension(
+                x509.SubjectAlternativeName([x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+                critical=False,
+            )
+        return b.sign(sign_key, hashes.SHA256())
+
+    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca = cert("test CA", "test CA", ca_key, ca_key, True)
+    leaf = cert("127.0.0.1", "test CA", key, ca_key, False)
+    files = {"ca": folder / "ca.pem", "cert": folder / "cert.pem", "key": folder / "key.pem"}
+    files["ca"].write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    files["cert"].write_bytes(leaf.public_bytes(serialization.Encoding.PEM))
+    files["key"].write_bytes(
+        key.private_bytes(
+            serialization.Encoding.PEM,
+            serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )
+    )
+    return files
+
+
+@pytest.mark.parametrize("protocol", ["tcp", "tls"])
+def test_batch_on_a_dask_scheduler_with_two_workers(batch_root, tmp_path, protocol):
+    """A scheduler and two workers started with Dask's own commands, plain or TLS (the
+    client gives --tls-ca-file/--tls-cert/--tls-key; without them it is refused)."""
     dask = str(Path(sys.executable).parent / "dask")
     sched_file = tmp_path / "scheduler.json"
+    tls = []
+    if protocol == "tls":
+        pki = _pki(tmp_path)
+        tls = ["--tls-ca-file", str(pki["ca"]), "--tls-cert", str(pki["cert"])]
+        tls += ["--tls-key", str(pki["key"])]
+    common = ["--no-dashboard", "--scheduler-file", str(sched_file), *tls]
     procs = [
         subprocess.Popen(
-            [
-                dask,
-                "scheduler",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                "0",
-                "--no-dashboard",
-                "--scheduler-file",
-                str(sched_file),
-            ],
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--protocol", protocol]
+            + common,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
@@ -100,29 +147,32 @@ def test_batch_on_a_dask_scheduler_with_two_workers(batch_root, tmp_path):
                 break
             time.sleep(0.1)
         address = json.loads(sched_file.read_text())["address"]
-        assert address.startswith("tcp://127.0.0.1:")
+        assert address.startswith(f"{protocol}://127.0.0.1:")
         for _ in range(2):
             procs.append(
                 subprocess.Popen(
-                    [
-                        dask,
-                        "worker",
-                        "--scheduler-file",
-                        str(sched_file),
-                        "--nthreads",
-                        "1",
-                        "--host",
-                        "127.0.0.1",
-                        "--no-dashboard",
-                    ],
+                    [dask, "worker", "--nthreads", "1", "--host", "127.0.0.1"] + common,
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,
                     cwd=ROOT,
                 )
             )
         out = tmp_path / "runs"
+        if protocol == "tls":
+            plain = aamr(
+                "batch", str(batch_root), "--out", str(out), "--scheduler", address, check=False
+            )
+            assert plain.returncode == 2 and "give the TLS files" in plain.stderr
+            assert not out.exists()
         proc = aamr(
-            "batch", str(batch_root), "--out", str(out), "--scheduler", address, check=False
+            "batch",
+            str(batch_root),
+            "--out",
+            str(out),
+            "--scheduler",
+            address,
+            *tls,
+            check=False,
         )
         check_batch(out, proc)
     finally:
@@ -226,3 +276,36 @@ def test_the_batch_cluster_refuses_a_plain_client_and_serves_no_dashboard():
     finally:
         client.close()
         cluster.close()
+
+
+def test_the_dashboard_is_served_when_asked_for():
+    """--dashboard: Dask's dashboard answers HTTP on 127.0.0.1 while the cluster is up."""
+    import urllib.request
+
+    from aamr_pipeline.pipeline import local_cluster
+
+    cluster, client = local_cluster(1, dashboard=True)
+    try:
+        link = cluster.dashboard_link
+        assert link.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(link, timeout=20) as resp:
+            assert resp.status == 200
+            assert b"Dask" in resp.read()
+    finally:
+        client.close()
+        cluster.close()
+
+
+def test_the_dashboard_of_a_named_scheduler_is_refused(batch_root, tmp_path):
+    proc = aamr(
+        "batch",
+        str(batch_root),
+        "--out",
+        str(tmp_path / "runs"),
+        "--scheduler",
+        "tcp://127.0.0.1:9",
+        "--dashboard",
+        check=False,
+    )
+    assert proc.returncode == 2 and "--dashboard serves the batch's own cluster" in proc.stderr
+    assert not (tmp_path / "runs").exists()

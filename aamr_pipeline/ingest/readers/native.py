@@ -56,9 +56,9 @@ def _column(df: pd.DataFrame, path: Path, names: tuple[str, ...], what: str) -> 
 
 def _angle(df: pd.DataFrame, path: Path, base: str) -> np.ndarray:
     """An angle column in radians, from `<base>_deg` or `<base>_rad`."""
-    if f"{base}_deg" in df.columns:
-        return np.radians(_column(df, path, (f"{base}_deg",), base))
-    return _column(df, path, (f"{base}_rad",), base)
+    names = (f"{base}_deg", f"{base}_rad")
+    values = _column(df, path, names, base)
+    return np.radians(values) if names[0] in df.columns else values
 
 
 def read_native_columns(path: Path) -> dict[str, np.ndarray]:
