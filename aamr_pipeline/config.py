@@ -188,7 +188,14 @@ class TerrainConfig(_Model):
     fill_passes: int = Field(4, ge=0, le=50)
     fill_min_neighbours: int = Field(2, ge=1, le=8)
     smooth_cells: float = Field(1.0, ge=0.0, le=10.0)
+    ground_estimator: Literal["fit", "lowest"] = "fit"
+    fit_sigma_cells: float = Field(1.0, ge=0.3, le=10.0)
+    fit_band_sigma: float = Field(2.5, gt=0.0, le=100.0)
+    fit_band_min_m: float = Field(0.005, ge=0.0, le=1.0)
+    level_scan_lines: bool = True
+    level_highpass_lines: float = Field(3.0, gt=0.0, le=1000.0)
     min_wheel_coverage: float = Field(0.8, gt=0.0, le=1.0)
+    contact_along_m: float = Field(0.01, ge=0.001, le=1.0)
     simplify_max_rms_m: float = Field(0.01, gt=0.0, le=1.0)
     simplifier: Literal["fast-simplification", "open3d"] = "fast-simplification"
     tile_length_m: float = Field(50.0, gt=1.0, le=10000.0)

@@ -44,11 +44,13 @@ def test_soergel_planes_match_the_truth(soergel_run):
     assert m.valid.all() and len(m) == 671
     d_roll = np.degrees(m.roll - m.roll_true)
     d_pitch = np.degrees(m.pitch - m.pitch_true)
-    assert np.sqrt(np.mean(d_roll**2)) <= 0.3
+    # Measured: roll RMS 0.115 deg, max 0.59; pitch RMS 0.44, max 1.15 (the INS's
+    # position noise moves whole scan lines; docs/conventions.md, ground estimator).
+    assert np.sqrt(np.mean(d_roll**2)) <= 0.15
     # Pitch comes from wheels 0.3 m apart (the roll from 1.0 m): the same height errors
     # tilt it about three times as much.
-    assert np.sqrt(np.mean(d_pitch**2)) <= 0.7
-    assert np.abs(d_roll).max() <= 1.0
+    assert np.sqrt(np.mean(d_pitch**2)) <= 0.5
+    assert np.abs(d_roll).max() <= 0.7
     assert abs(np.degrees(m.roll.max()) - np.degrees(m.roll_true.max())) <= 0.5
     # Heights carry the INS's vertical error (a slowly drifting offset of ~3 cm here);
     # with that offset removed the terrain model's own height error is millimetric.
@@ -117,6 +119,73 @@ def test_grass_tuft_and_trunk_are_rejected_from_a_plane():
     assert np.nanmax(np.abs(dem.heights - expected)[ok]) < 0.02
     raw = build_dem(x, y, z, 0.0, 0.0, (41, 41), GroundParams(reject=False))
     assert np.nanmax(np.abs(raw.heights - expected)) > 0.1
+
+
+@pytest.fixture(scope="module")
+def random_exact(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("random-exact") / "random"
+    synth_lib(out, scenario="random", seed=7, noise=False)
+    return out
+
+
+@pytest.mark.parametrize("dataset", ["soergel_exact", "random_exact"])
+def test_noise_free_planes_to_a_twentieth_of_a_degree(dataset, request, tmp_path):
+    """Exact data (--noise 0): grass, trunks, a mound beside the path and hollows; the
+    planes against the truth over the window (measured: soergel roll RMS 0.017, max
+    0.090, pitch RMS 0.039, max 0.197 deg; random 0.010 / 0.036, 0.037 / 0.119)."""
+    ds = request.getfixturevalue(dataset)
+    run = tmp_path / "run"
+    run_ingest(ds, run, CFG)
+    run_model(run, CFG)
+    m = plane_errors(run, ds)
+    assert m.valid.all() and len(m) == 671
+    for col in ("roll", "pitch"):
+        d = np.degrees(m[col] - m[f"{col}_true"])
+        assert np.sqrt(np.mean(d**2)) <= 0.05, col
+        assert np.abs(d).max() <= 0.25, col
+    assert np.abs(m.h - m.h_true).max() <= 0.002
+
+
+def test_the_local_planes_follow_a_curved_surface():
+    """A paraboloid mound (curvature 1 /m, 15 cm high and 1.1 m wide): Gaussian
+    smoothing of the lowest returns flattens it by millimetres; the local planes with
+    the residual pass keep it to a fraction of a millimetre."""
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(0, 2, (2, 60000))
+    k = 1.0
+    z = 0.15 - 0.5 * k * ((x - 1) ** 2 + (y - 1) ** 2)
+    xs = np.arange(41) * 0.05
+    expected = 0.15 - 0.5 * k * ((xs[None, :] - 1) ** 2 + (xs[:, None] - 1) ** 2)
+    inner = (slice(4, -4), slice(4, -4))
+    fit = build_dem(x, y, z, 0.0, 0.0, (41, 41), GroundParams())
+    low = build_dem(x, y, z, 0.0, 0.0, (41, 41), GroundParams(estimator="lowest"))
+    err_fit = np.abs(fit.heights - expected)[inner]
+    err_low = np.abs(low.heights - expected)[inner]
+    assert np.nanmax(err_fit) < 5e-4
+    assert np.nanmax(err_low) > 1.5e-3
+
+
+def test_scan_lines_lifted_by_the_ins_are_levelled():
+    """Lines across the path, each moved up or down by its own offset (the INS's
+    position noise at the line's time): levelling removes most of it."""
+    rng = np.random.default_rng(2)
+    n_lines, per_line = 200, 400
+    line = np.repeat(np.arange(n_lines), per_line)
+    x = line * 0.01 + rng.normal(0, 0.001, line.size)
+    y = rng.uniform(0, 2, line.size)
+    offset = rng.normal(0, 0.003, n_lines)
+    z = 0.05 * x + 0.02 * np.sin(3 * y) + offset[line]
+    xs, ys = np.arange(41) * 0.05, np.arange(41) * 0.05
+    expected = 0.05 * xs[None, :] + 0.02 * np.sin(3 * ys[:, None])
+    inner = (slice(4, -4), slice(4, -4))
+    level = build_dem(x, y, z, 0.0, 0.0, (41, 41), GroundParams(), line)
+    plain = build_dem(x, y, z, 0.0, 0.0, (41, 41), GroundParams(level_lines=False), line)
+    e_level = (level.heights - expected)[inner]
+    e_plain = (plain.heights - expected)[inner]
+    # The line-to-line part of the error, along the path (measured: halved, 0.72 ->
+    # 0.37 mm; the slow part of the offsets is left alone, like the terrain's own).
+    rough = lambda e: float(np.nanstd(np.diff(e, axis=1)))  # noqa: E731
+    assert rough(e_level) < 0.65 * rough(e_plain)
 
 
 @pytest.mark.parametrize(("scenario", "roll_deg"), [("flat", 0.0), ("slope", 10.0)])

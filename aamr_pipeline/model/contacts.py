@@ -87,10 +87,13 @@ class HeightGrid:
         return np.where(ok, z, np.nan), ok
 
 
-def wheel_sample_offsets(radius_m: float, width_m: float, spacing_m: float):
-    """Sample offsets (u along, v across) of a wheel's ground footprint and the disc
-    lift sqrt(r^2 - u^2) at each."""
-    n_u = max(3, int(np.ceil(2 * radius_m / spacing_m)) + 1)
+def wheel_sample_offsets(
+    radius_m: float, width_m: float, spacing_m: float, along_m: float | None = None
+):
+    """Sample offsets (u along, v across; u major) of a wheel's ground footprint and the
+    disc lift sqrt(r^2 - u^2) at each; ``along_m`` (default ``spacing_m``) spaces u."""
+    du = spacing_m if along_m is None else along_m
+    n_u = max(3, int(np.ceil(2 * radius_m / du)) + 1)
     n_u += 1 - n_u % 2  # odd, so u = 0 (the lowest point of the disc) is sampled
     n_v = max(1, int(np.ceil(width_m / spacing_m)) + 1) if width_m > 0 else 1
     u = np.linspace(-radius_m, radius_m, n_u)
@@ -111,6 +114,7 @@ def wheel_contacts(
     spacing_m: float | None = None,
     max_samples: int = 400_000,
     min_coverage: float = 1.0,
+    along_m: float | None = None,
 ):
     """Contact points of every wheel at every reference pose.
 
@@ -119,13 +123,16 @@ def wheel_contacts(
     Returns (cx, cy, cz, valid), each (N, W): the wheel centre's ground position and
     the contact height (the lowest point of the wheel disc). A wheel is valid when at
     least ``min_coverage`` of its footprint samples have data (1.0: all of them).
+    Samples are ``spacing_m`` apart across the wheel and ``along_m`` (default
+    ``spacing_m``) along it.
     """
     x = np.atleast_1d(np.asarray(x, dtype=float))
     y = np.atleast_1d(np.asarray(y, dtype=float))
     yaw = np.atleast_1d(np.asarray(yaw, dtype=float))
     wheels = np.asarray(wheels_xy_m, dtype=float).reshape(-1, 2)
     spacing = grid.cell_m if spacing_m is None else spacing_m
-    su, sv, lift = wheel_sample_offsets(radius_m, width_m, spacing)
+    su, sv, lift = wheel_sample_offsets(radius_m, width_m, spacing, along_m)
+    sv_n = int(np.count_nonzero(su == su[0]))  # samples across the width per u
     n, w = x.size, wheels.shape[0]
     cx = np.empty((n, w))
     cy = np.empty((n, w))
@@ -142,11 +149,29 @@ def wheel_contacts(
         px = cx[a:b, :, None] + ca * su - sa * sv
         py = cy[a:b, :, None] + sa * su + ca * sv
         z, valid = grid.sample(px, py)
-        top = np.max(np.where(valid, z + lift, -np.inf), axis=-1)
+        top = _disc_top(np.where(valid, z + lift, -np.inf), su.size // sv_n, su[sv_n] - su[0])
         covered = valid.mean(axis=-1) >= min_coverage - 1e-12
         cz[a:b] = np.where(covered, top - radius_m, np.nan)
         ok[a:b] = covered
     return cx, cy, cz, ok
+
+
+def _disc_top(f: np.ndarray, n_u: int, du: float) -> np.ndarray:
+    """The highest of a wheel's lifted footprint samples f (..., n_u * n_v; u major),
+    refined between the samples along u: a parabola through the best u and its two
+    neighbours (the disc's rim is a circle, close to a parabola over one step; without
+    the refinement the sampled maximum is up to du^2 / (8 r) low)."""
+    g = f.reshape(*f.shape[:-1], n_u, -1).max(axis=-1)  # best across the width, per u
+    k = np.argmax(g, axis=-1)[..., None]
+    g0 = np.take_along_axis(g, k, -1)[..., 0]
+    gm = np.take_along_axis(g, np.clip(k - 1, 0, n_u - 1), -1)[..., 0]
+    gp = np.take_along_axis(g, np.clip(k + 1, 0, n_u - 1), -1)[..., 0]
+    inner = (k[..., 0] > 0) & (k[..., 0] < n_u - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        curv = gm - 2 * g0 + gp
+        lift = -((gm - gp) ** 2) / (8 * curv)
+    ok = inner & np.isfinite(lift) & (curv < 0) & (lift >= 0) & (lift <= du)
+    return np.where(ok, g0 + np.where(ok, lift, 0.0), g0)
 
 
 def fit_planes(wheels_xy_m, contact_z, valid):
@@ -225,6 +250,7 @@ def plane_sequence(
     l_grid,
     spacing_m: float | None = None,
     min_coverage: float = 1.0,
+    along_m: float | None = None,
 ) -> tuple[pd.DataFrame, dict[str, np.ndarray]]:
     """theta(l) = [h, roll, pitch] at travelled distances ``l_grid`` (eq 13-17,
     ARCHITECTURE.md): footprint placed from the trajectory pose at l, contacts on
@@ -245,6 +271,7 @@ def plane_sequence(
         width_m,
         spacing_m,
         min_coverage=min_coverage,
+        along_m=along_m,
     )
     h, n_head, valid = fit_planes(wheels_xy_m, cz, ok)
     roll, pitch = plane_angles(n_head)

@@ -21,7 +21,7 @@ Pure functions, arrays in and arrays out (ENU m, float64):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -49,6 +49,17 @@ class GroundParams:
     fill_min_neighbours: int = 2
     smooth_cells: float = 1.0
     reject: bool = True  # False: keep every lowest return (for comparisons)
+    estimator: str = "fit"  # "fit": local planes through the ground returns; "lowest"
+    fit_sigma_cells: float = 1.0  # Gaussian window of the local planes (sigma, cells)
+    fit_iterations: int = 3
+    fit_band_sigma: float = 2.5  # ground: at most this many robust sigmas above the plane
+    fit_band_min_m: float = 0.005  # ... and at least this band
+    fit_min_weight: float = 0.5  # Gaussian-weighted returns in a window (1 at its centre)
+    level_lines: bool = True  # level the scan lines (needs each return's scan index)
+    level_prior_returns: float = 20.0
+    level_sigma_cells: float = 3.0
+    level_iterations: int = 3
+    level_highpass_lines: float = 3.0  # keep the line-to-line part of the offsets
 
 
 @dataclass
@@ -142,7 +153,9 @@ def _fill_and_smooth(ground: np.ndarray, label: np.ndarray, p: GroundParams) -> 
     return np.where(have, num / np.maximum(den, 1e-12), np.nan)
 
 
-def build_dem(x, y, z, x0: float, y0: float, shape: tuple[int, int], p: GroundParams) -> Dem:
+def build_dem(
+    x, y, z, x0: float, y0: float, shape: tuple[int, int], p: GroundParams, line=None
+) -> Dem:
     counts, lowest, highest, x_low, y_low = cell_statistics(x, y, z, x0, y0, p.cell_m, shape)
     label = np.where(counts > 0, GROUND, EMPTY).astype(np.uint8)
     ground = lowest.copy()
@@ -173,6 +186,8 @@ def build_dem(x, y, z, x0: float, y0: float, shape: tuple[int, int], p: GroundPa
     yc = y0 + np.arange(ny)[:, None] * p.cell_m
     corr = np.nan_to_num(gx * (xc - x_low)) + np.nan_to_num(gy * (yc - y_low))
     heights = _fill_and_smooth(ground + corr, label, p)
+    if p.estimator == "fit":
+        heights = fit_ground(x, y, z, x0, y0, heights, p, line)
     return Dem(
         heights=heights,
         counts=counts,
@@ -183,6 +198,165 @@ def build_dem(x, y, z, x0: float, y0: float, shape: tuple[int, int], p: GroundPa
         y0=y0,
         cell_m=p.cell_m,
     )
+
+
+def _kernel(sigma_cells: float, power: int) -> np.ndarray:
+    """Taps g(i) i^power of a Gaussian truncated at 2.5 sigma (i in cells)."""
+    half = max(1, int(np.ceil(2.5 * sigma_cells)))
+    i = np.arange(-half, half + 1, dtype=float)
+    return np.exp(-0.5 * (i / sigma_cells) ** 2) * i**power
+
+
+class _Window:
+    """Sums over every cell's neighbourhood, weighted by a Gaussian of the offset (i, j)
+    in cells times i^p j^q: ``sum(m, p, q)`` (separable: x along axis 1, y along 0)."""
+
+    def __init__(self, sigma_cells: float):
+        self.k = [_kernel(sigma_cells, n) for n in range(3)]
+        self._x: dict = {}
+
+    def sum(self, name: str, m: np.ndarray, p: int, q: int) -> np.ndarray:
+        key = (name, p)
+        if key not in self._x:
+            self._x[key] = ndimage.correlate1d(m, self.k[p], axis=1, mode="constant")
+        return ndimage.correlate1d(self._x[key], self.k[q], axis=0, mode="constant")
+
+
+def _local_planes(ix, iy, dx, dy, z, w, shape, p: GroundParams):
+    """Weighted least-squares plane z = a X + b Y + c around every cell centre through
+    the returns of the cells within the Gaussian window (X, Y from the centre).
+
+    Per-cell moments of the returns (offsets dx, dy from their own cell's centre) are
+    moved to each target cell's centre by expanding X = dx + i cell, Y = dy + j cell, so
+    every window sum is a separable convolution. Returns (a, b, c, weight), NaN where
+    the window's Gaussian-weighted count of returns is below ``fit_min_weight`` (a
+    return at the centre counts 1) or they do not span a plane.
+    """
+    ny, nx = shape
+    cid = iy * nx + ix
+    c = p.cell_m
+
+    def cells(v):
+        return np.bincount(cid, weights=v, minlength=ny * nx).reshape(shape)
+
+    wz, wdx, wdy = w * z, w * dx, w * dy
+    n, sx, sy = cells(w), cells(wdx), cells(wdy)
+    sxx, sxy, syy = cells(wdx * dx), cells(wdx * dy), cells(wdy * dy)
+    sz, sxz, syz = cells(wz), cells(wz * dx), cells(wz * dy)
+    win = _Window(p.fit_sigma_cells)
+    S = win.sum
+    N = S("n", n, 0, 0)
+    SX = S("sx", sx, 0, 0) + c * S("n", n, 1, 0)
+    SY = S("sy", sy, 0, 0) + c * S("n", n, 0, 1)
+    SXX = S("sxx", sxx, 0, 0) + 2 * c * S("sx", sx, 1, 0) + c * c * S("n", n, 2, 0)
+    SYY = S("syy", syy, 0, 0) + 2 * c * S("sy", sy, 0, 1) + c * c * S("n", n, 0, 2)
+    SXY = (
+        S("sxy", sxy, 0, 0)
+        + c * S("sy", sy, 1, 0)
+        + c * S("sx", sx, 0, 1)
+        + c * c * S("n", n, 1, 1)
+    )
+    SZ = S("sz", sz, 0, 0)
+    SXZ = S("sxz", sxz, 0, 0) + c * S("sz", sz, 1, 0)
+    SYZ = S("syz", syz, 0, 0) + c * S("sz", sz, 0, 1)
+    ok = N >= p.fit_min_weight
+    a = np.full(shape, np.nan)
+    b = np.full(shape, np.nan)
+    cc = np.full(shape, np.nan)
+    A = np.stack(
+        [
+            np.stack([SXX[ok], SXY[ok], SX[ok]], -1),
+            np.stack([SXY[ok], SYY[ok], SY[ok]], -1),
+            np.stack([SX[ok], SY[ok], N[ok]], -1),
+        ],
+        -2,
+    )
+    rhs = np.stack([SXZ[ok], SYZ[ok], SZ[ok]], -1)
+    det = np.linalg.det(A)
+    scale = N[ok] ** 3 * c**4
+    good = np.abs(det) > 1e-6 * scale
+    sol = np.full(rhs.shape, np.nan)
+    if good.any():
+        sol[good] = np.linalg.solve(A[good], rhs[good][..., None])[..., 0]
+    a[ok], b[ok], cc[ok] = sol[:, 0], sol[:, 1], sol[:, 2]
+    return a, b, cc, N
+
+
+def _band(r: np.ndarray, p: GroundParams) -> float:
+    """How far above its plane a return may lie and still be ground."""
+    sigma = 1.4826 * np.median(np.abs(r - np.median(r))) if r.size else 0.0
+    return max(p.fit_band_min_m, p.fit_band_sigma * sigma)
+
+
+def _level_lines(ix, iy, dx, dy, z, line, shape, p: GroundParams) -> np.ndarray:
+    """z with every scan line moved by its mean residual against wider local planes
+    (``level_sigma_cells``), iterated; a line's own share of the planes is small there."""
+    _, lid = np.unique(line, return_inverse=True)
+    wide = replace(p, fit_sigma_cells=p.level_sigma_cells)
+    w = np.ones(z.size)
+    for _ in range(p.level_iterations):
+        a, b, c, _ = _local_planes(ix, iy, dx, dy, z, w, shape, wide)
+        r = z - (c[iy, ix] + a[iy, ix] * dx + b[iy, ix] * dy)
+        fin = np.isfinite(r)
+        band = _band(r[fin & (w > 0)], wide)
+        w = (fin & (np.abs(r) <= band)).astype(float)
+        num = np.bincount(lid, weights=np.where(w > 0, r, 0.0))
+        den = np.bincount(lid, weights=w) + p.level_prior_returns
+        off = num / den
+        # Keep what changes from line to line: the terrain's own misfit to the planes
+        # varies slowly along the run, the INS's high-rate noise does not.
+        off = off - ndimage.gaussian_filter1d(off, p.level_highpass_lines, mode="nearest")
+        z = z - off[lid]
+    return z
+
+
+def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams, line=None):
+    """Heights at the cell centres from the ground returns around them.
+
+    ``first`` is the surface of the lowest returns (rejected, filled, smoothed); the
+    returns within ``max_above_m`` above it are the candidates. A Gaussian-weighted
+    local plane through them is fitted around every cell; returns more than the band
+    (``fit_band_sigma`` robust sigmas of the residuals, at least ``fit_band_min_m``)
+    above their cell's plane are dropped (grass blades, the lower edge of a trunk) and
+    the planes refitted, ``fit_iterations`` times. A last pass fits the residuals and
+    adds them (twicing), which removes the smoothing's bias on curved ground to second
+    order. Cells the fit cannot answer keep ``first``.
+
+    ``line`` (the scan index of every return, optional) levels the scan lines: a
+    push-broom line is registered with one interpolated INS pose, so the INS's
+    high-rate position noise lifts or lowers the whole line; each iteration moves
+    every line by the mean residual of its in-band returns against the planes of its
+    neighbours (shrunk towards 0 for lines with few returns, ``level_prior_returns``).
+    """
+    shape = first.shape
+    ny, nx = shape
+    grid = HeightGrid(first, x0, y0, p.cell_m)
+    h0, ok0 = grid.sample(x, y)
+    cand = ok0 & (z - h0 < p.max_above_m) & (z - h0 > -3 * p.max_above_m) if p.reject else ok0
+    xs, ys, zs = (np.asarray(v, dtype=float)[cand] for v in (x, y, z))
+    if xs.size < 3:
+        return first
+    fx = (xs - x0) / p.cell_m
+    fy = (ys - y0) / p.cell_m
+    ix = np.clip(np.floor(fx + 0.5).astype(np.int64), 0, nx - 1)
+    iy = np.clip(np.floor(fy + 0.5).astype(np.int64), 0, ny - 1)
+    dx = (fx - ix) * p.cell_m
+    dy = (fy - iy) * p.cell_m
+    if line is not None and p.level_lines:
+        zs = _level_lines(ix, iy, dx, dy, zs, np.asarray(line)[cand], shape, p)
+    w = np.ones(xs.size)
+    for _ in range(max(1, p.fit_iterations)):
+        a, b, c, _ = _local_planes(ix, iy, dx, dy, zs, w, shape, p)
+        r = zs - (c[iy, ix] + a[iy, ix] * dx + b[iy, ix] * dy)
+        fin = np.isfinite(r)
+        if not fin.any():
+            return first
+        band = _band(r[fin & (w > 0)], p) if p.reject else np.inf
+        w = (fin & (r <= band)).astype(float)
+    # Twicing: the residuals' own local planes, added back.
+    _, _, cr, _ = _local_planes(ix, iy, dx, dy, np.where(np.isfinite(r), r, 0.0), w, shape, p)
+    out = c + np.nan_to_num(cr)
+    return np.where(np.isfinite(out) & np.isfinite(first), out, first)
 
 
 def corridor_mask(x, y, traj_x, traj_y, half_width_m: float):

@@ -48,6 +48,12 @@ def ground_params(cfg: AamrConfig, reject: bool = True) -> GroundParams:
         fill_min_neighbours=t.fill_min_neighbours,
         smooth_cells=t.smooth_cells,
         reject=reject,
+        estimator=t.ground_estimator,
+        fit_sigma_cells=t.fit_sigma_cells,
+        fit_band_sigma=t.fit_band_sigma,
+        fit_band_min_m=t.fit_band_min_m,
+        level_lines=t.level_scan_lines,
+        level_highpass_lines=t.level_highpass_lines,
     )
 
 
@@ -65,6 +71,7 @@ class Cloud:
     y: np.ndarray
     z: np.ndarray
     t: np.ndarray
+    scan: np.ndarray
     traj: pd.DataFrame
     source: Path
 
@@ -72,7 +79,7 @@ class Cloud:
 def read_cloud(run: RunDir) -> Cloud:
     """points.parquet and trajectory.parquet, checked: not empty, every point finite."""
     src = run.path("ingest/points.parquet")
-    pts = run.read_table("ingest/points.parquet", columns=["t", "x", "y", "z"])
+    pts = run.read_table("ingest/points.parquet", columns=["t", "x", "y", "z", "scan"])
     traj = run.read_table("ingest/trajectory.parquet")
     if len(pts) == 0:
         raise DataError(f"{src}: the cloud is empty")
@@ -80,7 +87,7 @@ def read_cloud(run: RunDir) -> Cloud:
     bad = ~np.isfinite(xyz).all(axis=1)
     if bad.any():
         raise DataError(f"{src}: {int(bad.sum())} points have NaN or infinite coordinates")
-    return Cloud(*xyz.T, pts["t"].to_numpy(), traj, src)
+    return Cloud(*xyz.T, pts["t"].to_numpy(), pts["scan"].to_numpy(), traj, src)
 
 
 def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile, np.ndarray]]:
@@ -225,7 +232,9 @@ def run_model(
     for tile, sel in plan_tiles(cloud, cfg, p.cell_m):
         c = cloud
         parts.append(
-            _model_tile(tile, c.x[sel], c.y[sel], c.z[sel], c.t[sel], c.traj, cfg, p, timings)
+            _model_tile(
+                tile, c.x[sel], c.y[sel], c.z[sel], c.t[sel], c.scan[sel], c.traj, cfg, p, timings
+            )
         )
     planes = pd.concat([q.planes for q in parts], ignore_index=True)
     win = analysed_window(run, cfg, window)
@@ -288,13 +297,13 @@ def _add(timings: dict, key: str, t0: float) -> None:
 
 
 def _model_tile(
-    tile: _Tile, x, y, z, tp, traj, cfg: AamrConfig, p: GroundParams, timings: dict
+    tile: _Tile, x, y, z, tp, scan, traj, cfg: AamrConfig, p: GroundParams, timings: dict
 ) -> _TileResult:
     """Ground grid, meshes, contacts, planes and observed_at of one stretch of the run."""
     fp, tc = cfg.footprint, cfg.terrain
     t0 = time.perf_counter()
     x0, y0, shape = grid_extent(x, y, p.cell_m)
-    dem = build_dem(x, y, z, x0, y0, shape, p)
+    dem = build_dem(x, y, z, x0, y0, shape, p, scan)
     grid = dem.grid()
     _add(timings, "grid_s", t0)
     t0 = time.perf_counter()
@@ -315,6 +324,7 @@ def _model_tile(
         fp.wheel_width_m,
         tile.l,
         min_coverage=tc.min_wheel_coverage,
+        along_m=tc.contact_along_m,
     )
     _add(timings, "contacts_planes_s", t0)
     t0 = time.perf_counter()
