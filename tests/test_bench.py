@@ -26,6 +26,7 @@ BENCHES = [
     ("figure_model_rejection.py",),
     ("bench_pfc_policies.py",),
     ("bench_model.py",),
+    ("bench_planes.py",),
     ("bench_simulate.py",),
     ("bench_table1.py", "seeds"),
     ("bench_qp.py",),
