@@ -196,6 +196,7 @@ class TerrainConfig(_Model):
     level_highpass_lines: float = Field(3.0, gt=0.0, le=1000.0)
     min_wheel_coverage: float = Field(0.8, gt=0.0, le=1.0)
     contact_along_m: float = Field(0.01, ge=0.001, le=1.0)
+    bridge_max_m: float = Field(0.5, ge=0.0, le=10.0)
     simplify_max_rms_m: float = Field(0.01, gt=0.0, le=1.0)
     simplifier: Literal["fast-simplification", "open3d"] = "fast-simplification"
     tile_length_m: float = Field(50.0, gt=1.0, le=10000.0)

@@ -78,9 +78,17 @@ PLANES = _schema(
     *((c, F64) for c in ("l", "t", "x", "y", "yaw", "h", "roll", "pitch", "nx", "ny", "nz")),
     ("valid", BOOL),
     ("observed_at", F64),
+    ("bridged", I16),
 )
 CONTACTS = _schema(
-    ("l", F64), ("t", F64), ("wheel", I16), ("x", F64), ("y", F64), ("z", F64), ("valid", BOOL)
+    ("l", F64),
+    ("t", F64),
+    ("wheel", I16),
+    ("x", F64),
+    ("y", F64),
+    ("z", F64),
+    ("valid", BOOL),
+    ("bridged", BOOL),
 )
 # The body pose (reference point x, y, z in E^I; ZYX roll, pitch, yaw) and the two leg
 # contact points (c1 left, c2 right) that the plant computed, per controller and step.

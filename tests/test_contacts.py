@@ -144,3 +144,21 @@ def test_observed_at_is_the_last_wheel_first_seen():
     # With a margin, the ground just behind the wheel counts too.
     wf = wheel_first_seen(first, -2.5, -1.5, 0.05, cx, cy, np.array([0.0]), 0.15, 0.1, margin_m=0.1)
     assert np.allclose(wf[0], [2.25, 2.25, 1.25, 1.25], atol=0.03)
+
+
+def test_a_short_gap_under_a_wheel_is_bridged_along_its_track():
+    from aamr_pipeline.model.contacts import bridge_gaps
+
+    l = np.arange(100) * 0.02
+    cz = np.column_stack([0.1 * l, 0.05 + 0.0 * l])
+    ok = np.ones_like(cz, dtype=bool)
+    first = np.column_stack([l, l + 1.0])
+    ok[40:60, 0] = False  # 0.40 m unseen under wheel 0: bridged
+    ok[10:40, 1] = False  # 0.60 m under wheel 1: too long
+    ok[95:, 1] = False  # to the end of the run: nothing on the far side
+    z, v, f, bridged, gaps = bridge_gaps(l, np.where(ok, cz, np.nan), ok, first, 0.5)
+    assert bridged[40:60, 0].all() and bridged.sum() == 20
+    np.testing.assert_allclose(z[40:60, 0], 0.1 * l[40:60], atol=1e-12)
+    assert v[:, 0].all() and not v[10:40, 1].any() and not v[95:, 1].any()
+    assert np.all(f[40:60, 0] == first[60, 0])  # seen once both ends had been
+    assert gaps == pytest.approx([0.40])

@@ -207,6 +207,7 @@ PLANE_COLUMNS = [
     "nz",
     "valid",
     "observed_at",
+    "bridged",
 ]
 
 
@@ -257,7 +258,8 @@ def plane_sequence(
     ``grid``, least-squares plane in the heading frame.
 
     Returns the planes table (columns :data:`PLANE_COLUMNS`; ``observed_at`` is NaN
-    here, see :func:`observed_at`) and the contacts (cx, cy, cz, valid; (N, W)).
+    here, see :func:`observed_at`; ``bridged`` 0, see :func:`bridge_gaps`) and the
+    contacts (cx, cy, cz, valid; (N, W)).
     """
     l_grid = np.asarray(l_grid, dtype=float)
     p = poses_along_l(trajectory, l_grid)
@@ -273,17 +275,25 @@ def plane_sequence(
         min_coverage=min_coverage,
         along_m=along_m,
     )
+    planes = planes_from_contacts(l_grid, p, wheels_xy_m, cz, ok)
+    return planes, {"cx": cx, "cy": cy, "cz": cz, "valid": ok}
+
+
+def planes_from_contacts(l_grid, poses: dict, wheels_xy_m, cz, ok) -> pd.DataFrame:
+    """The planes table (:data:`PLANE_COLUMNS`; ``observed_at`` NaN, ``bridged`` 0) of
+    the contact heights ``cz`` / validity ``ok`` (N, W) at reference poses ``poses``
+    (t, x, y, yaw at ``l_grid``)."""
     h, n_head, valid = fit_planes(wheels_xy_m, cz, ok)
     roll, pitch = plane_angles(n_head)
-    n_world = np.einsum("nij,nj->ni", rot_z(p["yaw"]), n_head)
+    n_world = np.einsum("nij,nj->ni", rot_z(poses["yaw"]), n_head)
     nan = np.full_like(h, np.nan)
-    planes = pd.DataFrame(
+    return pd.DataFrame(
         {
-            "l": l_grid,
-            "t": p["t"],
-            "x": p["x"],
-            "y": p["y"],
-            "yaw": p["yaw"],
+            "l": np.asarray(l_grid, dtype=float),
+            "t": poses["t"],
+            "x": poses["x"],
+            "y": poses["y"],
+            "yaw": poses["yaw"],
             "h": np.where(valid, h, np.nan),
             "roll": np.where(valid, roll, np.nan),
             "pitch": np.where(valid, pitch, np.nan),
@@ -292,9 +302,42 @@ def plane_sequence(
             "nz": np.where(valid, n_world[:, 2], np.nan),
             "valid": valid,
             "observed_at": nan,
+            "bridged": np.zeros(h.size, dtype=np.int16),
         }
     )
-    return planes, {"cx": cx, "cy": cy, "cz": cz, "valid": ok}
+
+
+def bridge_gaps(l, cz, ok, first_seen, max_gap_m: float):
+    """Bridge each wheel's short stretches of unknown ground (occlusion shadows).
+
+    l: (N,) increasing; cz, ok, first_seen: (N, W) contact heights, validity and the
+    first time the ground under the wheel was seen. A run of invalid contacts of one
+    wheel that is at most ``max_gap_m`` long (its number of samples times the l step)
+    and has valid contacts on both sides is bridged: the wheel rests on the straight
+    line between the contact heights before and after the gap, and its ground counts
+    as seen when both ends had been. Returns (cz, ok, first_seen, bridged (N, W) bool,
+    gap lengths (m) of the bridged runs).
+    """
+    cz, ok, first_seen = cz.copy(), ok.copy(), first_seen.copy()
+    bridged = np.zeros(ok.shape, dtype=bool)
+    lengths: list[float] = []
+    if l.size < 3 or max_gap_m <= 0:
+        return cz, ok, first_seen, bridged, lengths
+    step = float(np.median(np.diff(l)))
+    for w in range(ok.shape[1]):
+        bad = ~ok[:, w]
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):  # invalid over [a, b)
+            length = (b - a) * step
+            if a == 0 or b == l.size or length > max_gap_m + 1e-9:
+                continue
+            t = (l[a:b] - l[a - 1]) / (l[b] - l[a - 1])
+            cz[a:b, w] = cz[a - 1, w] + t * (cz[b, w] - cz[a - 1, w])
+            first_seen[a:b, w] = max(first_seen[a - 1, w], first_seen[b, w])
+            ok[a:b, w] = True
+            bridged[a:b, w] = True
+            lengths.append(length)
+    return cz, ok, first_seen, bridged, lengths
 
 
 def first_seen_grid(x, y, t, x0: float, y0: float, cell_m: float, shape: tuple[int, int]):

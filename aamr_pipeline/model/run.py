@@ -19,9 +19,11 @@ from ..errors import DataError
 from ..io import write_ply_mesh
 from ..rundir import RunDir, StageWriter, save_dem, stage_config
 from .contacts import (
+    bridge_gaps,
     first_seen_grid,
     observed_at,
     plane_sequence,
+    planes_from_contacts,
     uniform_l_grid,
     wheel_first_seen,
 )
@@ -153,13 +155,43 @@ def check_window(planes: pd.DataFrame, win, cloud: Cloud, step_m: float) -> None
         raise DataError(
             f"{cloud.source}: the ground under the footprint is not known over l = "
             f"{where} m of the analysed window [{win[0]:g}, {win[1]:g}] m "
-            "(no data or occlusion shadow)"
+            "(no data, or an occlusion shadow longer than [terrain] bridge_max_m)"
         )
+
+
+def bridge(planes: pd.DataFrame, parts, cfg: AamrConfig) -> tuple[pd.DataFrame, list[float]]:
+    """Occlusion gaps under the wheels bridged (:func:`bridge_gaps`, up to
+    ``[terrain] bridge_max_m``), the planes refitted where a wheel was bridged, and
+    observed_at; the tiles' contacts are replaced by the bridged ones (``bridged``
+    added). Returns the planes and the lengths of the bridged gaps."""
+    keys = ("cx", "cy", "cz", "valid", "first_seen")
+    c = {k: np.concatenate([q.contacts[k] for q in parts]) for k in keys}
+    l = planes.l.to_numpy()
+    cz, ok, first, bridged, gaps = bridge_gaps(
+        l, c["cz"], c["valid"], c["first_seen"], cfg.terrain.bridge_max_m
+    )
+    rows = bridged.any(axis=1)
+    if rows.any():
+        poses = {k: planes[k].to_numpy()[rows] for k in ("t", "x", "y", "yaw")}
+        fixed = planes_from_contacts(l[rows], poses, cfg.footprint.wheels_xy_m, cz[rows], ok[rows])
+        for col in ("h", "roll", "pitch", "nx", "ny", "nz", "valid"):
+            planes.loc[rows, col] = fixed[col].to_numpy()
+    bits = (bridged * (1 << np.arange(bridged.shape[1]))).sum(axis=1)
+    planes["bridged"] = bits.astype(np.int16)
+    obs = observed_at(first)
+    planes["observed_at"] = np.where(np.isfinite(obs), obs, np.nan)
+    at = 0
+    for q in parts:
+        n = len(q.planes)
+        q.contacts.update(cz=cz[at : at + n], valid=ok[at : at + n], bridged=bridged[at : at + n])
+        at += n
+    return planes, gaps
 
 
 def contacts_table(planes: pd.DataFrame, parts, n_wheels: int) -> pd.DataFrame:
     """One row per plane and wheel: where the wheel touches the ground."""
-    c = {k: np.concatenate([q.contacts[k] for q in parts]) for k in ("cx", "cy", "cz", "valid")}
+    keys = ("cx", "cy", "cz", "valid", "bridged")
+    c = {k: np.concatenate([q.contacts[k] for q in parts]) for k in keys}
     return pd.DataFrame(
         {
             "l": np.repeat(planes.l.to_numpy(), n_wheels),
@@ -169,6 +201,7 @@ def contacts_table(planes: pd.DataFrame, parts, n_wheels: int) -> pd.DataFrame:
             "y": c["cy"].ravel(),
             "z": c["cz"].ravel(),
             "valid": c["valid"].ravel(),
+            "bridged": c["bridged"].ravel(),
         }
     )
 
@@ -237,6 +270,7 @@ def run_model(
             )
         )
     planes = pd.concat([q.planes for q in parts], ignore_index=True)
+    planes, gaps = bridge(planes, parts, cfg)
     win = analysed_window(run, cfg, window)
     check_window(planes, win, cloud, cfg.terrain.plane_step_m)
     contacts = contacts_table(planes, parts, len(cfg.footprint.wheels_xy_m))
@@ -267,6 +301,10 @@ def run_model(
                 "count": int(len(planes)),
                 "valid": int(planes.valid.sum()),
                 "l_range_m": [float(planes.l.min()), float(planes.l.max())],
+                "bridged": int(np.count_nonzero(planes.bridged)),
+                "bridged_gaps": len(gaps),
+                "longest_bridged_gap_m": float(max(gaps, default=0.0)),
+                "bridge_max_m": cfg.terrain.bridge_max_m,
             },
             seconds_per_metre={k: v / max(length, 1e-9) for k, v in timings.items()},
         )
@@ -342,8 +380,7 @@ def _model_tile(
         fp.wheel_radius_m,
         fp.wheel_width_m,
     )
-    obs = observed_at(wf)
-    planes["observed_at"] = np.where(np.isfinite(obs), obs, np.nan)
+    c["first_seen"] = wf
     _add(timings, "observed_s", t0)
     return _TileResult(tile, dem, planes, c, verts, tris, s_verts, s_tris, report, int(x.size))
 

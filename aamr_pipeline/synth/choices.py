@@ -4,7 +4,7 @@ the generator's checks read them. Light to import."""
 
 from __future__ import annotations
 
-SCENARIOS = ("soergel", "soergel-gentle", "slope", "flat", "random")
+SCENARIOS = ("soergel", "soergel-gentle", "bank-shadow", "slope", "flat", "random")
 FORMATS = ("native", "sbet", "pospac", "rosbag1", "rosbag2", "rosbag2-mcap")
 ROS_INS = ("navsat_imu", "odometry")
 RESOLUTIONS_DEG = (1.0, 0.5)

@@ -7,6 +7,9 @@
 - ``soergel-gentle``: the same lane with the earlier, gentler event: the bank rises
   obliquely over 0.5 m with a smooth crest, the roll peaks at 16 deg near l = 7 m, at
   about 1 m/s.
+- ``bank-shadow``: the orchard lane with a bank whose far side drops away from the
+  laser within 1.15 m: behind its crest the laser cannot see the ground under the left
+  wheels (an occlusion shadow, bridged by the model stage).
 - ``slope``: a plane with a constant cross slope, straight path, constant speed.
 - ``flat``: a horizontal plane, straight path, constant speed.
 - ``random``: a seeded lane of any length with roughness, bumps and hollows, trees, grass.
@@ -45,6 +48,20 @@ ORCHARD = {
         ),
         "speed_m_s": 1.5,
         "min_window_m": 12.0,
+    },
+    # A bank whose far side drops away from the laser: an occlusion shadow under the
+    # left wheels, short enough to be bridged.
+    "bank-shadow": {
+        "bank": dict(
+            s_on=4.0,
+            onset_m=1.5,
+            s_plateau_end=5.5,
+            taper_m=1.15,
+            width_n=0.6,
+            obliquity=0.0,
+        ),
+        "speed_m_s": 1.0,
+        "min_window_m": 9.0,
     },
     "soergel-gentle": {
         "bank": dict(
@@ -126,9 +143,13 @@ def build_world(opts: SynthOptions, footprint) -> World:
     event = _check_scenario(opts)
     rng = _rng(opts.seed, 0)
     sc = opts.scenario
-    azimuth = {"soergel": 0.35, "soergel-gentle": 0.35, "slope": 0.6, "flat": 0.0}.get(
-        sc, float(rng.uniform(-np.pi, np.pi))
-    )
+    azimuth = {
+        "soergel": 0.35,
+        "soergel-gentle": 0.35,
+        "bank-shadow": 0.35,
+        "slope": 0.6,
+        "flat": 0.0,
+    }.get(sc, float(rng.uniform(-np.pi, np.pi)))
     lane = Lane(12.0, 6.0, azimuth)
     s_start, s_end = -opts.run_in_m, opts.window_m + opts.run_out_m
     s_min, s_max = s_start - 3.0, s_end + 9.0
