@@ -14,6 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from aamr_pipeline.config import load_named
+from aamr_pipeline.errors import DataError
 from aamr_pipeline.ingest.run import run_ingest
 from aamr_pipeline.io import sha256_file
 from aamr_pipeline.model.ground import GroundParams, build_dem
@@ -186,6 +187,37 @@ def test_scan_lines_lifted_by_the_ins_are_levelled():
     # 0.37 mm; the slow part of the offsets is left alone, like the terrain's own).
     rough = lambda e: float(np.nanstd(np.diff(e, axis=1)))  # noqa: E731
     assert rough(e_level) < 0.65 * rough(e_plain)
+
+
+def test_an_occlusion_shadow_behind_a_bank_is_bridged(tmp_path):
+    """The bank-shadow scenario: behind the bank's crest the laser does not see the ground
+    under the left wheels for 0.42 m of their track. The planes there are bridged,
+    flagged and close to the truth (measured, noise-free: roll error RMS 0.46, max 0.81
+    deg; pitch 1.04 / 1.76 deg, over a falling bank); without bridging the run is
+    refused over that stretch."""
+    ds = tmp_path / "bank-shadow"
+    synth_lib(ds, scenario="bank-shadow", seed=7, noise=False, length_m=9.0)
+    run = tmp_path / "run"
+    run_ingest(ds, run, CFG)
+    man = run_model(run, CFG, window=(0.0, 9.0))
+    assert man["planes"]["bridged_gaps"] >= 1
+    assert 0.2 <= man["planes"]["longest_bridged_gap_m"] <= 0.5
+    m = plane_errors(run, ds, (0.0, 9.0))
+    assert m.valid.all()
+    b = m[m.bridged > 0]
+    assert len(b) == man["planes"]["bridged"] > 0
+    assert set(np.unique(b.bridged)) <= {1, 4, 5}  # wheels 0 and 2: the left ones
+    assert np.degrees(np.abs(b.roll - b.roll_true)).max() <= 1.0
+    assert np.degrees(np.abs(b.pitch - b.pitch_true)).max() <= 2.0
+    assert np.abs(b.h - b.h_true).max() <= 0.01
+    assert b.observed_at.notna().all()
+    contacts = pd.read_parquet(run / "model" / "contacts.parquet")
+    assert contacts.bridged.sum() == sum(bin(int(k)).count("1") for k in b.bridged)
+    strict = CFG.model_copy(
+        update={"terrain": CFG.terrain.model_copy(update={"bridge_max_m": 0.0})}
+    )
+    with pytest.raises(DataError, match="not known over l"):
+        run_model(run, strict, window=(0.0, 9.0))
 
 
 @pytest.mark.parametrize(("scenario", "roll_deg"), [("flat", 0.0), ("slope", 10.0)])
