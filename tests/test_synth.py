@@ -299,7 +299,10 @@ def test_bundled_sample_is_what_the_generator_makes(tmp_path):
             if a.dtype == object and isinstance(a[0], np.ndarray):
                 a, b = np.stack(a), np.stack(b)
             if np.issubdtype(np.asarray(a).dtype, np.floating):
-                # Equal up to the last bits that a different CPU's vector maths may change.
-                assert np.allclose(a, b, rtol=0, atol=1e-6, equal_nan=True), (name, col)
+                # Equal up to the last bits that another CPU's vector maths changes (float32
+                # intensities of ~50 differ by an ulp, ray hits by microns), and a ray in
+                # 10^4 that grazes an edge may land on the other side of it.
+                close = np.isclose(a, b, rtol=1e-6, atol=1e-5, equal_nan=True)
+                assert close.mean() > 0.9999, (name, col)
             else:
                 assert (np.asarray(a) == np.asarray(b)).mean() > 0.9999, (name, col)
