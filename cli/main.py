@@ -310,6 +310,8 @@ def model(
             a, b = (float(v) for v in window.split(","))
         except ValueError:
             _fail(f"--window: expected 'START,END' in metres, got {window!r}")
+        if not (math.isfinite(a) and math.isfinite(b)):
+            _fail(f"--window: START and END must be finite numbers of metres, got {window!r}")
         if not b > a:
             _fail(f"--window: END must be greater than START, got {window!r}")
         win = (a, b)
@@ -655,10 +657,43 @@ def config_show(
         typer.echo(to_toml(cfg))
 
 
+def _usage_line(err) -> str:
+    """A usage error (unknown option, bad or missing value) as one line: the command,
+    the problem, where to look (click prints a boxed, multi-line usage block)."""
+    ctx = getattr(err, "ctx", None)
+    where = ctx.command_path if ctx is not None else "aamr"
+    text = " ".join(err.format_message().split()).replace("Value error, ", "")
+    return f"{where}: {text} (see `{where} --help`)"
+
+
+def _click_errors():
+    """The click exception classes of the click that typer runs on (its own vendored
+    copy in recent releases, the click package in older ones)."""
+    mro = typer.BadParameter.__mro__
+    usage = next(c for c in mro if c.__name__ == "UsageError")
+    base = next(c for c in mro if c.__name__ == "ClickException")
+    no_args = getattr(sys.modules[typer.BadParameter.__module__], "NoArgsIsHelpError", ())
+    return no_args, usage, base
+
+
 def main() -> None:
+    no_args, usage, click_error = _click_errors()
+    command = typer.main.get_command(app)
     try:
-        app()
+        code = command.main(prog_name="aamr", standalone_mode=False)
     except KeyboardInterrupt:
+        sys.exit(130)
+    except no_args as err:  # `aamr` or `aamr config` alone: the help
+        err.show()
+        sys.exit(2)
+    except usage as err:
+        typer.secho(f"error: {_usage_line(err)}", err=True, fg="red")
+        sys.exit(2)
+    except click_error as err:
+        typer.secho(f"error: {' '.join(err.format_message().split())}", err=True, fg="red")
+        sys.exit(err.exit_code)
+    except typer.Abort:
+        typer.secho("error: aborted", err=True, fg="red")
         sys.exit(130)
     except Exception as err:  # noqa: BLE001  (one line, not a traceback; --debug shows it)
         if _STATE["debug"]:
@@ -666,6 +701,7 @@ def main() -> None:
         message, code = _describe(err)
         typer.secho(f"error: {message}", err=True, fg="red")
         sys.exit(code)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

@@ -375,3 +375,21 @@ def test_a_missing_ins_column_lists_every_name_accepted(small_native, tmp_path):
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     _refused(proc, str(ds / "ins.csv"), "no heading column", "heading_deg, heading_rad")
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (("batch", "ROOT", "--workers", "0"), "--workers"),
+        (("ingest", "ROOT", "--nope"), "No such option: --nope"),
+        (("model",), "Missing argument"),
+        (("nosuch",), "No such command 'nosuch'"),
+        (("simulate", "ROOT", "--plant", "moon"), "--plant"),
+        (("model", "ROOT", "--window", "-inf,inf"), "--window"),
+    ],
+)
+def test_usage_errors_are_one_line(tmp_path, args, fragment):
+    """click's usage errors were a boxed block of six lines."""
+    proc = aamr(*(str(tmp_path) if a == "ROOT" else a for a in args), check=False)
+    _refused(proc, fragment)
+    assert list(tmp_path.iterdir()) == []
