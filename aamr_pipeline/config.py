@@ -22,11 +22,16 @@ def _config_dir() -> Path:
     """The folder of the default TOML files: the package data of ``aamr_pipeline.configs``
     (the repository's top-level configs/, installed under that name from a wheel and
     mapped to it by an editable install), or that configs/ itself when the source tree is
-    imported without being installed."""
+    imported without being installed. A source tree imported while another checkout is
+    installed in editable mode (a second worktree on PYTHONPATH) reads its own configs/,
+    never the other checkout's."""
+    tree = Path(__file__).resolve().parent.parent
+    if (tree / "pyproject.toml").is_file() and (tree / "configs" / "aamr.toml").is_file():
+        return tree / "configs"
     try:
         return Path(str(importlib.resources.files("aamr_pipeline.configs")))
     except ModuleNotFoundError:
-        return Path(__file__).resolve().parent.parent / "configs"
+        return tree / "configs"
 
 
 CONFIG_DIR = _config_dir()
@@ -41,6 +46,10 @@ Angles3 = Annotated[
     list[Annotated[float, Field(ge=-180.0, le=180.0)]], Field(min_length=3, max_length=3)
 ]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+# A wheel of the robot's footprint: metres from the reference point, within 10 m.
+Wheel2 = Annotated[
+    list[Annotated[float, Field(ge=-10.0, le=10.0)]], Field(min_length=2, max_length=2)
+]
 
 
 class _Model(BaseModel):
@@ -150,12 +159,32 @@ class RobotConfig(_Model):
 
 
 class FootprintConfig(_Model):
-    wheels_xy_m: list[Vec2] = Field(
+    wheels_xy_m: list[Wheel2] = Field(
         default_factory=lambda: [[0.15, 0.5], [0.15, -0.5], [-0.15, 0.5], [-0.15, -0.5]],
         min_length=3,
     )
     wheel_radius_m: float = Field(0.15, gt=0.0, le=2.0)
     wheel_width_m: float = Field(0.10, ge=0.0, le=2.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> FootprintConfig:
+        # The plane z = a x' + b y' + c through the wheels' contacts needs wheels that
+        # span an area: on one line (or one point) its roll or pitch is undetermined.
+        xy = [(x, y) for x, y in self.wheels_xy_m]
+        cx = sum(x for x, _ in xy) / len(xy)
+        cy = sum(y for _, y in xy) / len(xy)
+        sxx = sum((x - cx) ** 2 for x, _ in xy)
+        syy = sum((y - cy) ** 2 for _, y in xy)
+        sxy = sum((x - cx) * (y - cy) for x, y in xy)
+        # The smaller principal spread of the wheels (m): 0 when they are collinear.
+        half = (sxx + syy) / 2
+        least = half - math.sqrt(max(half**2 - (sxx * syy - sxy**2), 0.0))
+        if least < 1e-6:
+            raise ValueError(
+                "wheels_xy_m: the wheels lie on one line (or at one point); the terrain "
+                "plane under them needs wheels that span an area"
+            )
+        return self
 
 
 class ContactConfig(_Model):
@@ -179,7 +208,7 @@ class ContactConfig(_Model):
 
 
 class TerrainConfig(_Model):
-    plane_step_m: float = Field(0.02, gt=0.0, le=1.0)
+    plane_step_m: float = Field(0.02, ge=0.001, le=1.0)
     dem_cell_m: float = Field(0.05, gt=0.001, le=2.0)
     corridor_half_width_m: float = Field(4.0, gt=0.1, le=100.0)
     opening_window_m: float = Field(0.40, gt=0.0, le=10.0)
@@ -196,7 +225,7 @@ class TerrainConfig(_Model):
 
 
 class SimulationConfig(_Model):
-    step_s: float = Field(0.02, gt=0.0, le=1.0)
+    step_s: float = Field(0.02, ge=0.001, le=1.0)
     window_l_m: Vec2 = [0.0, 13.4]
 
     @model_validator(mode="after")
@@ -241,13 +270,13 @@ class PfcConfig(_Model):
     reference_tau_s: float | None = Field(None, gt=0.0, le=60.0)
     horizon_orientation_s: float = Field(3.0, gt=0.0, le=60.0)
     horizon_stability_s: float = Field(2.0, gt=0.0, le=60.0)
-    lambda_u: float = Field(0.0, ge=0.0)
+    lambda_u: float = Field(0.0, ge=0.0, le=1e6)
     coincident_policy: Literal["extrema", "extrema+uniform", "uniform"] = "extrema+uniform"
     uniform_points: int = Field(10, ge=0, le=1000)
     max_points: int = Field(16, ge=1, le=1000)
     min_spacing_s: float = Field(0.20, ge=0.0, le=60.0)
     stability_prediction: Literal["dynamic", "static"] = "dynamic"
-    height_scale_m: float = Field(0.02, gt=0.0, le=10.0)
+    height_scale_m: float = Field(0.02, ge=0.001, le=10.0)
     # |h_R - h*| at every coincident point as a constraint of the optimisation (None:
     # the clearance only in the cost).
     clearance_band_m: float | None = Field(0.02, gt=0.0, le=1.0)
@@ -332,11 +361,20 @@ def validate_config(data: dict[str, Any], model: type[M], source: Path | str) ->
         raise ConfigError(format_validation_error(source, model, err)) from None
 
 
+# A TOML file (a config, dataset.toml) is a few kilobytes: a bigger one is not one.
+MAX_TOML_BYTES = 16 << 20
+
+
 def read_toml(path: Path | str) -> dict[str, Any]:
     path = Path(path)
     try:
+        if path.exists() and not path.is_dir() and not path.is_file():
+            raise ConfigError(f"{path}: not a regular file (a FIFO or device?), not a TOML file")
         with path.open("rb") as fh:
-            return tomllib.load(fh)
+            raw = fh.read(MAX_TOML_BYTES + 1)
+        if len(raw) > MAX_TOML_BYTES:
+            raise ConfigError(f"{path}: larger than {MAX_TOML_BYTES >> 20} MB, not a TOML file")
+        return tomllib.loads(raw.decode("utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
     except IsADirectoryError:

@@ -393,3 +393,51 @@ def test_usage_errors_are_one_line(tmp_path, args, fragment):
     proc = aamr(*(str(tmp_path) if a == "ROOT" else a for a in args), check=False)
     _refused(proc, fragment)
     assert list(tmp_path.iterdir()) == []
+
+
+def _config(tmp_path: Path, name: str, old: str, new: str) -> Path:
+    cfg = tmp_path / f"{name}.toml"
+    text = (ROOT / "configs" / f"{name}.toml").read_text()
+    assert old in text
+    cfg.write_text(text.replace(old, new))
+    return cfg
+
+
+@pytest.mark.parametrize(
+    ("name", "old", "new", "fragment"),
+    [
+        (
+            "aamr",
+            "wheels_xy_m = [[0.15, 0.50], [0.15, -0.50], [-0.15, 0.50], [-0.15, -0.50]]",
+            "wheels_xy_m = [[0.15, 0.50], [0.0, 0.50], [-0.15, 0.50]]",
+            "footprint: wheels_xy_m: the wheels lie on one line",
+        ),
+        ("aamr", "step_s = 0.02", "step_s = 1e-9", "simulation.step_s"),
+        ("controllers", "height_scale_m = 0.02", "height_scale_m = 1e-9", "pfc.height_scale_m"),
+        ("controllers", "lambda_u = 0.0", "lambda_u = 1e300", "pfc.lambda_u"),
+    ],
+)
+def test_config_values_that_cannot_work(good_run, tmp_path, name, old, new, fragment):
+    """Collinear wheels gave a roll of 0 everywhere with exit 0; a 1 ns step ran out of
+    memory; a 1 nm height scale ended in LinAlgError."""
+    cfg = _config(tmp_path, name, old, new)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    opt = "--robot-config" if name == "aamr" else "--controllers-config"
+    _refused(aamr("simulate", str(run), opt, str(cfg), check=False), str(cfg), fragment)
+    assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_a_config_that_is_not_a_regular_file(tmp_path, kind):
+    """A FIFO blocked for ever; /dev/zero was read until the machine ran out of memory."""
+    import os
+
+    cfg = tmp_path / "aamr.toml"
+    if kind == "fifo":
+        os.mkfifo(cfg)
+    else:
+        cfg.symlink_to("/dev/zero")
+    proc = aamr("config", "show", "aamr", "--path", str(cfg), check=False)
+    _refused(proc, str(cfg), "not a regular file")
