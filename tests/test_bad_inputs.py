@@ -441,3 +441,69 @@ def test_a_config_that_is_not_a_regular_file(tmp_path, kind):
         cfg.symlink_to("/dev/zero")
     proc = aamr("config", "show", "aamr", "--path", str(cfg), check=False)
     _refused(proc, str(cfg), "not a regular file")
+
+
+def _scans_edit(ds: Path, edit) -> Path:
+    scans = next(ds.rglob("scans.parquet"))
+    t = edit(pq.read_table(scans).to_pandas())
+    pq.write_table(pq.read_table(scans).from_pandas(t, preserve_index=False), scans)
+    return scans
+
+
+@pytest.mark.parametrize(
+    ("edit", "what"),
+    [
+        (lambda t: t.assign(angle_increment=[1e6] * len(t)), "more than one turn"),
+        (lambda t: t.assign(time_increment=[1.0] * len(t)), "lasts more than a second"),
+        (lambda t: t.assign(ranges=[[]] * len(t), intensities=[[]] * len(t)), "no ranges"),
+    ],
+)
+def test_scans_whose_beams_cannot_be(good_run, small_native, tmp_path, edit, what):
+    """A bearing step of 1e6 rad or a beam step of 1 s registered points astray with exit
+    0; scans without beams ended in a ValueError."""
+    ds = _dataset(small_native, tmp_path)
+    scans = _scans_edit(ds, edit)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    _refused(aamr("ingest", str(ds), "--out", str(run), check=False), str(scans), "scan 0", what)
+    assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize(
+    ("window", "fragment"),
+    [("[0.5, 0.0]", "end > start"), ("[0.0, 500.0]", "is not within the trajectory")],
+)
+def test_a_dataset_window_the_run_cannot_cover(good_run, small_native, tmp_path, window, fragment):
+    """The error came from the model stage, naming trajectory.parquet, after `aamr run`
+    had replaced the good ingest/."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(r"window_l_m = \[[^\]]*\]", f"window_l_m = {window}", toml.read_text())
+    assert n == 1
+    toml.write_text(new)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("run", str(ds), "--out", str(run), check=False)
+    _refused(proc, str(toml), "window_l_m", fragment)
+    assert _snapshot(run) == before
+
+
+def test_dataset_links_that_cannot_be_followed(small_native, tmp_path):
+    ds = _dataset(small_native, tmp_path)
+    (ds / "ins.csv").unlink()
+    (ds / "ins.csv").symlink_to("ins.csv")  # a loop
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(ds / "ins.csv"), "cannot be followed")
+    (ds / "ins.csv").unlink()
+    (ds / "ins.csv").symlink_to("/dev/zero")
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(ds / "ins.csv"), "a link to /dev/zero, outside the dataset folder")
+    (ds / "dataset.toml").unlink()
+    (ds / "dataset.toml").symlink_to("/dev/zero")
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(ds / "dataset.toml"), "not a regular file")
+    assert not (tmp_path / "run").exists()

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..config import VehicleSensorsConfig, read_toml, validate_config
 from ..errors import DataError
@@ -63,6 +63,12 @@ class AnalysisSpec(_Model):
     l_origin_time_s: float | None = None
     window_l_m: list[float] | None = Field(None, min_length=2, max_length=2)
 
+    @model_validator(mode="after")
+    def _check(self) -> AnalysisSpec:
+        if self.window_l_m is not None and not self.window_l_m[1] > self.window_l_m[0]:
+            raise ValueError("window_l_m must be [start, end] with end > start")
+        return self
+
 
 class DatasetSpec(_Model):
     dataset: dict = Field(default_factory=dict)
@@ -72,6 +78,22 @@ class DatasetSpec(_Model):
     laser: LaserSource
     analysis: AnalysisSpec = AnalysisSpec()
     sensors: VehicleSensorsConfig = VehicleSensorsConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> DatasetSpec:
+        # Where the file states the laser's resolution, the interlace of its scans must
+        # be the one that resolution is swept in (1 deg: 1, 0.5 deg: 2, 0.25 deg: 4): a
+        # wrong one times every beam a whole mirror sweep off.
+        stated = "laser" in self.sensors.model_fields_set and (
+            "resolution_deg" in self.sensors.laser.model_fields_set
+        )
+        if stated and self.laser.interlace != self.sensors.laser.interlace:
+            raise ValueError(
+                f"laser.interlace {self.laser.interlace} does not match "
+                f"sensors.laser.resolution_deg {self.sensors.laser.resolution_deg:g} (swept "
+                f"in {self.sensors.laser.interlace} interlaced mirror sweeps)"
+            )
+        return self
 
 
 class Dataset:
@@ -84,8 +106,10 @@ class Dataset:
         if not self.root.is_dir():
             raise DataError(f"{self.root}: not a folder (a dataset is a folder with dataset.toml)")
         self.toml = self.root / "dataset.toml"
-        if not self.toml.is_file():
+        if not self.toml.exists():
             raise DataError(f"{self.toml}: missing (a dataset folder needs a dataset.toml)")
+        if not self.toml.is_file():
+            raise DataError(f"{self.toml}: not a regular file (a folder, FIFO or device?)")
         self.spec = validate_config(read_toml(self.toml), DatasetSpec, self.toml)
 
     @property
@@ -100,11 +124,18 @@ class Dataset:
                 f"{self.toml}: {what}.path {rel!r} is absolute; source paths are "
                 "relative to the dataset folder"
             )
-        full = (self.root / p).resolve()
+        named = self.root / p
+        full = self._resolve(named, f"the {what} source named in {self.toml}")
         if not full.is_relative_to(self.root.resolve()):
+            if named.is_symlink():
+                raise DataError(
+                    f"{named}: the {what} source named in {self.toml} is a link to {full}, "
+                    "outside the dataset folder"
+                )
             raise DataError(f"{self.toml}: {what}.path {rel!r} points outside the dataset folder")
         if not full.exists():
-            raise DataError(f"{full}: {what} source named in {self.toml} does not exist")
+            link = f" (a link to {full})" if named.is_symlink() else ""
+            raise DataError(f"{named}: {what} source named in {self.toml} does not exist{link}")
         if full.is_dir():
             for f in sorted(full.rglob("*")):
                 self._confined(f, f"a file of the {what} source {full}")
@@ -112,9 +143,16 @@ class Dataset:
             raise DataError(f"{full}: {what} source is not a regular file (a FIFO or device?)")
         return full
 
+    @staticmethod
+    def _resolve(f: Path, what: str) -> Path:
+        try:
+            return f.resolve()
+        except (OSError, RuntimeError) as err:  # a loop of links
+            raise DataError(f"{f}: {what}, cannot be followed ({err})") from None
+
     def _confined(self, f: Path, what: str) -> None:
         """``f`` resolves inside the dataset folder and is a regular file or a folder."""
-        r = f.resolve()
+        r = self._resolve(f, what)
         if not r.is_relative_to(self.root.resolve()):
             raise DataError(f"{f}: {what}, points outside the dataset folder {self.root}")
         if not (r.is_file() or r.is_dir()):

@@ -290,10 +290,22 @@ def trajectory_table(nav: Navigation, src: Sources, icfg: IngestConfig) -> pd.Da
     l = travelled_distance(
         p.t, p.position, src.spec.analysis.l_origin_time_s, icfg.l_smoothing_s, str(src.ds.toml)
     )
+    check_window_in(l, src)
     x, y, z = p.position.T
     return pd.DataFrame(
         {"t": p.t, "x": x, "y": y, "z": z, "roll": roll, "pitch": pitch, "yaw": yaw, "l": l}
     )
+
+
+def check_window_in(l: np.ndarray, src: Sources) -> None:
+    """The analysed window that dataset.toml sets must lie within the travelled
+    distance of the trajectory (the model and the simulation cover only that)."""
+    win = src.spec.analysis.window_l_m
+    if win is not None and not (l[0] <= win[0] and win[1] <= l[-1]):
+        raise DataError(
+            f"{src.ds.toml}: analysis.window_l_m [{win[0]:g}, {win[1]:g}] m is not within "
+            f"the trajectory's travelled distance l in [{l[0]:.2f}, {l[-1]:.2f}] m"
+        )
 
 
 def provenance(src: Sources, nav: Navigation, reg: Registration) -> dict:

@@ -92,12 +92,20 @@ def iter_scans(path: Path, spec: LaserSource, fmt: str, chunk_scans: int) -> Ite
 
 SCAN_FIELDS = ("stamps", "angle_min", "angle_increment", "time_increment", "range_min", "range_max")
 OPEN_ENDED = ("range_max",)  # an infinite range_max is a scanner without one
+# A scan's beams sweep at most one turn of the mirror and last well under a second: a
+# value beyond these is a damaged or misread field, not a scanner.
+MAX_SWEEP_RAD = 2.0 * np.pi
+MAX_SCAN_S = 1.0
 
 
 def check_block(path: Path, block: ScanBlock) -> ScanBlock:
-    """A block whose per-scan fields are finite (range_max may be infinite) and whose
-    beams have a bearing step; the first bad scan is named (a NaN stamp or angle would
-    put every return at NaN)."""
+    """A block whose scans have beams, whose per-scan fields are finite (range_max may
+    be infinite), whose beams have a bearing step and sweep at most a turn
+    (:data:`MAX_SWEEP_RAD`) within :data:`MAX_SCAN_S`; the first bad scan is named (a NaN
+    stamp or angle would put every return at NaN, an absurd step every return astray)."""
+    n_beams = block.ranges.shape[1] if block.ranges.ndim == 2 else 0
+    if len(block) and n_beams == 0:
+        raise DataError(f"{path}: scan {block.first_scan}: no ranges (a scan needs its beams)")
     for name in SCAN_FIELDS:
         v = np.asarray(getattr(block, name), dtype=float)
         bad = np.isnan(v) | (np.isinf(v) & (name not in OPEN_ENDED))
@@ -110,5 +118,19 @@ def check_block(path: Path, block: ScanBlock) -> ScanBlock:
             raise DataError(
                 f"{path}: scan {block.first_scan + k}: {what} is {value!r} "
                 "(finite values needed, and a non-zero angle_increment)"
+            )
+    for name, limit, unit, what in (
+        ("angle_increment", MAX_SWEEP_RAD, "rad", "a sweep of more than one turn"),
+        ("time_increment", MAX_SCAN_S, "s", "a scan that lasts more than a second"),
+    ):
+        step = np.asarray(getattr(block, name), dtype=float)
+        span = np.abs(step) * (n_beams - 1)
+        bad = span > limit * (1.0 + 1e-9)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise DataError(
+                f"{path}: scan {block.first_scan + k}: {name} is {float(step[k])!r}, so its "
+                f"{n_beams} beams span {float(span[k]):.4g} {unit}: {what} (a damaged or "
+                "misread field?)"
             )
     return block
