@@ -45,7 +45,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import DataError
-from .io import atomic_dir, input_record, package_versions, save_npz, sha256_file, write_json
+from .io import (
+    atomic_dir,
+    input_record,
+    package_versions,
+    save_npz,
+    sha256_file,
+    write_json,
+)
 
 F64, F32, I32, I16, I64, BOOL, STR = (
     pa.float64(),
@@ -190,6 +197,46 @@ MANIFEST_KEYS = (
     "warnings",
     "packages",
 )
+# What the stages read of the manifests and of summary.json beyond the one shape: key
+# paths ("*": every entry of a table, which may not be empty) and the JSON types there. A
+# file without them is refused with its name, never half-read.
+NUMBER = (int, float)
+OPTIONAL_NUMBER = (int, float, type(None))
+METRICS = ("dh_max_m", "roll_max_deg", "dgamma_max_deg", "beta_min_deg")
+SHAPES: dict[str, dict[tuple[str, ...], tuple[type, ...] | type]] = {
+    "ingest/manifest.json": {
+        ("dataset",): str,
+        ("dataset_spec",): dict,
+        ("formats", "ins"): str,
+        ("formats", "laser"): str,
+        ("counts", "scans"): int,
+        ("counts", "points"): int,
+        ("time_base", "laser_time_offset_s_applied"): NUMBER,
+        ("inputs", "dataset/dataset.toml", "path"): str,
+        ("inputs", "dataset/ins", "path"): str,
+        ("inputs", "dataset/laser", "path"): str,
+    },
+    "model/manifest.json": {
+        ("window_l_m",): list,
+        ("window_l_m", "*"): NUMBER,
+        ("dem", "cells"): dict,
+        ("mesh", "triangles_full"): int,
+        ("mesh", "triangles_simplified"): int,
+        ("mesh", "vertical_rms_m"): NUMBER,
+    },
+    "simulate/manifest.json": {("config", "sections", "robot", "width_m"): NUMBER},
+    "report/manifest.json": {},
+    "simulate/summary.json": {
+        ("controllers",): dict,
+        **{("controllers", "*", m): NUMBER for m in METRICS},
+        ("controllers", "*", "stability_increment_pct"): OPTIONAL_NUMBER,
+        ("window_l_m",): list,
+        ("window_l_m", "*"): NUMBER,
+        ("steps",): int,
+        ("step_s",): NUMBER,
+        ("plant",): str,
+    },
+}
 TRUTH_FILES = ("planes.parquet", "returns.parquet")
 _HELD: dict[str, int] = {}  # run directories this process holds, and how deeply
 
@@ -223,6 +270,69 @@ def _rerun(stage: str) -> str:
     return f"rerun `aamr {stage}`"
 
 
+def _not_strict(constant: str):
+    raise ValueError(f"{constant} is not a JSON number")
+
+
+def load_strict_json(f: Path, stage: str) -> Any:
+    """A JSON file the pipeline wrote (strict JSON: no NaN or Infinity), refused with its
+    name when it is not one."""
+    if f.exists() and not f.is_file():
+        raise DataError(f"{f}: not a regular file (a folder, FIFO or device?); {_rerun(stage)}")
+    if not f.is_file():
+        raise DataError(f"{f}: missing — run `aamr {stage}` first")
+    try:
+        return json.loads(f.read_text(encoding="utf-8"), parse_constant=_not_strict)
+    except (UnicodeDecodeError, ValueError) as err:
+        raise DataError(f"{f}: not valid JSON ({err}); {_rerun(stage)}") from None
+
+
+def check_shape(f: Path, data: Any, shape: Mapping[tuple[str, ...], Any], stage: str) -> None:
+    """Every key path of ``shape`` is in ``data`` and holds its type (bool is no number)."""
+    for path, types in shape.items():
+        for where, value in _at(data, path):
+            ok = isinstance(value, types) and not (
+                isinstance(value, bool) and bool not in _as_tuple(types)
+            )
+            if not ok:
+                want = " or ".join(
+                    "null" if t is type(None) else t.__name__ for t in _as_tuple(types)
+                )
+                got = "missing" if value is _MISSING else f"{type(value).__name__} {value!r:.40}"
+                raise DataError(
+                    f"{f}: {'.'.join(where)} should be {want}, is {got}; {_rerun(stage)}"
+                )
+
+
+_MISSING = object()
+
+
+def _as_tuple(types) -> tuple:
+    return types if isinstance(types, tuple) else (types,)
+
+
+def _at(data: Any, path: tuple[str, ...], where: tuple[str, ...] = ()):
+    """(key path, value) of every entry ``path`` names; _MISSING where one is absent."""
+    if not path:
+        yield where, data
+        return
+    head, rest = path[0], path[1:]
+    if head == "*":
+        if isinstance(data, dict) and data:
+            for k, v in data.items():
+                yield from _at(v, rest, (*where, str(k)))
+        elif isinstance(data, list) and data:
+            for i, v in enumerate(data):
+                yield from _at(v, rest, (*where, str(i)))
+        else:
+            yield (*where, *path), _MISSING
+        return
+    if isinstance(data, dict) and head in data:
+        yield from _at(data[head], rest, (*where, head))
+    else:
+        yield (*where, *path), _MISSING
+
+
 class RunDir:
     """A run directory. Paths of declared files only; every read of a stage's files
     checks that stage first (:meth:`verified`)."""
@@ -247,21 +357,18 @@ class RunDir:
     def manifest(self, stage: str) -> dict:
         """The stage's manifest, read and checked for the one shape."""
         f = self.path(f"{stage}/{MANIFEST}")
-        if not f.is_file():
-            raise DataError(f"{f}: missing — run `aamr {stage}` first")
-        try:
-            man = json.loads(f.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise DataError(f"{f}: not valid JSON ({err}); {_rerun(stage)}") from None
+        man = load_strict_json(f, stage)
         missing = [k for k in MANIFEST_KEYS if not isinstance(man, dict) or k not in man]
         if missing or man.get("stage") != stage:
             what = f"lacks {', '.join(missing)}" if missing else "names another stage"
-            raise DataError(f"{f}: not a {stage} manifest ({what}); {_rerun(stage)}")
+            article = "an" if stage[0] in "aeiou" else "a"
+            raise DataError(f"{f}: not {article} {stage} manifest ({what}); {_rerun(stage)}")
         records = man["inputs"], man["outputs"]
         if not all(isinstance(r, dict) for r in records) or not all(
             isinstance(v, dict) and isinstance(v.get("sha256"), str) for v in man["inputs"].values()
         ):
             raise DataError(f"{f}: its inputs or outputs are not tables of hashes; {_rerun(stage)}")
+        check_shape(f, man, SHAPES[f"{stage}/{MANIFEST}"], stage)
         return man
 
     def verified(self, stage: str) -> dict:
@@ -274,6 +381,8 @@ class RunDir:
             f = self.folder(stage) / name
             if not f.exists():
                 raise DataError(f"{f}: missing ({stage}/ is incomplete); {_rerun(stage)}")
+            if not (f.is_file() or f.is_dir()):  # never open a FIFO or a device
+                raise DataError(f"{f}: not a regular file (a FIFO or device?); {_rerun(stage)}")
             if _file_hash(f) != man["outputs"].get(name):
                 raise DataError(
                     f"{f}: does not match {self.path(f'{stage}/{MANIFEST}')} "
@@ -332,8 +441,14 @@ class RunDir:
         return read_table(self.path(key), SCHEMAS[key], columns)
 
     def read_json(self, key: str) -> dict:
-        self.verified(key.split("/", 1)[0])
-        return json.loads(self.path(key).read_text(encoding="utf-8"))
+        """A JSON file of the contract, checked against its stage's manifest, strict
+        JSON and of the shape the stages read (:data:`SHAPES`)."""
+        stage = key.split("/", 1)[0]
+        self.verified(stage)
+        f = self.path(key)
+        data = load_strict_json(f, stage)
+        check_shape(f, data, SHAPES.get(key, {}), stage)
+        return data
 
     def read_dem(self) -> list[dict[str, np.ndarray]]:
         self.verified("model")

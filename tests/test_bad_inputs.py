@@ -3,6 +3,7 @@ exit 2, no traceback, and the earlier good outputs byte-identical."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -507,3 +508,65 @@ def test_dataset_links_that_cannot_be_followed(small_native, tmp_path):
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     _refused(proc, str(ds / "dataset.toml"), "not a regular file")
     assert not (tmp_path / "run").exists()
+
+
+def _rehash(run: Path, key: str) -> None:
+
+    from aamr_pipeline.io import sha256_file
+
+    stage, name = key.split("/")
+    man_path = run / stage / "manifest.json"
+    man = json.loads(man_path.read_text())
+    man["outputs"][name] = sha256_file(run / key)
+    man_path.write_text(json.dumps(man))
+
+
+@pytest.mark.parametrize(
+    ("key", "edit", "fragment"),
+    [
+        (
+            "simulate/summary.json",
+            lambda t: t.replace('"beta_min_deg": ', '"beta_min_deg": Infinity, "x": ', 1),
+            "Infinity is not a JSON number",
+        ),
+        ("simulate/summary.json", lambda t: "{oops", "not valid JSON"),
+        (
+            "simulate/summary.json",
+            lambda t: t.replace('"controllers"', '"controllerz"', 1),
+            "controllers should be dict, is missing",
+        ),
+        (
+            "ingest/manifest.json",
+            lambda t: t.replace('"formats"', '"formatz"', 1),
+            "formats.ins should be str, is missing",
+        ),
+        (
+            "model/manifest.json",
+            lambda t: json.dumps(json.loads(t) | {"window_l_m": ["a", 1.0]}),
+            "window_l_m.0 should be int or float",
+        ),
+    ],
+)
+def test_json_of_a_run_that_a_later_stage_cannot_read(good_run, tmp_path, key, edit, fragment):
+    """A summary.json or manifest edited by another tool (and re-hashed where it is an
+    output) ended in a JSONDecodeError, KeyError or TypeError, or in a report of `inf`."""
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    f = run / key
+    f.write_text(edit(f.read_text()))
+    if not key.endswith("manifest.json"):
+        _rehash(run, key)
+    before = _snapshot(run)
+    _refused(aamr("report", str(run), check=False), str(f), fragment)
+    assert _snapshot(run) == before
+
+
+def test_an_output_that_is_a_fifo_is_refused_without_blocking(good_run, tmp_path):
+    import os
+
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    (run / "model" / "planes.parquet").unlink()
+    os.mkfifo(run / "model" / "planes.parquet")
+    proc = aamr("simulate", str(run), check=False)
+    _refused(proc, str(run / "model" / "planes.parquet"), "not a regular file")

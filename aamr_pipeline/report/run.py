@@ -11,6 +11,7 @@ import pandas as pd
 
 from .. import table1 as t1
 from ..control.registry import serving
+from ..errors import DataError
 from ..io import write_text
 from ..rundir import PLANES, RunDir, read_table, stage_config
 from . import figures
@@ -44,6 +45,17 @@ class Inputs:
     records: dict
 
 
+def read_labels(path: Path) -> pd.DataFrame:
+    """The truth's label per laser return (scan, beam, label); a damaged file is refused
+    with its name."""
+    import pyarrow as pa
+
+    try:
+        return pd.read_parquet(path, columns=["scan", "beam", "label"])
+    except (OSError, ValueError, KeyError, pa.ArrowException) as err:
+        raise DataError(f"{path}: not a readable table of labels ({err})") from None
+
+
 def load(run: RunDir) -> Inputs:
     """Every file the report draws, each checked against the manifest that made it."""
     truth = run.truth_dir()
@@ -52,7 +64,7 @@ def load(run: RunDir) -> Inputs:
     if truth is not None:
         true_planes = read_table(truth / "planes.parquet", PLANES)
         if (truth / "returns.parquet").is_file():
-            labels = pd.read_parquet(truth / "returns.parquet", columns=["scan", "beam", "label"])
+            labels = read_labels(truth / "returns.parquet")
     sim = run.verified("simulate")
     data = ReportData(
         traj=run.read_table("ingest/trajectory.parquet"),
