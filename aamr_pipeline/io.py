@@ -94,11 +94,15 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def atomic_dir(path: Path | str, force: bool = False) -> Iterator[Path]:
+def atomic_dir(
+    path: Path | str, force: bool = False, journal: list | None = None
+) -> Iterator[Path]:
     """Build a directory under a temporary name and move it to ``path`` when complete.
 
     An existing ``path`` is an error unless ``force``; then it is replaced only after
-    the new directory is complete.
+    the new directory is complete. With a ``journal`` the replaced directory is kept
+    under a temporary name and ``(path, kept or None)`` is appended, so that the
+    journal's owner can put it back (rundir.RunDir.transaction).
     """
     path = Path(path)
     if path.exists() and not path.is_dir():
@@ -121,9 +125,14 @@ def atomic_dir(path: Path | str, force: bool = False) -> Iterator[Path]:
             old = tmp_name(path)
             os.replace(path, old)
             os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
+            if journal is None:
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                journal.append((path, old))
         else:
             os.replace(tmp, path)
+            if journal is not None:
+                journal.append((path, None))
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)

@@ -72,14 +72,11 @@ def run_pipeline(
         "report": lambda: run_report(root),
     }
     rd = RunDir(root)
-    with rd.lock():
+    # All or nothing: a stage that fails puts back every stage folder this run replaced.
+    with rd.transaction():
         status = _run_stages(rd, dataset, cfg, ccfg, force, funcs, progress)
-    return {
-        "dataset": str(dataset),
-        "run": str(root),
-        "stages": status,
-        "controllers": rd.read_json("simulate/summary.json")["controllers"],
-    }
+        controllers = rd.read_json("simulate/summary.json")["controllers"]
+    return {"dataset": str(dataset), "run": str(root), "stages": status, "controllers": controllers}
 
 
 def _run_stages(rd: RunDir, dataset: Path, cfg, ccfg, force: bool, funcs, progress) -> dict:

@@ -33,6 +33,7 @@ import fcntl
 import hashlib
 import json
 import os
+import shutil
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -51,6 +52,7 @@ from .io import (
     package_versions,
     save_npz,
     sha256_file,
+    tmp_name,
     write_json,
 )
 
@@ -239,6 +241,9 @@ SHAPES: dict[str, dict[tuple[str, ...], tuple[type, ...] | type]] = {
 }
 TRUTH_FILES = ("planes.parquet", "returns.parquet")
 _HELD: dict[str, int] = {}  # run directories this process holds, and how deeply
+# Run directories under a transaction in this process: the stage folders written
+# meanwhile, each with the folder it replaced (kept until the transaction ends).
+_JOURNALS: dict[str, list[tuple[Path, Path | None]]] = {}
 
 
 def digest(obj: Any) -> str:
@@ -507,16 +512,74 @@ class RunDir:
             os.close(fd)  # releases the lock
 
     @contextlib.contextmanager
+    def transaction(self) -> Iterator[None]:
+        """All or nothing for several stages (``aamr run``): the run directory is made
+        if need be and locked throughout; a stage written meanwhile keeps the folder it
+        replaces until the end. When the block fails, every stage folder it wrote is
+        put back as it was (the run directory is byte-identical, no stage from other
+        inputs beside the old ones) and a run directory it made is removed; when it
+        succeeds, the replaced folders go."""
+        made = [p for p in (self.root, *self.root.parents) if not p.exists()]
+        for parent in (self.root, *self.root.parents):
+            if parent.exists():
+                if not parent.is_dir():
+                    raise DataError(
+                        f"{parent}: a file stands there, so the run directory {self.root} "
+                        "cannot be made (it is not replaced)"
+                    )
+                break
+        self.root.mkdir(parents=True, exist_ok=True)
+        try:
+            with self.lock():
+                key = str(self.root.resolve())
+                outer = key in _JOURNALS
+                journal = _JOURNALS.setdefault(key, [])
+                try:
+                    yield
+                except BaseException:
+                    if not outer:
+                        _roll_back(journal)
+                    raise
+                else:
+                    if not outer:
+                        for _, old in journal:
+                            if old is not None:
+                                shutil.rmtree(old, ignore_errors=True)
+                finally:
+                    if not outer:
+                        del _JOURNALS[key]
+                        self.forget()
+        finally:
+            for p in made:  # innermost first, while empty (a failure leaves none behind)
+                with contextlib.suppress(OSError):
+                    p.rmdir()
+
+    @contextlib.contextmanager
     def writer(self, stage: str) -> Iterator[StageWriter]:
         """Build ``stage``'s folder under a temporary name; it replaces the old one
         only when :meth:`StageWriter.finish` has written the manifest. The run
-        directory is locked meanwhile (:meth:`lock`)."""
-        with atomic_dir(self.folder(stage), force=True) as tmp, self.lock():
+        directory is locked meanwhile (:meth:`lock`); under a :meth:`transaction` the
+        old folder is kept until the transaction ends."""
+        journal = _JOURNALS.get(str(self.root.resolve())) if self.root.is_dir() else None
+        with atomic_dir(self.folder(stage), force=True, journal=journal) as tmp, self.lock():
             w = StageWriter(stage, tmp)
             yield w
             if not w.finished:
                 raise RuntimeError(f"{stage}: the stage writer was not finished")
         self.forget(stage)
+
+
+def _roll_back(journal: list[tuple[Path, Path | None]]) -> None:
+    """Put back what a failed transaction replaced, latest first: each stage folder
+    it wrote is removed and the folder it replaced (if any) renamed back."""
+    for path, old in reversed(journal):
+        if path.exists():
+            gone = tmp_name(path)
+            os.replace(path, gone)
+            shutil.rmtree(gone, ignore_errors=True)
+        if old is not None:
+            os.replace(old, path)
+    journal.clear()
 
 
 class StageWriter:

@@ -317,7 +317,8 @@ def model(
         win = (a, b)
     try:
         cfg = load_named("aamr", robot_config)
-        m = run_model(run, cfg, win, reject=not no_reject)
+        with RunDir(run).lock():  # held from the first read: a second command fails at once
+            m = run_model(run, cfg, win, reject=not no_reject)
     except AamrError as err:
         _fail(str(err))
     console = Console(stderr=True)

@@ -570,3 +570,46 @@ def test_an_output_that_is_a_fifo_is_refused_without_blocking(good_run, tmp_path
     os.mkfifo(run / "model" / "planes.parquet")
     proc = aamr("simulate", str(run), check=False)
     _refused(proc, str(run / "model" / "planes.parquet"), "not a regular file")
+
+
+def test_a_failing_run_puts_every_stage_back(good_run, small_native, tmp_path):
+    """`aamr run` on changed input whose last stage fails used to leave the new ingest/,
+    model/ and simulate/ beside the old report/: stages of two inputs, none of them the
+    good run's."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(r"time_offset_s = [0-9.e+-]+", "time_offset_s = 0.021", toml.read_text())
+    assert n == 1
+    toml.write_text(new)
+    returns = ds / "truth" / "returns.parquet"
+    returns.write_bytes(returns.read_bytes()[:100])
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    _refused(aamr("run", str(ds), "--out", str(run), check=False), str(returns))
+    assert _snapshot(run) == before
+    assert sorted(p.name for p in run.iterdir()) == ["ingest", "model", "report", "simulate"]
+    # On a new run directory: nothing at all is left.
+    _refused(aamr("run", str(ds), "--out", str(tmp_path / "new" / "run"), check=False))
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("command", ["ingest", "model", "simulate", "report"])
+def test_a_command_holds_the_run_from_its_first_read(good_run, small_native, tmp_path, command):
+    """The lock was taken only when the stage wrote: a second command read and computed,
+    then failed (or read half-replaced inputs). Now it fails before reading: here the
+    inputs it would read are gone, and the message is still the lock's."""
+    from aamr_pipeline.rundir import RunDir
+
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    for stage in ("ingest", "model", "simulate"):
+        for f in (run / stage).glob("*.parquet"):
+            f.unlink()
+    args = (command, str(run)) if command != "ingest" else (command, str(small_native), "--out")
+    if command == "ingest":
+        args = (*args, str(run))
+    with RunDir(run).lock():
+        _refused(aamr(*args, check=False), str(run), "another aamr command")

@@ -342,6 +342,12 @@ def run_ingest(
 ) -> dict:
     """Ingest ``dataset_dir`` into ``run_dir/ingest``; returns the manifest."""
     opts = opts or IngestOptions()
+    # From the first read of an existing run directory: a second command fails at once.
+    with RunDir(run_dir).lock():
+        return _ingest(dataset_dir, run_dir, cfg, opts, progress)
+
+
+def _ingest(dataset_dir, run_dir, cfg: AamrConfig, opts: IngestOptions, progress) -> dict:
     t0 = time.perf_counter()
     src = open_sources(dataset_dir, opts)
     nav = read_navigation(src, cfg.ingest)

@@ -170,6 +170,11 @@ def run_report(run_dir: Path | str) -> dict:
     """RUN/report/ from the checked ingest, model and simulate results; returns the
     manifest."""
     run = RunDir(run_dir)
+    with run.lock():  # from the first read: a second command on the run fails at once
+        return _report(run)
+
+
+def _report(run: RunDir) -> dict:
     inp = load(run)
     title = inp.ingest.get("dataset", run.root.name)
     table = t1.markdown(inp.data.summary["controllers"])

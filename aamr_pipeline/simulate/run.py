@@ -318,6 +318,11 @@ def run_simulate(
     errors up to that bound, stored in summary.json as ``ceiling``. Returns summary.json."""
     opts = Options.checked(controllers, plant, window, preview, ceiling_dh_m)
     run = RunDir(run_dir)
+    with run.lock():  # from the first read: a second command on the run fails at once
+        return _simulate(run, cfg, ccfg, opts)
+
+
+def _simulate(run: RunDir, cfg: AamrConfig, ccfg: ControllersConfig, opts: Options) -> dict:
     terrain = load_terrain(run, cfg, opts)
     t_grid = time_grid(terrain.traj, terrain.window, cfg.simulation.step_s)
     ctx = make_context(t_grid, terrain, cfg)
