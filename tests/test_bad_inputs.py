@@ -309,7 +309,6 @@ def test_a_killed_stages_leftover_goes_even_when_the_stage_is_skipped(
 
 def test_manifests_are_strict_json(tmp_path):
     """A manifest could contain `Infinity`, which is not JSON."""
-    import json
 
     import numpy as np
 
@@ -331,7 +330,6 @@ def test_manifests_are_strict_json(tmp_path):
 def test_non_finite_planes_inside_the_window(good_run, tmp_path):
     """A consistent model/ (re-hashed by another tool) whose valid planes hold a NaN h
     used to give `beta min = nan` with exit 0."""
-    import json
 
     from aamr_pipeline.io import sha256_file
 
@@ -613,3 +611,35 @@ def test_a_command_holds_the_run_from_its_first_read(good_run, small_native, tmp
         args = (*args, str(run))
     with RunDir(run).lock():
         _refused(aamr(*args, check=False), str(run), "another aamr command")
+
+
+def test_a_window_too_short_for_a_time_series(good_run, small_native, tmp_path):
+    """A window of 1 mm (one step of the simulation) ended in an IndexError in the
+    report, after `aamr run` had replaced ingest/, model/ and simulate/."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(r"window_l_m = \[[^\]]*\]", "window_l_m = [0.0, 0.001]", toml.read_text())
+    assert n == 1
+    toml.write_text(new)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("run", str(ds), "--out", str(run), check=False)
+    _refused(proc, str(toml), "analysis.window_l_m", "less than two simulation steps")
+    assert _snapshot(run) == before
+
+
+def test_an_interlace_the_stated_resolution_does_not_sweep(small_native, tmp_path):
+    """laser.interlace = 8 on 1-degree scans timed every beam up to 7 mirror sweeps off."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(r"interlace = 1", "interlace = 8", toml.read_text())
+    assert n == 1 and "resolution_deg = 1.0" in new
+    toml.write_text(new)
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(toml), "laser.interlace 8 does not match sensors.laser.resolution_deg 1")
+    assert not (tmp_path / "run").exists()

@@ -231,6 +231,16 @@ def load_terrain(run: RunDir, cfg: AamrConfig, opts: Options) -> Terrain:
     return Terrain(traj, seen, plant, win, inputs)
 
 
+def window_source(run: RunDir, win) -> str:
+    """Where the analysed window came from, for a message: the dataset.toml that set it,
+    else the model's manifest (its --window or the config's)."""
+    ing = run.verified("ingest")
+    ds_win = ing["dataset_spec"].get("analysis", {}).get("window_l_m")
+    if ds_win is not None and [float(v) for v in ds_win] == [float(v) for v in win]:
+        return f"{ing['inputs']['dataset/dataset.toml']['path']}: analysis.window_l_m"
+    return str(run.path("model/manifest.json"))
+
+
 def check_coverage(run: RunDir, traj, planes, win) -> None:
     """The window must lie within the trajectory and be covered by valid planes."""
     l_traj = traj.l.to_numpy()
@@ -325,6 +335,13 @@ def run_simulate(
 def _simulate(run: RunDir, cfg: AamrConfig, ccfg: ControllersConfig, opts: Options) -> dict:
     terrain = load_terrain(run, cfg, opts)
     t_grid = time_grid(terrain.traj, terrain.window, cfg.simulation.step_s)
+    if t_grid.size < 2:
+        w = terrain.window
+        raise DataError(
+            f"{window_source(run, w)}: the analysed window [{w[0]:g}, {w[1]:g}] m is driven "
+            f"in less than two simulation steps of {cfg.simulation.step_s:g} s (a window "
+            "this short has no time series)"
+        )
     ctx = make_context(t_grid, terrain, cfg)
     plant_terrain = terrain_along(t_grid, terrain.traj, terrain.plant)
     series, timings = {}, {}
