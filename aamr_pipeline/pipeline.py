@@ -4,7 +4,9 @@
 folder is complete and unedited and whose fingerprint (its inputs' hashes and resolved
 config, rundir) matches what it would record now is skipped; ``force`` redoes every
 stage. Every stage writes its folder under a temporary name and renames it when
-complete (manifest last), so an interrupted stage simply runs again.
+complete (manifest last), so an interrupted stage simply runs again. A run is all or
+nothing (rundir.RunDir.transaction): when a stage fails, the folders the run replaced
+are put back.
 
 `run_batch` makes every dataset under a root folder a task on Dask distributed: a
 LocalCluster of worker processes on 127.0.0.1 by default, or the scheduler at a given
