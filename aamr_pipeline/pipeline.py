@@ -4,7 +4,9 @@
 folder is complete and unedited and whose fingerprint (its inputs' hashes and resolved
 config, rundir) matches what it would record now is skipped; ``force`` redoes every
 stage. Every stage writes its folder under a temporary name and renames it when
-complete (manifest last), so an interrupted stage simply runs again.
+complete (manifest last), so an interrupted stage simply runs again. A run is all or
+nothing (rundir.RunDir.transaction): when a stage fails, the folders the run replaced
+are put back.
 
 `run_batch` makes every dataset under a root folder a task on Dask distributed: a
 LocalCluster of worker processes on 127.0.0.1 by default, or the scheduler at a given
@@ -72,14 +74,11 @@ def run_pipeline(
         "report": lambda: run_report(root),
     }
     rd = RunDir(root)
-    with rd.lock():
+    # All or nothing: a stage that fails puts back every stage folder this run replaced.
+    with rd.transaction():
         status = _run_stages(rd, dataset, cfg, ccfg, force, funcs, progress)
-    return {
-        "dataset": str(dataset),
-        "run": str(root),
-        "stages": status,
-        "controllers": rd.read_json("simulate/summary.json")["controllers"],
-    }
+        controllers = rd.read_json("simulate/summary.json")["controllers"]
+    return {"dataset": str(dataset), "run": str(root), "stages": status, "controllers": controllers}
 
 
 def _run_stages(rd: RunDir, dataset: Path, cfg, ccfg, force: bool, funcs, progress) -> dict:

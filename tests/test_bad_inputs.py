@@ -3,6 +3,7 @@ exit 2, no traceback, and the earlier good outputs byte-identical."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -308,7 +309,6 @@ def test_a_killed_stages_leftover_goes_even_when_the_stage_is_skipped(
 
 def test_manifests_are_strict_json(tmp_path):
     """A manifest could contain `Infinity`, which is not JSON."""
-    import json
 
     import numpy as np
 
@@ -330,7 +330,6 @@ def test_manifests_are_strict_json(tmp_path):
 def test_non_finite_planes_inside_the_window(good_run, tmp_path):
     """A consistent model/ (re-hashed by another tool) whose valid planes hold a NaN h
     used to give `beta min = nan` with exit 0."""
-    import json
 
     from aamr_pipeline.io import sha256_file
 
@@ -374,4 +373,273 @@ def test_a_missing_ins_column_lists_every_name_accepted(small_native, tmp_path):
     ins.to_csv(ds / "ins.csv", index=False, float_format="%.12f")
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     _refused(proc, str(ds / "ins.csv"), "no heading column", "heading_deg, heading_rad")
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (("batch", "ROOT", "--workers", "0"), "--workers"),
+        (("ingest", "ROOT", "--nope"), "No such option: --nope"),
+        (("model",), "Missing argument"),
+        (("nosuch",), "No such command 'nosuch'"),
+        (("simulate", "ROOT", "--plant", "moon"), "--plant"),
+        (("model", "ROOT", "--window", "-inf,inf"), "--window"),
+    ],
+)
+def test_usage_errors_are_one_line(tmp_path, args, fragment):
+    """click's usage errors were a boxed block of six lines."""
+    proc = aamr(*(str(tmp_path) if a == "ROOT" else a for a in args), check=False)
+    _refused(proc, fragment)
+    assert list(tmp_path.iterdir()) == []
+
+
+def _config(tmp_path: Path, name: str, old: str, new: str) -> Path:
+    cfg = tmp_path / f"{name}.toml"
+    text = (ROOT / "configs" / f"{name}.toml").read_text()
+    assert old in text
+    cfg.write_text(text.replace(old, new))
+    return cfg
+
+
+@pytest.mark.parametrize(
+    ("name", "old", "new", "fragment"),
+    [
+        (
+            "aamr",
+            "wheels_xy_m = [[0.15, 0.50], [0.15, -0.50], [-0.15, 0.50], [-0.15, -0.50]]",
+            "wheels_xy_m = [[0.15, 0.50], [0.0, 0.50], [-0.15, 0.50]]",
+            "footprint: wheels_xy_m: the wheels lie on one line",
+        ),
+        ("aamr", "step_s = 0.02", "step_s = 1e-9", "simulation.step_s"),
+        ("controllers", "height_scale_m = 0.02", "height_scale_m = 1e-9", "pfc.height_scale_m"),
+        ("controllers", "lambda_u = 0.0", "lambda_u = 1e300", "pfc.lambda_u"),
+    ],
+)
+def test_config_values_that_cannot_work(good_run, tmp_path, name, old, new, fragment):
+    """Collinear wheels gave a roll of 0 everywhere with exit 0; a 1 ns step ran out of
+    memory; a 1 nm height scale ended in LinAlgError."""
+    cfg = _config(tmp_path, name, old, new)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    opt = "--robot-config" if name == "aamr" else "--controllers-config"
+    _refused(aamr("simulate", str(run), opt, str(cfg), check=False), str(cfg), fragment)
+    assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_a_config_that_is_not_a_regular_file(tmp_path, kind):
+    """A FIFO blocked for ever; /dev/zero was read until the machine ran out of memory."""
+    import os
+
+    cfg = tmp_path / "aamr.toml"
+    if kind == "fifo":
+        os.mkfifo(cfg)
+    else:
+        cfg.symlink_to("/dev/zero")
+    proc = aamr("config", "show", "aamr", "--path", str(cfg), check=False)
+    _refused(proc, str(cfg), "not a regular file")
+
+
+def _scans_edit(ds: Path, edit) -> Path:
+    scans = next(ds.rglob("scans.parquet"))
+    t = edit(pq.read_table(scans).to_pandas())
+    pq.write_table(pq.read_table(scans).from_pandas(t, preserve_index=False), scans)
+    return scans
+
+
+@pytest.mark.parametrize(
+    ("edit", "what"),
+    [
+        (lambda t: t.assign(angle_increment=[1e6] * len(t)), "more than one turn"),
+        (lambda t: t.assign(time_increment=[1.0] * len(t)), "lasts more than a second"),
+        (lambda t: t.assign(ranges=[[]] * len(t), intensities=[[]] * len(t)), "no ranges"),
+    ],
+)
+def test_scans_whose_beams_cannot_be(good_run, small_native, tmp_path, edit, what):
+    """A bearing step of 1e6 rad or a beam step of 1 s registered points astray with exit
+    0; scans without beams ended in a ValueError."""
+    ds = _dataset(small_native, tmp_path)
+    scans = _scans_edit(ds, edit)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    _refused(aamr("ingest", str(ds), "--out", str(run), check=False), str(scans), "scan 0", what)
+    assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize(
+    ("window", "fragment"),
+    [("[0.5, 0.0]", "end > start"), ("[0.0, 500.0]", "is not within the trajectory")],
+)
+def test_a_dataset_window_the_run_cannot_cover(good_run, small_native, tmp_path, window, fragment):
+    """The error came from the model stage, naming trajectory.parquet, after `aamr run`
+    had replaced the good ingest/."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(r"window_l_m = \[[^\]]*\]", f"window_l_m = {window}", toml.read_text())
+    assert n == 1
+    toml.write_text(new)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("run", str(ds), "--out", str(run), check=False)
+    _refused(proc, str(toml), "window_l_m", fragment)
+    assert _snapshot(run) == before
+
+
+def test_dataset_links_that_cannot_be_followed(small_native, tmp_path):
+    ds = _dataset(small_native, tmp_path)
+    (ds / "ins.csv").unlink()
+    (ds / "ins.csv").symlink_to("ins.csv")  # a loop
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(ds / "ins.csv"), "cannot be followed")
+    (ds / "ins.csv").unlink()
+    (ds / "ins.csv").symlink_to("/dev/zero")
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(ds / "ins.csv"), "a link to /dev/zero, outside the dataset folder")
+    (ds / "dataset.toml").unlink()
+    (ds / "dataset.toml").symlink_to("/dev/zero")
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(ds / "dataset.toml"), "not a regular file")
+    assert not (tmp_path / "run").exists()
+
+
+def _rehash(run: Path, key: str) -> None:
+
+    from aamr_pipeline.io import sha256_file
+
+    stage, name = key.split("/")
+    man_path = run / stage / "manifest.json"
+    man = json.loads(man_path.read_text())
+    man["outputs"][name] = sha256_file(run / key)
+    man_path.write_text(json.dumps(man))
+
+
+@pytest.mark.parametrize(
+    ("key", "edit", "fragment"),
+    [
+        (
+            "simulate/summary.json",
+            lambda t: t.replace('"beta_min_deg": ', '"beta_min_deg": Infinity, "x": ', 1),
+            "Infinity is not a JSON number",
+        ),
+        ("simulate/summary.json", lambda t: "{oops", "not valid JSON"),
+        (
+            "simulate/summary.json",
+            lambda t: t.replace('"controllers"', '"controllerz"', 1),
+            "controllers should be dict, is missing",
+        ),
+        (
+            "ingest/manifest.json",
+            lambda t: t.replace('"formats"', '"formatz"', 1),
+            "formats.ins should be str, is missing",
+        ),
+        (
+            "model/manifest.json",
+            lambda t: json.dumps(json.loads(t) | {"window_l_m": ["a", 1.0]}),
+            "window_l_m.0 should be int or float",
+        ),
+    ],
+)
+def test_json_of_a_run_that_a_later_stage_cannot_read(good_run, tmp_path, key, edit, fragment):
+    """A summary.json or manifest edited by another tool (and re-hashed where it is an
+    output) ended in a JSONDecodeError, KeyError or TypeError, or in a report of `inf`."""
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    f = run / key
+    f.write_text(edit(f.read_text()))
+    if not key.endswith("manifest.json"):
+        _rehash(run, key)
+    before = _snapshot(run)
+    _refused(aamr("report", str(run), check=False), str(f), fragment)
+    assert _snapshot(run) == before
+
+
+def test_an_output_that_is_a_fifo_is_refused_without_blocking(good_run, tmp_path):
+    import os
+
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    (run / "model" / "planes.parquet").unlink()
+    os.mkfifo(run / "model" / "planes.parquet")
+    proc = aamr("simulate", str(run), check=False)
+    _refused(proc, str(run / "model" / "planes.parquet"), "not a regular file")
+
+
+def test_a_failing_run_puts_every_stage_back(good_run, small_native, tmp_path):
+    """`aamr run` on changed input whose last stage fails used to leave the new ingest/,
+    model/ and simulate/ beside the old report/: stages of two inputs, none of them the
+    good run's."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(r"time_offset_s = [0-9.e+-]+", "time_offset_s = 0.021", toml.read_text())
+    assert n == 1
+    toml.write_text(new)
+    returns = ds / "truth" / "returns.parquet"
+    returns.write_bytes(returns.read_bytes()[:100])
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    _refused(aamr("run", str(ds), "--out", str(run), check=False), str(returns))
+    assert _snapshot(run) == before
+    assert sorted(p.name for p in run.iterdir()) == ["ingest", "model", "report", "simulate"]
+    # On a new run directory: nothing at all is left.
+    _refused(aamr("run", str(ds), "--out", str(tmp_path / "new" / "run"), check=False))
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("command", ["ingest", "model", "simulate", "report"])
+def test_a_command_holds_the_run_from_its_first_read(good_run, small_native, tmp_path, command):
+    """The lock was taken only when the stage wrote: a second command read and computed,
+    then failed (or read half-replaced inputs). Now it fails before reading: here the
+    inputs it would read are gone, and the message is still the lock's."""
+    from aamr_pipeline.rundir import RunDir
+
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    for stage in ("ingest", "model", "simulate"):
+        for f in (run / stage).glob("*.parquet"):
+            f.unlink()
+    args = (command, str(run)) if command != "ingest" else (command, str(small_native), "--out")
+    if command == "ingest":
+        args = (*args, str(run))
+    with RunDir(run).lock():
+        _refused(aamr(*args, check=False), str(run), "another aamr command")
+
+
+def test_a_window_too_short_for_a_time_series(good_run, small_native, tmp_path):
+    """A window of 1 mm (one step of the simulation) ended in an IndexError in the
+    report, after `aamr run` had replaced ingest/, model/ and simulate/."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(r"window_l_m = \[[^\]]*\]", "window_l_m = [0.0, 0.001]", toml.read_text())
+    assert n == 1
+    toml.write_text(new)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("run", str(ds), "--out", str(run), check=False)
+    _refused(proc, str(toml), "analysis.window_l_m", "less than two simulation steps")
+    assert _snapshot(run) == before
+
+
+def test_an_interlace_the_stated_resolution_does_not_sweep(small_native, tmp_path):
+    """laser.interlace = 8 on 1-degree scans timed every beam up to 7 mirror sweeps off."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(r"interlace = 1", "interlace = 8", toml.read_text())
+    assert n == 1 and "resolution_deg = 1.0" in new
+    toml.write_text(new)
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
+    _refused(proc, str(toml), "laser.interlace 8 does not match sensors.laser.resolution_deg 1")
     assert not (tmp_path / "run").exists()
