@@ -4,7 +4,8 @@ Passes, each bounded in memory for long runs:
 1. true vehicle poses on a fine time grid (wheels settled on the terrain, tile by tile);
 2. the INS log (POS LV-like, with its errors) at the INS rate;
 3. the laser, ray-cast chunk by chunk of scans, written as it goes (scans and truth);
-4. the truth: terrain grid, trajectory, theta(l) for the robot footprint.
+4. the truth: terrain grid, trajectory, theta(l) for the robot footprint (exact
+   contacts on the analytic terrain, synth.truth).
 The dataset is built under a temporary name and renamed when complete.
 """
 
@@ -24,13 +25,7 @@ from ..config import AamrConfig, VehicleSensorsConfig, to_plain
 from ..frames import euler_to_matrix, interpolate_poses, matrix_to_euler
 from ..geodesy import EnuOrigin, LocalENU
 from ..io import ChunkedParquetWriter, atomic_dir, save_npz, write_json, write_parquet
-from ..model.contacts import (
-    first_seen_grid,
-    observed_at,
-    plane_sequence,
-    uniform_l_grid,
-    wheel_first_seen,
-)
+from ..model.contacts import first_seen_grid, observed_at, uniform_l_grid, wheel_first_seen
 from ..sensors import beam_bearings, beam_directions, beam_time_offsets, scan_geometry
 from ..timebase import gps_sow_to_unix, gps_week_of_unix, unix_to_gps_sow
 from .formats.convert import convert_in_place
@@ -40,6 +35,7 @@ from .motion import settle
 from .scenarios import SOERGEL_ORIGIN, SynthOptions, World, _rng, build_world
 from .scene import tree_meshes
 from .terrain import sample_grid
+from .truth import true_planes
 
 # 2011-08-24 14:00:00 UTC, the day of the Soergel field run; GPS - UTC was 15 s.
 START_UTC = dt.datetime(2011, 8, 24, 14, 0, 0, tzinfo=dt.UTC)
@@ -600,22 +596,50 @@ def _write_truth_terrain(path: Path, world: World) -> None:
 def _truth_planes(
     world: World, traj: pd.DataFrame, robot: AamrConfig, planes_l: dict, wheel_first: np.ndarray
 ) -> pd.DataFrame:
-    """True theta(l) over the whole trajectory with the model stage's contact function."""
+    """True theta(l) over the whole trajectory: the footprint at the true pose of each l
+    (the path itself), resting on the analytic terrain (synth.truth, which shares no code
+    with the model stage), and when the laser had first seen the ground under it."""
     fp = robot.footprint
     l = planes_l["l"]
-    out = []
-    block = 2000
-    pad = np.max(np.abs(fp.wheels_xy_m)) * 1.5 + fp.wheel_radius_m + 0.3
-    for a in range(0, l.size, block):
-        b = min(l.size, a + block)
-        x, y = planes_l["x"][a:b], planes_l["y"][a:b]
-        g = sample_grid(world.terrain, world.grid, world.grid.window(x, y, pad))
-        df, _ = plane_sequence(traj, g, fp.wheels_xy_m, fp.wheel_radius_m, fp.wheel_width_m, l[a:b])
-        out.append(df)
-    planes = pd.concat(out, ignore_index=True)
+    t, yaw = _times_and_yaw_at(traj, l, planes_l["yaw"])
+    planes, _ = true_planes(
+        world.terrain.height,
+        planes_l["x"],
+        planes_l["y"],
+        yaw,
+        fp.wheels_xy_m,
+        fp.wheel_radius_m,
+        fp.wheel_width_m,
+    )
     obs = observed_at(wheel_first)
-    planes["observed_at"] = np.where(np.isfinite(obs), obs, np.nan)
-    return planes
+    return pd.DataFrame(
+        {
+            "l": l,
+            "t": t,
+            "x": planes_l["x"],
+            "y": planes_l["y"],
+            "yaw": yaw,
+            "h": planes.h,
+            "roll": planes.roll,
+            "pitch": planes.pitch,
+            "nx": planes.nx,
+            "ny": planes.ny,
+            "nz": planes.nz,
+            "valid": planes.valid,
+            "observed_at": np.where(np.isfinite(obs), obs, np.nan),
+        }
+    )
+
+
+def _times_and_yaw_at(traj: pd.DataFrame, l, path_yaw):
+    """The truth trajectory's time at each l, and the path's yaw at l on the branch of
+    the trajectory's unwrapped yaw (whose first sample is in [-pi, pi])."""
+    tl = traj["l"].to_numpy(float)
+    keep = np.concatenate([[True], np.diff(tl) > 1e-12])  # a stopped vehicle repeats l
+    t = np.interp(l, tl[keep], traj["t"].to_numpy(float)[keep])
+    ref = np.interp(l[0], tl[keep], np.unwrap(traj["yaw"].to_numpy(float))[keep])
+    turns = np.round((ref - path_yaw[0]) / (2 * np.pi))
+    return t, path_yaw + 2 * np.pi * turns
 
 
 def _meta(world: World, summary: dict, sensors: VehicleSensorsConfig) -> dict:

@@ -21,12 +21,11 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..errors import AamrError
-from ..frames import plane_angles
-from ..model.contacts import HeightGrid, fit_planes, wheel_contacts
 from .choices import FORMATS, RESOLUTIONS_DEG, ROS_INS, SCENARIOS
 from .motion import Path, SpeedProfile
 from .scene import Grass, Trees, grow_grass, plant_rows
 from .terrain import BankFeature, Bump, GridSpec, Lane, Roughness, TerrainModel
+from .truth import true_planes
 
 # The orchard lanes' events: the bank (its amplitude is calibrated on the footprint's
 # peak roll), the mean speed (m/s) and the shortest window (m) that holds the event.
@@ -59,6 +58,11 @@ ORCHARD = {
         "min_window_m": 9.0,
     },
 }
+
+# The bank calibration solves on the poses this near the roll peak (m of l), and
+# moves with the peak at most this many times.
+CALIBRATION_NEAR_M = 0.3
+CALIBRATION_ROUNDS = 4
 
 # Soergel orchard, Wexford PA (approximate), ellipsoidal height.
 SOERGEL_ORIGIN = {"lat_deg": 40.6359, "lon_deg": -80.0684, "h_m": 312.0}
@@ -233,41 +237,53 @@ def _random_bumps(brng, s_start: float, s_end: float) -> list[Bump]:
     ]
 
 
-def _footprint_roll(grid: HeightGrid, x, y, yaw, footprint):
-    _, _, cz, ok = wheel_contacts(
-        grid, x, y, yaw, footprint.wheels_xy_m, footprint.wheel_radius_m, footprint.wheel_width_m
+def _footprint_roll(terrain: TerrainModel, x, y, yaw, footprint) -> np.ndarray:
+    """The footprint's true terrain roll (rad) at poses (x, y, yaw) (synth.truth)."""
+    planes, _ = true_planes(
+        terrain.height,
+        x,
+        y,
+        yaw,
+        footprint.wheels_xy_m,
+        footprint.wheel_radius_m,
+        footprint.wheel_width_m,
     )
-    _, normal, valid = fit_planes(footprint.wheels_xy_m, cz, ok)
-    roll, _ = plane_angles(normal)
-    return np.where(valid, roll, np.nan)
+    return planes.roll
 
 
 def _calibrate_bank(world: World, footprint) -> None:
-    """Scale the banked section so the footprint's terrain roll peaks at the target.
+    """Scale the banked section so the footprint's true terrain roll (the truth of
+    theta(l), synth.truth) peaks at the target over the analysed window.
 
-    Heights are linear in the bank amplitude (base + amp * unit), so the two grids are
-    sampled once and the peak roll is solved for the amplitude by Brent's method.
+    The peak roll is solved for the amplitude by Brent's method over the poses within
+    CALIBRATION_NEAR_M of the peak, then checked over the whole window: when the peak has
+    moved elsewhere, the solve is repeated around it. The root is then one of the
+    whole window's peak, at a fraction of the cost of solving over every pose.
     """
     opts, terrain = world.opts, world.terrain
     l = np.arange(0.0, opts.window_m + 1e-9, 0.02)
     x, y, yaw = world.path.at_arc(l + world.arc_l0)
-    spec = world.grid
-    win = spec.window(x, y, 1.5)
-    i0, i1, j0, j1 = win
-    S, N = np.meshgrid(
-        spec.s0 + np.arange(i0, i1) * spec.cell_m, spec.n0 + np.arange(j0, j1) * spec.cell_m
-    )
-    X, Y = terrain.lane.to_enu(S, N)
     bank = terrain.bank
-    base = dataclasses.replace(terrain, bank=None).height(X, Y)
-    unit = bank.unit(S, N)
-    gx0, gy0 = spec.origin_xy(i0, j0)
     target = np.radians(opts.roll_peak_deg)
 
-    def peak(amp: float) -> float:
-        g = HeightGrid(base + amp * unit, gx0, gy0, spec.cell_m, yaw=terrain.lane.azimuth)
-        return float(np.nanmax(_footprint_roll(g, x, y, yaw, footprint)))
+    def with_amp(amp: float) -> TerrainModel:
+        return dataclasses.replace(terrain, bank=dataclasses.replace(bank, amp_m=float(amp)))
 
-    amp = brentq(lambda a: peak(a) - target, 0.02, 2.0, xtol=1e-6)
+    def rolls(amp: float, sel) -> np.ndarray:
+        return _footprint_roll(with_amp(amp), x[sel], y[sel], yaw[sel], footprint)
+
+    amp = bank.amp_m
+    k = int(np.nanargmax(rolls(amp, slice(None))))
+    for _ in range(CALIBRATION_ROUNDS):
+        near = np.abs(l - l[k]) <= CALIBRATION_NEAR_M
+        amp = brentq(
+            lambda a, near=near: float(np.nanmax(rolls(a, near))) - target, 0.02, 2.0, xtol=1e-6
+        )
+        full = rolls(amp, slice(None))
+        k = int(np.nanargmax(full))
+        if near[k]:
+            break
+    else:
+        raise RuntimeError("bank calibration: the roll peak kept moving")
     terrain.bank = dataclasses.replace(bank, amp_m=float(amp))
     world.notes["bank_amp_m"] = float(amp)

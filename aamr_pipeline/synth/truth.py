@@ -1,0 +1,321 @@
+"""The true wheel contacts and terrain planes theta(l) of a synthetic world.
+
+This is the ground truth that the model stage's estimate is scored against, so it
+shares no code with that stage (ARCHITECTURE.md: "its own contact solver on the true
+surface"): nothing here imports ``aamr_pipeline.model`` or the plane-angle helpers of
+``aamr_pipeline.frames``, and the surface is the analytic height function itself,
+evaluated where it is needed, never a grid or an interpolant of one.
+
+A wheel is a disc of radius r and width w whose axle is across the heading: it rests
+on the highest ground under it, its centre at
+
+    max over u in [-r, r], v in [-w/2, w/2] of  z(p + u e_heading + v e_left) + sqrt(r^2 - u^2)
+
+and its contact height is that centre height minus r. The maximum is found by brute
+force on a dense (u, v) lattice of the disc's footprint, then each of the best few
+local maxima of the lattice is refined by a shrinking stencil search, so the contact
+height is exact to a few micrometres or better on any surface that is smooth at the
+lattice scale, and an edge (a step, a post) is approached to within the final stencil
+step. Every value returned is a value of the surface at a point of the footprint, so
+a contact is never above the true one.
+
+The plane through the W contacts is the least-squares z = a x' + b y' + c in the
+heading frame at the reference point (x' forward, y' left), n' = (-a, -b, 1)/|.|,
+and theta(l) = [h, roll, pitch] with (ARCHITECTURE.md, terrain plane)
+
+    roll = atan2(-n_y', sqrt(n_x'^2 + n_z'^2)),  pitch = atan2(n_x', n_z'),  h = c.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+HeightFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""A vectorised surface z = height(x, y) (ENU m, float64 arrays of any one shape)."""
+
+# Defaults: lattice steps of at most 5 mm along the heading and 5 cm across the tyre
+# (both edges and the middle of a 10 cm tyre); of the 3 best local maxima of the
+# lattice, those within 1 mm of the best node are refined; the stencil starts at half
+# the lattice step and is halved 12 times (down to about 1.2 um along, 12 um across).
+# On the soergel lane the contacts agree with a 0.25 x 1 mm lattice (refined the same
+# way) to 1e-11 m, at about 0.6 ms of CPU per wheel and pose.
+DU_M = 0.005
+DV_M = 0.05
+CANDIDATES = 3
+MARGIN_M = 0.001
+REFINE_STEPS = 12
+BLOCK_POINTS = 1_000_000
+
+
+@dataclass(frozen=True)
+class TrueContacts:
+    """Per reference pose and wheel, each (N, W): the wheel centre's ground position
+    (x, y, ENU m), the contact height z (the disc's lowest point, m), where the disc
+    touches the ground in the wheel frame (u along the heading, v to the left, m) and
+    whether the surface was defined (finite) over the whole footprint."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    valid: np.ndarray
+
+
+@dataclass(frozen=True)
+class TruePlanes:
+    """theta(l) of the footprint at N reference poses, each (N,): h (m), roll and pitch
+    (rad), the unit normal in ENU (nx, ny, nz) and validity (every wheel's contact
+    defined). Invalid planes hold NaN."""
+
+    h: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    nx: np.ndarray
+    ny: np.ndarray
+    nz: np.ndarray
+    valid: np.ndarray
+
+
+def footprint_lattice(radius_m: float, width_m: float, du_m: float = DU_M, dv_m: float = DV_M):
+    """The brute-force lattice of a wheel's footprint: u (n_u,) along the heading,
+    odd in number so u = 0 (the disc's lowest point) is on it, and v (n_v,) across the
+    tyre, both edges included (n_v = 1, v = 0, for a zero width)."""
+    n_u = int(np.ceil(2.0 * radius_m / du_m)) + 1
+    n_u += 1 - n_u % 2
+    u = np.linspace(-radius_m, radius_m, n_u)
+    if width_m > 0.0:
+        n_v = max(2, int(np.ceil(width_m / dv_m)) + 1)
+        v = np.linspace(-0.5 * width_m, 0.5 * width_m, n_v)
+    else:
+        v = np.zeros(1)
+    return u, v
+
+
+def disc_lift(u, radius_m: float):
+    """Height of the disc's rim above its lowest point at u along the heading:
+    r - sqrt(r^2 - u^2) below the centre, i.e. the centre sits sqrt(r^2 - u^2) above
+    ground touched at u."""
+    u = np.asarray(u, dtype=float)
+    return np.sqrt(np.maximum(radius_m * radius_m - u * u, 0.0))
+
+
+def wheel_centres(x, y, yaw, wheels_xy_m):
+    """ENU positions (N, W) of the wheels at reference poses (x, y, yaw) (N,), from
+    their heading-frame offsets (W, 2)."""
+    x = np.atleast_1d(np.asarray(x, dtype=float))
+    y = np.atleast_1d(np.asarray(y, dtype=float))
+    yaw = np.atleast_1d(np.asarray(yaw, dtype=float))
+    w = np.asarray(wheels_xy_m, dtype=float).reshape(-1, 2)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    return x[:, None] + c * w[:, 0] - s * w[:, 1], y[:, None] + s * w[:, 0] + c * w[:, 1]
+
+
+def true_wheel_contacts(
+    height: HeightFn,
+    x,
+    y,
+    yaw,
+    wheels_xy_m,
+    radius_m: float,
+    width_m: float,
+    *,
+    du_m: float = DU_M,
+    dv_m: float = DV_M,
+    candidates: int = CANDIDATES,
+    margin_m: float = MARGIN_M,
+    refine_steps: int = REFINE_STEPS,
+    block_points: int = BLOCK_POINTS,
+) -> TrueContacts:
+    """Where every wheel rests on the surface ``height`` at every reference pose.
+
+    x, y, yaw: (N,) reference positions (ENU m) and headings (rad); wheels_xy_m: (W, 2)
+    wheel offsets in the heading frame; radius_m, width_m: the wheel disc. Poses are
+    processed in blocks of about ``block_points`` surface evaluations (memory stays
+    bounded for any N). See the module docstring for the method.
+    """
+    if radius_m <= 0.0 or width_m < 0.0:
+        raise ValueError(f"wheel radius must be > 0 and width >= 0, got {radius_m}, {width_m}")
+    yaw = np.atleast_1d(np.asarray(yaw, dtype=float))
+    cx, cy = wheel_centres(x, y, yaw, wheels_xy_m)
+    n, w = cx.shape
+    u, v = footprint_lattice(radius_m, width_m, du_m, dv_m)
+    k = max(1, min(candidates, u.size * v.size))
+    out = {name: np.empty((n, w)) for name in ("z", "u", "v")}
+    valid = np.empty((n, w), dtype=bool)
+    block = max(1, block_points // (w * u.size * v.size))
+    for a in range(0, n, block):
+        b = min(n, a + block)
+        z, tu, tv, ok = _block_contacts(
+            height, cx[a:b], cy[a:b], yaw[a:b], u, v, radius_m, width_m, k, margin_m, refine_steps
+        )
+        out["z"][a:b], out["u"][a:b], out["v"][a:b], valid[a:b] = z, tu, tv, ok
+    return TrueContacts(cx, cy, out["z"], out["u"], out["v"], valid)
+
+
+def _block_contacts(height, cx, cy, yaw, u, v, radius_m, width_m, k, margin_m, refine_steps):
+    """Contacts of a block of poses: (contact z, touch u, touch v, valid), each (nb, W)."""
+    nb, w = cx.shape
+    n_u, n_v = u.size, v.size
+    cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    # 1. Brute force on the lattice: f (nb, W, n_u, n_v), the centre height if the disc
+    # touched the ground at that node.
+    uu, vv = u[:, None], v[None, :]
+    c4, s4 = cos[..., None, None], sin[..., None, None]
+    px = cx[..., None, None] + c4 * uu - s4 * vv
+    py = cy[..., None, None] + s4 * uu + c4 * vv
+    f = height(px, py) + disc_lift(u, radius_m)[:, None]
+    ok = np.isfinite(f).all(axis=(-2, -1))
+    f = np.where(np.isfinite(f), f, -np.inf)
+    # 2. Candidates: the k best lattice nodes that are local maxima (8-neighbourhood)
+    # and within margin_m of the wheel's best node. A second hump whose top falls
+    # between nodes can be the higher one; it is refined too.
+    pad = np.pad(f, [(0, 0), (0, 0), (1, 1), (1, 1)], constant_values=-np.inf)
+    peak = np.ones(f.shape, dtype=bool)
+    for du in (-1, 0, 1):
+        for dv in (-1, 0, 1):
+            if du or dv:
+                peak &= f >= pad[..., 1 + du : 1 + du + n_u, 1 + dv : 1 + dv + n_v]
+    flat_f = f.reshape(nb, w, n_u * n_v)
+    ranked = np.where(peak.reshape(flat_f.shape), flat_f, -np.inf)
+    if k < ranked.shape[-1]:
+        idx = np.argpartition(-ranked, k - 1, axis=-1)[..., :k]
+    else:
+        idx = np.broadcast_to(np.arange(ranked.shape[-1]), ranked.shape)
+    cand_f = np.take_along_axis(ranked, idx, axis=-1)
+    best = flat_f.max(axis=-1, keepdims=True)
+    keep = np.isfinite(cand_f) & (cand_f >= best - margin_m)
+    # The best node is a local maximum of the lattice, so every wheel keeps one.
+    keep |= (cand_f == best) & ok[..., None]
+    wi, wj, kk = np.nonzero(keep)
+    iu, iv = np.divmod(idx[wi, wj, kk], n_v)
+    tu, tv, tf = _refine(
+        height,
+        cx[wi, wj],
+        cy[wi, wj],
+        cos[wi, 0],
+        sin[wi, 0],
+        u[iu],
+        v[iv],
+        cand_f[wi, wj, kk],
+        u,
+        v,
+        radius_m,
+        width_m,
+        refine_steps,
+    )
+    top = np.full((nb, w, idx.shape[-1]), -np.inf)
+    top_u = np.zeros(top.shape)
+    top_v = np.zeros(top.shape)
+    top[wi, wj, kk], top_u[wi, wj, kk], top_v[wi, wj, kk] = tf, tu, tv
+    j = np.argmax(top, axis=-1)[..., None]
+    zc = np.take_along_axis(top, j, axis=-1)[..., 0] - radius_m
+    touch_u = np.take_along_axis(top_u, j, axis=-1)[..., 0]
+    touch_v = np.take_along_axis(top_v, j, axis=-1)[..., 0]
+    nan = np.where(ok, 0.0, np.nan)
+    return zc + nan, touch_u + nan, touch_v + nan, ok
+
+
+# The 3 x 3 stencil without its centre: (du, dv) in lattice half-steps.
+_STENCIL_U = np.array([-1.0, -1.0, -1.0, 0.0, 0.0, 1.0, 1.0, 1.0])
+_STENCIL_V = np.array([-1.0, 0.0, 1.0, -1.0, 1.0, -1.0, 0.0, 1.0])
+
+
+def _refine(height, cx, cy, cos, sin, bu, bv, bf, u, v, radius_m, width_m, steps):
+    """Climb from lattice nodes (bu, bv) with values bf (M,): a 3 x 3 stencil around
+    the best point so far, clamped to the footprint, its step halved each time from
+    half the lattice step. The best node of a lattice is within half a step of its
+    hump's top (per axis, for a hump wider than the step), so the climb reaches it.
+    Returns the best (u, v, f) found, each (M,)."""
+    step_u = 0.5 * (u[1] - u[0])
+    step_v = 0.5 * (v[1] - v[0]) if v.size > 1 else 0.0
+    half_w = 0.5 * width_m
+    cx, cy, cos, sin = cx[:, None], cy[:, None], cos[:, None], sin[:, None]
+    for _ in range(steps):
+        tu = np.clip(bu[:, None] + step_u * _STENCIL_U, -radius_m, radius_m)
+        tv = np.clip(bv[:, None] + step_v * _STENCIL_V, -half_w, half_w)
+        tf = height(cx + cos * tu - sin * tv, cy + sin * tu + cos * tv) + disc_lift(tu, radius_m)
+        tf = np.where(np.isfinite(tf), tf, -np.inf)
+        j = np.argmax(tf, axis=-1)[:, None]
+        new = np.take_along_axis(tf, j, axis=-1)[:, 0]
+        better = new > bf
+        bu = np.where(better, np.take_along_axis(tu, j, axis=-1)[:, 0], bu)
+        bv = np.where(better, np.take_along_axis(tv, j, axis=-1)[:, 0], bv)
+        bf = np.where(better, new, bf)
+        step_u *= 0.5
+        step_v *= 0.5
+    return bu, bv, bf
+
+
+def least_squares_planes(wheels_xy_m, contact_z):
+    """The planes z = a x' + b y' + c (heading frame) that best fit, in least squares,
+    the contact heights ``contact_z`` (N, W) of the wheels at heading-frame offsets
+    ``wheels_xy_m`` (W, 2). Returns a, b, c, each (N,) (NaN where a contact is NaN).
+
+    Solved by ``numpy.linalg.lstsq`` with the N poses as right-hand sides (the design
+    is the same for every pose); it needs three wheels not on one line.
+    """
+    wheels = np.asarray(wheels_xy_m, dtype=float).reshape(-1, 2)
+    z = np.atleast_2d(np.asarray(contact_z, dtype=float))
+    design = np.column_stack([wheels[:, 0], wheels[:, 1], np.ones(len(wheels))])
+    if np.linalg.matrix_rank(design) < 3:
+        raise ValueError("a plane needs three wheels that are not on one line")
+    finite = np.isfinite(z).all(axis=1)
+    coef, *_ = np.linalg.lstsq(design, np.where(finite[:, None], z, 0.0).T, rcond=None)
+    nan = np.where(finite, 0.0, np.nan)
+    return coef[0] + nan, coef[1] + nan, coef[2] + nan
+
+
+def plane_attitude(a, b):
+    """Unit normal (heading frame), roll and pitch of planes z = a x' + b y' + c.
+
+    n' = (-a, -b, 1) / |(-a, -b, 1)|, roll = atan2(-n_y', sqrt(n_x'^2 + n_z'^2)),
+    pitch = atan2(n_x', n_z') (ARCHITECTURE.md: roll > 0 lifts the left side, pitch > 0
+    lowers the nose). Returns (nx', ny', nz', roll, pitch), each shaped like a.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    norm = np.sqrt(a * a + b * b + 1.0)
+    nx, ny, nz = -a / norm, -b / norm, 1.0 / norm
+    roll = np.arctan2(-ny, np.sqrt(nx * nx + nz * nz))
+    pitch = np.arctan2(nx, nz)
+    return nx, ny, nz, roll, pitch
+
+
+def true_planes(
+    height: HeightFn,
+    x,
+    y,
+    yaw,
+    wheels_xy_m,
+    radius_m: float,
+    width_m: float,
+    **solver,
+) -> tuple[TruePlanes, TrueContacts]:
+    """theta(l) = [h, roll, pitch] of the footprint at reference poses (x, y, yaw)
+    (N,) on the surface ``height``: exact contacts (:func:`true_wheel_contacts`, whose
+    keyword options ``solver`` passes on), least-squares plane, its attitude; the
+    normal is returned in ENU (rotated by the heading about z)."""
+    yaw = np.atleast_1d(np.asarray(yaw, dtype=float))
+    contacts = true_wheel_contacts(height, x, y, yaw, wheels_xy_m, radius_m, width_m, **solver)
+    a, b, c = least_squares_planes(wheels_xy_m, contacts.z)
+    nx_h, ny_h, nz, roll, pitch = plane_attitude(a, b)
+    valid = contacts.valid.all(axis=1) & np.isfinite(c)
+    cos, sin = np.cos(yaw), np.sin(yaw)
+
+    def keep(q):
+        return np.where(valid, q, np.nan)
+
+    planes = TruePlanes(
+        h=keep(c),
+        roll=keep(roll),
+        pitch=keep(pitch),
+        nx=keep(cos * nx_h - sin * ny_h),
+        ny=keep(sin * nx_h + cos * ny_h),
+        nz=keep(nz),
+        valid=valid,
+    )
+    return planes, contacts
