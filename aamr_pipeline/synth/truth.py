@@ -13,11 +13,15 @@ on the highest ground under it, its centre at
 
 and its contact height is that centre height minus r. The maximum is found by brute
 force on a dense (u, v) lattice of the disc's footprint, then each of the best few
-local maxima of the lattice is refined by a shrinking stencil search, so the contact
-height is exact to a few micrometres or better on any surface that is smooth at the
-lattice scale, and an edge (a step, a post) is approached to within the final stencil
-step. Every value returned is a value of the surface at a point of the footprint, so
-a contact is never above the true one.
+local maxima of the lattice is refined by a pattern search (a 3 x 3 stencil that moves
+uphill and is halved when it cannot). On a surface with a continuous slope (every
+TerrainModel: planes, cosines, Gaussians, smoothstep and rounded banks) whose humps
+are wider than the lattice step, the contact is exact to well under a micrometre; an
+edge across or along the heading (a step, a trench, a kerb) is approached to within
+the final stencil step (about 1 um). An edge or a kink oblique to the wheel's axes can
+stop the climb short, at worst by the lattice's own error (about 0.1 mm for a 5 mm
+step). Every value returned is the surface's at a point of the footprint, so a contact
+is never above the true one.
 
 The plane through the W contacts is the least-squares z = a x' + b y' + c in the
 heading frame at the reference point (x' forward, y' left), n' = (-a, -b, 1)/|.|,
@@ -38,15 +42,15 @@ HeightFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 # Defaults: lattice steps of at most 5 mm along the heading and 5 cm across the tyre
 # (both edges and the middle of a 10 cm tyre); of the 3 best local maxima of the
-# lattice, those within 1 mm of the best node are refined; the stencil starts at half
-# the lattice step and is halved 12 times (down to about 1.2 um along, 12 um across).
-# On the soergel lane the contacts agree with a 0.25 x 1 mm lattice (refined the same
-# way) to 1e-11 m, at about 0.6 ms of CPU per wheel and pose.
+# lattice, those within 1 mm of the best node are refined; the stencil starts at 2.5 mm
+# and is halved 12 times (down to about 1.2 um). On the soergel lane the contacts agree
+# with a 0.25 x 1 mm lattice (refined the same way) to 2e-12 m, at about 0.6 ms of CPU
+# per wheel and pose.
 DU_M = 0.005
 DV_M = 0.05
 CANDIDATES = 3
 MARGIN_M = 0.001
-REFINE_STEPS = 12
+HALVINGS = 12
 BLOCK_POINTS = 1_000_000
 
 
@@ -127,7 +131,7 @@ def true_wheel_contacts(
     dv_m: float = DV_M,
     candidates: int = CANDIDATES,
     margin_m: float = MARGIN_M,
-    refine_steps: int = REFINE_STEPS,
+    halvings: int = HALVINGS,
     block_points: int = BLOCK_POINTS,
 ) -> TrueContacts:
     """Where every wheel rests on the surface ``height`` at every reference pose.
@@ -150,13 +154,13 @@ def true_wheel_contacts(
     for a in range(0, n, block):
         b = min(n, a + block)
         z, tu, tv, ok = _block_contacts(
-            height, cx[a:b], cy[a:b], yaw[a:b], u, v, radius_m, width_m, k, margin_m, refine_steps
+            height, cx[a:b], cy[a:b], yaw[a:b], u, v, radius_m, width_m, k, margin_m, halvings
         )
         out["z"][a:b], out["u"][a:b], out["v"][a:b], valid[a:b] = z, tu, tv, ok
     return TrueContacts(cx, cy, out["z"], out["u"], out["v"], valid)
 
 
-def _block_contacts(height, cx, cy, yaw, u, v, radius_m, width_m, k, margin_m, refine_steps):
+def _block_contacts(height, cx, cy, yaw, u, v, radius_m, width_m, k, margin_m, halvings):
     """Contacts of a block of poses: (contact z, touch u, touch v, valid), each (nb, W)."""
     nb, w = cx.shape
     n_u, n_v = u.size, v.size
@@ -205,7 +209,7 @@ def _block_contacts(height, cx, cy, yaw, u, v, radius_m, width_m, k, margin_m, r
         v,
         radius_m,
         width_m,
-        refine_steps,
+        halvings,
     )
     top = np.full((nb, w, idx.shape[-1]), -np.inf)
     top_u = np.zeros(top.shape)
@@ -219,34 +223,50 @@ def _block_contacts(height, cx, cy, yaw, u, v, radius_m, width_m, k, margin_m, r
     return zc + nan, touch_u + nan, touch_v + nan, ok
 
 
-# The 3 x 3 stencil without its centre: (du, dv) in lattice half-steps.
+# The 3 x 3 stencil without its centre, in units of its step; a climb ends after this
+# many stencils at most (a lower bound on the contact, as every point is the surface's).
+MAX_STENCILS = 200
 _STENCIL_U = np.array([-1.0, -1.0, -1.0, 0.0, 0.0, 1.0, 1.0, 1.0])
 _STENCIL_V = np.array([-1.0, 0.0, 1.0, -1.0, 1.0, -1.0, 0.0, 1.0])
 
 
-def _refine(height, cx, cy, cos, sin, bu, bv, bf, u, v, radius_m, width_m, steps):
-    """Climb from lattice nodes (bu, bv) with values bf (M,): a 3 x 3 stencil around
-    the best point so far, clamped to the footprint, its step halved each time from
-    half the lattice step. The best node of a lattice is within half a step of its
-    hump's top (per axis, for a hump wider than the step), so the climb reaches it.
+def _refine(height, cx, cy, cos, sin, bu, bv, bf, u, v, radius_m, width_m, halvings):
+    """Climb from lattice nodes (bu, bv), values bf (M,), by pattern search: the 3 x 3
+    stencil around the best point so far, clamped to the footprint, moves to its best
+    point when that is higher and is halved when none is; it stops after ``halvings``
+    halvings. The stencil starts square, at half the step along (the best node of a
+    lattice is within half a step of its hump's top, for a hump wider than the step):
+    a stencil as long across as the lattice's step there would stall on a ridge running
+    diagonally to it, where a square one moves up along it.
     Returns the best (u, v, f) found, each (M,)."""
-    step_u = 0.5 * (u[1] - u[0])
-    step_v = 0.5 * (v[1] - v[0]) if v.size > 1 else 0.0
+    m = bu.size
+    bu, bv, bf = bu.copy(), bv.copy(), bf.copy()
+    step_u = np.full(m, 0.5 * (u[1] - u[0]))
+    step_v = step_u.copy() if v.size > 1 else np.zeros(m)
+    left = np.full(m, halvings)
     half_w = 0.5 * width_m
-    cx, cy, cos, sin = cx[:, None], cy[:, None], cos[:, None], sin[:, None]
-    for _ in range(steps):
-        tu = np.clip(bu[:, None] + step_u * _STENCIL_U, -radius_m, radius_m)
-        tv = np.clip(bv[:, None] + step_v * _STENCIL_V, -half_w, half_w)
-        tf = height(cx + cos * tu - sin * tv, cy + sin * tu + cos * tv) + disc_lift(tu, radius_m)
-        tf = np.where(np.isfinite(tf), tf, -np.inf)
+    active = np.arange(m)
+    for _ in range(MAX_STENCILS):
+        if active.size == 0:
+            break
+        a = active
+        tu = np.clip(bu[a, None] + step_u[a, None] * _STENCIL_U, -radius_m, radius_m)
+        tv = np.clip(bv[a, None] + step_v[a, None] * _STENCIL_V, -half_w, half_w)
+        ca, sa = cos[a, None], sin[a, None]
+        tf = height(cx[a, None] + ca * tu - sa * tv, cy[a, None] + sa * tu + ca * tv)
+        tf = np.where(np.isfinite(tf), tf + disc_lift(tu, radius_m), -np.inf)
         j = np.argmax(tf, axis=-1)[:, None]
         new = np.take_along_axis(tf, j, axis=-1)[:, 0]
-        better = new > bf
-        bu = np.where(better, np.take_along_axis(tu, j, axis=-1)[:, 0], bu)
-        bv = np.where(better, np.take_along_axis(tv, j, axis=-1)[:, 0], bv)
-        bf = np.where(better, new, bf)
-        step_u *= 0.5
-        step_v *= 0.5
+        up = new > bf[a]
+        moved = a[up]
+        bu[moved] = np.take_along_axis(tu, j, axis=-1)[up, 0]
+        bv[moved] = np.take_along_axis(tv, j, axis=-1)[up, 0]
+        bf[moved] = new[up]
+        stay = a[~up]
+        step_u[stay] *= 0.5
+        step_v[stay] *= 0.5
+        left[stay] -= 1
+        active = a[left[a] > 0]
     return bu, bv, bf
 
 
