@@ -197,7 +197,7 @@ class TerrainConfig(_Model):
     min_wheel_coverage: float = Field(0.8, gt=0.0, le=1.0)
     contact_along_m: float = Field(0.01, ge=0.001, le=1.0)
     simplify_max_rms_m: float = Field(0.01, gt=0.0, le=1.0)
-    simplifier: Literal["fast-simplification", "open3d"] = "fast-simplification"
+    simplifier: Literal["meshoptimizer", "fast-simplification", "open3d"] = "meshoptimizer"
     tile_length_m: float = Field(50.0, gt=1.0, le=10000.0)
     max_single_grid_cells: int = Field(8_000_000, ge=1000)
 

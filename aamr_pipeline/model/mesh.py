@@ -1,17 +1,25 @@
 """Terrain meshes: two triangles per grid cell, quadric simplification, repair, and the
 vertical error of the simplified mesh against the full one.
 
-World coordinates stay float64; Open3D (and its float32 ray casting) only ever sees
-coordinates with a local origin subtracted.
+World coordinates stay float64; a simplifier that works in float32 (meshoptimizer,
+Open3D) only ever sees coordinates with a local origin subtracted. Repair and the
+vertical error are numpy: the model stage does not need Open3D (whose import alone
+costs seconds).
 """
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
 from .contacts import HeightGrid
+
+# The simplifiers `[terrain] simplifier` names (config.TerrainConfig).
+SIMPLIFIERS = ("meshoptimizer", "fast-simplification", "open3d")
+# fast-simplification keeps the mesh in one global state of its extension module.
+_FAST_SIMPLIFICATION = threading.Lock()
 
 
 def grid_triangles(grid: HeightGrid):
@@ -40,6 +48,16 @@ def compact(verts, tris):
     return verts[used], new_index[tris]
 
 
+def grid_mesh(grid: HeightGrid):
+    """The full mesh of a grid (:func:`grid_triangles`, unused nodes dropped) and each
+    vertex's node (flat index into the grid, row-major)."""
+    verts, tris = grid_triangles(grid)
+    used = np.zeros(len(verts), dtype=bool)
+    used[tris.ravel()] = True
+    new_index = np.cumsum(used) - 1
+    return verts[used], new_index[tris], np.flatnonzero(used)
+
+
 @dataclass
 class MeshReport:
     triangles_full: int
@@ -59,26 +77,56 @@ def _o3d_mesh(verts_local, tris):
     return m
 
 
+def _areas2(verts, tris):
+    """Twice each triangle's area and the z of its (unnormalised) normal."""
+    e1 = verts[tris[:, 1]] - verts[tris[:, 0]]
+    e2 = verts[tris[:, 2]] - verts[tris[:, 0]]
+    n = np.cross(e1, e2)
+    return np.linalg.norm(n, axis=1), n[:, 2]
+
+
+def _non_manifold(tris, area2):
+    """Triangles to drop so that no edge has more than two: on each such edge the
+    smallest ones go, one per edge and round (Open3D's remove_non_manifold_edges)."""
+    keep = np.ones(len(tris), dtype=bool)
+    while True:
+        live = np.flatnonzero(keep)
+        t = tris[live]
+        e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+        key = e[:, 0] * (int(tris.max()) + 1) + e[:, 1]
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        bad = np.flatnonzero(cnt[inv] > 2)
+        if bad.size == 0:
+            return ~keep
+        edge, tri = inv[bad], live[np.tile(np.arange(len(live)), 3)[bad]]
+        order = np.lexsort((area2[tri], edge))
+        edge, tri = edge[order], tri[order]
+        smallest = tri[np.concatenate([[True], edge[1:] != edge[:-1]])]
+        keep[smallest] = False
+
+
 def repair(verts, tris):
-    """Remove degenerate, duplicated and non-manifold triangles, flip the ones facing
-    down. Returns (verts, tris, counts of what was changed)."""
-    m = _o3d_mesh(verts, tris)
-    n0 = len(m.triangles)
-    m.remove_duplicated_vertices()
-    m.remove_degenerate_triangles()
-    n_degenerate = n0 - len(m.triangles)
-    n1 = len(m.triangles)
-    m.remove_duplicated_triangles()
-    n_duplicated = n1 - len(m.triangles)
-    n2 = len(m.triangles)
-    m.remove_non_manifold_edges()
-    n_non_manifold = n2 - len(m.triangles)
-    m.remove_unreferenced_vertices()
-    v = np.asarray(m.vertices)
-    t = np.asarray(m.triangles).copy()
-    e1 = v[t[:, 1]] - v[t[:, 0]]
-    e2 = v[t[:, 2]] - v[t[:, 0]]
-    down = np.cross(e1, e2)[:, 2] < 0
+    """Remove degenerate (a repeated vertex, zero area), duplicated and non-manifold
+    triangles and the vertices no triangle uses, flip the ones facing down. Returns
+    (verts, tris, counts of what was changed)."""
+    v = np.asarray(verts, dtype=float)
+    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    area2, _ = _areas2(v, t)
+    ok = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2]) & (area2 > 0)
+    n_degenerate = int(np.count_nonzero(~ok))
+    t, area2 = t[ok], area2[ok]
+    st = np.sort(t, axis=1)
+    order = np.lexsort(st.T[::-1])
+    st = st[order]
+    new = np.concatenate([[True], (st[1:] != st[:-1]).any(axis=1)]) if len(st) else []
+    first = np.sort(order[new])
+    n_duplicated = len(t) - len(first)
+    t, area2 = t[first], area2[first]
+    drop = _non_manifold(t, area2) if len(t) else np.zeros(0, dtype=bool)
+    t = t[~drop]
+    v, t = compact(v, t)
+    _, nz = _areas2(v, t)
+    down = nz < 0
     t[down] = t[down][:, [0, 2, 1]]
     return (
         v,
@@ -86,71 +134,157 @@ def repair(verts, tris):
         {
             "degenerate": n_degenerate,
             "duplicated": n_duplicated,
-            "non_manifold": n_non_manifold,
+            "non_manifold": int(np.count_nonzero(drop)),
             "flipped": int(down.sum()),
         },
     )
 
 
-def vertical_error(verts_a, tris_b_verts, tris_b):
-    """Vertical distance from each point of ``verts_a`` to the mesh (tris_b_verts,
-    tris_b), by vertical ray casts (local coordinates, float32); NaN where it misses."""
-    import open3d as o3d
+def surface_at_nodes(u, w, z, tris, shape, chunk: int = 1 << 20):
+    """The height of a mesh over each node of a grid, as a vertical ray cast from above
+    would find it (the highest triangle over the node, edges included); NaN where no
+    triangle lies over it. The mesh's vertices at fractional node coordinates (u, w)
+    (HeightGrid.grid_coords) and heights z.
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(tris_b_verts.astype(np.float32)), o3d.core.Tensor(tris_b.astype(np.uint32))
-    )
-    top = np.max(tris_b_verts[:, 2]) + 10.0
-    rays = np.zeros((len(verts_a), 6), dtype=np.float32)
-    rays[:, 0] = verts_a[:, 0]
-    rays[:, 1] = verts_a[:, 1]
-    rays[:, 2] = top
-    rays[:, 5] = -1.0
-    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(float)
-    z_b = top - t
-    return np.where(np.isfinite(t), verts_a[:, 2] - z_b, np.nan)
+    Exact in float64 and vectorised: each triangle is cut by the grid rows it crosses,
+    each cut gives the nodes of that row inside the triangle, and each node takes the
+    height of the triangle's plane there (``chunk`` nodes at a time).
+    """
+    ny, nx = shape
+    out = np.full(ny * nx, -np.inf)
+    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    if len(t) == 0:
+        return np.full(shape, np.nan)
+    tu, tw, tz = u[t], w[t], z[t]
+    d1u, d1w, dz1 = tu[:, 1] - tu[:, 0], tw[:, 1] - tw[:, 0], tz[:, 1] - tz[:, 0]
+    d2u, d2w, dz2 = tu[:, 2] - tu[:, 0], tw[:, 2] - tw[:, 0], tz[:, 2] - tz[:, 0]
+    det = d1u * d2w - d2u * d1w
+    # A triangle seen edge-on from above (det 0) hides nothing its neighbours do not.
+    seen = np.abs(det) > 1e-12
+    det = np.where(seen, det, 1.0)
+    # Its plane z = a + b u + c w.
+    b = (dz1 * d2w - dz2 * d1w) / det
+    c = (d1u * dz2 - d2u * dz1) / det
+    a = tz[:, 0] - b * tu[:, 0] - c * tw[:, 0]
+    eps = 1e-9
+    j0 = np.maximum(np.ceil(tw.min(axis=1) - eps), 0).astype(np.int64)
+    j1 = np.minimum(np.floor(tw.max(axis=1) + eps), ny - 1).astype(np.int64)
+    rows = np.where(seen, np.maximum(j1 - j0 + 1, 0), 0)
+    cut = np.repeat(np.arange(len(t)), rows)  # one cut per (triangle, row crossed)
+    row = j0[cut] + (np.arange(cut.size) - np.repeat(np.cumsum(rows) - rows, rows))
+    lo = np.full(cut.size, np.inf)
+    hi = np.full(cut.size, -np.inf)
+    for p, q in ((0, 1), (1, 2), (2, 0)):
+        up, wp, uq, wq = tu[cut, p], tw[cut, p], tu[cut, q], tw[cut, q]
+        dw = wq - wp
+        level = np.abs(dw) < 1e-12
+        s = (row - wp) / np.where(level, 1.0, dw)
+        cross = ~level & (s >= -eps) & (s <= 1 + eps)
+        x = np.where(cross, up + np.clip(s, 0, 1) * (uq - up), np.nan)
+        lo, hi = np.fmin(lo, x), np.fmax(hi, x)
+        on = level & (np.abs(row - wp) <= eps)  # an edge along the row
+        lo = np.where(on, np.fmin(lo, np.minimum(up, uq)), lo)
+        hi = np.where(on, np.fmax(hi, np.maximum(up, uq)), hi)
+    i0 = np.maximum(np.ceil(lo - eps), 0)
+    i1 = np.minimum(np.floor(hi + eps), nx - 1)
+    n = np.where(np.isfinite(i0) & np.isfinite(i1), np.maximum(i1 - i0 + 1, 0), 0)
+    n = n.astype(np.int64)
+    i0 = np.where(n > 0, i0, 0).astype(np.int64)
+    live = np.flatnonzero(n)
+    ends = np.cumsum(n[live])
+    k0 = 0
+    while k0 < live.size:
+        base = ends[k0 - 1] if k0 else 0
+        k1 = max(int(np.searchsorted(ends, base + chunk, side="right")), k0 + 1)
+        k = live[k0:k1]
+        m = n[k]
+        pc = np.repeat(k, m)
+        ii = i0[pc] + (np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m))
+        jj = row[pc]
+        tt = cut[pc]
+        np.maximum.at(out, jj * nx + ii, a[tt] + b[tt] * ii + c[tt] * jj)
+        k0 = k1
+    out[np.isinf(out)] = np.nan
+    return out.reshape(shape)
+
+
+def vertical_error(grid: HeightGrid, verts_a, nodes_a, verts_b, tris_b):
+    """Vertical distance from each vertex of the full mesh of ``grid`` (``verts_a`` at
+    the nodes ``nodes_a``, flat indices, as :func:`grid_mesh` gives them) down to the
+    mesh (verts_b, tris_b), world coordinates; NaN where no triangle of it lies over
+    the vertex."""
+    u, w = grid.grid_coords(verts_b[:, 0], verts_b[:, 1])
+    z_b = surface_at_nodes(u, w, verts_b[:, 2], tris_b, grid.shape).ravel()[nodes_a]
+    return verts_a[:, 2] - z_b
 
 
 def _decimate(local, tris, fraction: float, method: str):
+    target = max(4, int(len(tris) * fraction))
+    if method == "meshoptimizer":
+        import meshoptimizer
+
+        # Edge collapses onto existing vertices (the simplified mesh's vertices are
+        # nodes of the full one); the border is locked, so that the mesh keeps the
+        # corridor's outline and two tiles meet where their grids do. No error limit:
+        # the vertical error is measured afterwards.
+        idx = np.ascontiguousarray(tris, dtype=np.uint32).ravel()
+        out = np.empty_like(idx)
+        n = meshoptimizer.simplify(
+            out,
+            idx,
+            np.ascontiguousarray(local, dtype=np.float32),
+            target_index_count=3 * target,
+            target_error=1.0,
+            options=meshoptimizer.SIMPLIFY_LOCK_BORDER,
+        )
+        return local, out[:n].reshape(-1, 3).astype(np.int64)
     if method == "fast-simplification":
         import fast_simplification
 
         # agg=3: measured on the bundled sample as 9x faster than Open3D with a lower
         # vertical RMS (1.6 vs 1.9 mm at 5 %), a larger worst case at the mesh border.
-        v, t = fast_simplification.simplify(
-            local, tris.astype(np.int64), target_reduction=1.0 - fraction, agg=3
-        )
+        with _FAST_SIMPLIFICATION:
+            v, t = fast_simplification.simplify(
+                local, tris.astype(np.int64), target_reduction=1.0 - fraction, agg=3
+            )
         return np.asarray(v, dtype=float), np.asarray(t)
     m = _o3d_mesh(local, tris)
-    s = m.simplify_quadric_decimation(target_number_of_triangles=max(4, int(len(tris) * fraction)))
+    s = m.simplify_quadric_decimation(target_number_of_triangles=target)
     return np.asarray(s.vertices), np.asarray(s.triangles)
 
 
 def simplify(
+    grid: HeightGrid,
     verts,
     tris,
-    origin,
+    nodes,
+    z0: float = 0.0,
     fractions=(0.05, 0.075, 0.10),
     max_rms_m: float = 0.01,
-    method: str = "fast-simplification",
+    method: str = "meshoptimizer",
 ):
-    """Quadric decimation (``method``: "fast-simplification" or "open3d") to the smallest
-    of ``fractions`` of the triangles whose vertical RMS error against the full mesh is
-    within ``max_rms_m``; then repair.
+    """Quadric decimation (``method``, one of :data:`SIMPLIFIERS`) of the full mesh of
+    ``grid`` (verts, tris and nodes from :func:`grid_mesh`) to the smallest of
+    ``fractions`` of the triangles whose vertical RMS error against the full mesh is
+    within ``max_rms_m``; then repair. The simplifier works about the local origin
+    (grid node (0, 0), height ``z0``).
 
     Returns (verts, tris) in world coordinates and a :class:`MeshReport`.
     """
-    local = verts - origin
-    best = None
+    if method not in SIMPLIFIERS:
+        raise ValueError(f"unknown simplifier {method!r} ({', '.join(SIMPLIFIERS)})")
     if len(tris) == 0:
         return verts, tris, MeshReport(0, 0, 0.0, 0.0, 0.0, {})
+    origin = np.array([grid.x0, grid.y0, z0])
+    local = verts - origin
+    best = None
     for f in fractions:
         dv, dt = _decimate(local, tris, f, method)
         v, t, fixed = repair(dv, dt)
-        err = vertical_error(local, v, t)
-        rms = float(np.sqrt(np.nanmean(err**2))) if np.isfinite(err).any() else float("inf")
-        mx = float(np.nanmax(np.abs(err))) if np.isfinite(err).any() else float("inf")
+        err = vertical_error(grid, verts, nodes, v + origin, t)
+        hit = np.isfinite(err)
+        rms = float(np.sqrt(np.mean(err[hit] ** 2))) if hit.any() else float("inf")
+        mx = float(np.max(np.abs(err[hit]))) if hit.any() else float("inf")
         best = (v, t, MeshReport(len(tris), len(t), f, rms, mx, fixed))
         if rms <= max_rms_m:
             break

@@ -26,7 +26,7 @@ from .contacts import (
     wheel_first_seen,
 )
 from .ground import Dem, GroundParams, build_dem, corridor_mask, grid_extent
-from .mesh import MeshReport, compact, grid_triangles, simplify
+from .mesh import MeshReport, grid_mesh, simplify
 
 
 def _missing_ranges(l: np.ndarray, ok: np.ndarray) -> list[tuple[float, float]]:
@@ -307,12 +307,12 @@ def _model_tile(
     grid = dem.grid()
     _add(timings, "grid_s", t0)
     t0 = time.perf_counter()
-    verts, tris = compact(*grid_triangles(grid))
+    verts, tris, nodes = grid_mesh(grid)
     _add(timings, "mesh_s", t0)
     t0 = time.perf_counter()
-    origin = np.array([x0, y0, float(np.nanmedian(dem.heights)) if verts.size else 0.0])
+    z0 = float(np.nanmedian(dem.heights)) if verts.size else 0.0
     s_verts, s_tris, report = simplify(
-        verts, tris, origin, max_rms_m=tc.simplify_max_rms_m, method=tc.simplifier
+        grid, verts, tris, nodes, z0, max_rms_m=tc.simplify_max_rms_m, method=tc.simplifier
     )
     _add(timings, "simplify_s", t0)
     t0 = time.perf_counter()

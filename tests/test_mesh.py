@@ -1,0 +1,142 @@
+"""Terrain meshes: the full grid mesh, repair, the simplified mesh's vertical error
+(against an exact plane and against Open3D's ray casting) and the simplifiers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aamr_pipeline.model.contacts import HeightGrid
+from aamr_pipeline.model.mesh import (
+    SIMPLIFIERS,
+    _decimate,
+    grid_mesh,
+    repair,
+    simplify,
+    surface_at_nodes,
+    vertical_error,
+)
+
+
+def bumpy_grid(n: int = 120, cell: float = 0.05, holes: bool = True) -> HeightGrid:
+    """A smooth terrain with a bump and a ridge, a hole and a ragged edge."""
+    x0, y0 = 1000.0, -2000.0  # far from the origin, as ENU grids are
+    j, i = np.mgrid[0:n, 0:n] * cell
+    z = 0.05 * i - 0.02 * j + 0.3 * np.exp(-((i - 3) ** 2 + (j - 3) ** 2) / 0.5)
+    z += 0.05 * np.sin(2 * i) + 12.0
+    if holes:
+        z[40:55, 60:70] = np.nan
+        z[:, :10][np.add.outer(np.arange(n), np.arange(10)) % 7 == 0] = np.nan
+    return HeightGrid(z, x0, y0, cell)
+
+
+def test_grid_mesh_covers_the_valid_cells_with_upward_triangles():
+    g = bumpy_grid()
+    verts, tris, nodes = grid_mesh(g)
+    X, Y = g.node_xy()
+    assert np.allclose(verts[:, 0], X.ravel()[nodes])
+    assert np.allclose(verts[:, 2], g.heights.ravel()[nodes])
+    e1 = verts[tris[:, 1]] - verts[tris[:, 0]]
+    e2 = verts[tris[:, 2]] - verts[tris[:, 0]]
+    assert (np.cross(e1, e2)[:, 2] > 0).all()
+    ok = np.isfinite(g.heights)
+    cells = ok[:-1, :-1] & ok[:-1, 1:] & ok[1:, :-1] & ok[1:, 1:]
+    assert len(tris) == 2 * cells.sum()
+
+
+def test_surface_at_nodes_is_exact_on_planes_and_empty_outside():
+    # Two triangles of a tilted plane over nodes (0..4, 0..3), one triangle seen from
+    # above (a fold's lower sheet) under the higher one.
+    u = np.array([0.0, 4.0, 4.0, 0.0, 0.5, 3.5, 3.5])
+    w = np.array([0.0, 0.0, 3.0, 3.0, 0.5, 0.5, 2.5])
+    z = 1.0 + 0.1 * u - 0.2 * w
+    z[4:] -= 0.5
+    tris = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6]])
+    s = surface_at_nodes(u, w, z, tris, (6, 7))
+    jj, ii = np.mgrid[0:6, 0:7]
+    inside = (ii <= 4) & (jj <= 3)
+    assert np.allclose(s[inside], (1.0 + 0.1 * ii - 0.2 * jj)[inside], atol=1e-12)
+    assert np.isnan(s[~inside]).all()
+    # Fractional vertices: only the nodes inside the triangle (edges included) are hit.
+    u, w = np.array([0.5, 3.0, 0.5]), np.array([0.5, 0.5, 3.0])
+    s = surface_at_nodes(u, w, np.zeros(3), np.array([[0, 1, 2]]), (5, 5))
+    hit = np.argwhere(np.isfinite(s))
+    assert {(int(j), int(i)) for j, i in hit} == {(1, 1), (1, 2), (2, 1)}
+
+
+def test_vertical_error_matches_open3d_ray_casting():
+    o3d = pytest.importorskip("open3d")
+    g = bumpy_grid()
+    verts, tris, nodes = grid_mesh(g)
+    origin = np.array([g.x0, g.y0, 12.0])
+    # fast-simplification moves vertices off the nodes: the general case.
+    v, t, _ = repair(*_decimate(verts - origin, tris, 0.05, "fast-simplification"))
+    v = v + origin
+    err = vertical_error(g, verts, nodes, v, t)
+    # The same by vertical rays, as the stage measured it with Open3D.
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor((v - origin).astype(np.float32)), o3d.core.Tensor(t.astype(np.uint32))
+    )
+    rays = np.zeros((len(verts), 6), dtype=np.float32)
+    rays[:, :2] = (verts - origin)[:, :2]
+    rays[:, 2] = 10.0
+    rays[:, 5] = -1.0
+    hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(float)
+    ref = (verts - origin)[:, 2] - (10.0 - hit)
+    both = np.isfinite(ref) & np.isfinite(err)
+    assert both.sum() > 0.9 * len(verts)
+    assert np.abs(err[both] - ref[both]).max() < 1e-4
+    # Float32 rays miss a few nodes on the mesh's edges; no node is missed here alone.
+    assert (np.isfinite(ref) & ~np.isfinite(err)).sum() <= 0.001 * len(verts)
+
+
+def test_repair_counts_what_it_removes_and_flips():
+    v = np.array(
+        [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0], [0.5, 0.5, 0.1], [0.5, 0.5, -0.1]],
+        float,
+    )
+    tris = np.array(
+        [
+            [0, 1, 2],  # kept
+            [1, 2, 3],  # kept, facing down: flipped
+            [2, 1, 0],  # the first one again (reversed): duplicated
+            [0, 0, 1],  # degenerate: a repeated vertex
+            [0, 1, 4],  # degenerate: no area (collinear)
+            [1, 2, 5],  # a third and fourth (smaller) one on edge 1-2: non-manifold
+            [2, 1, 6],
+        ]
+    )
+    rv, rt, fixed = repair(v, tris)
+    assert fixed["degenerate"] == 2 and fixed["duplicated"] == 1
+    assert fixed["non_manifold"] == 2
+    assert len(rt) == 2
+    e1 = rv[rt[:, 1]] - rv[rt[:, 0]]
+    e2 = rv[rt[:, 2]] - rv[rt[:, 0]]
+    assert (np.cross(e1, e2)[:, 2] > 0).all() and fixed["flipped"] == 1
+    assert len(rv) == 4  # unreferenced vertices dropped
+
+
+@pytest.mark.parametrize("method", SIMPLIFIERS)
+def test_simplify_keeps_the_vertical_error_small(method):
+    g = bumpy_grid()
+    verts, tris, nodes = grid_mesh(g)
+    v, t, report = simplify(g, verts, tris, nodes, z0=12.0, method=method)
+    assert report.triangles_full == len(tris) and report.triangles_simplified == len(t)
+    # fast-simplification stops short of its target on a mesh this small and ragged.
+    assert len(t) <= (0.10 if method == "meshoptimizer" else 0.15) * len(tris)
+    assert report.vertical_rms_m < 0.005 and report.vertical_max_m < 0.1
+    err = vertical_error(g, verts, nodes, v, t)
+    assert np.isclose(np.sqrt(np.nanmean(err**2)), report.vertical_rms_m)
+    if method == "meshoptimizer":
+        # Edge collapses onto existing vertices: every vertex is a node of the grid,
+        # and the locked border keeps the outline, so every node is under the mesh.
+        assert np.isin(v[:, :2].view("f8,f8"), verts[:, :2].view("f8,f8")).all()
+        assert np.isfinite(err).all()
+
+
+def test_simplify_of_an_empty_mesh():
+    g = HeightGrid(np.full((5, 5), np.nan), 0.0, 0.0, 0.05)
+    verts, tris, nodes = grid_mesh(g)
+    v, t, report = simplify(g, verts, tris, nodes)
+    assert len(t) == 0 and report.triangles_full == 0
