@@ -45,7 +45,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import DataError
-from .io import atomic_dir, input_record, package_versions, save_npz, sha256_file, write_json
+from .io import (
+    atomic_dir,
+    input_record,
+    package_versions,
+    save_npz,
+    sha256_file,
+    sha256_files,
+    write_json,
+)
 
 F64, F32, I32, I16, I64, BOOL, STR = (
     pa.float64(),
@@ -219,6 +227,13 @@ def _file_hash(path: Path) -> str:
     return input_record(path)["sha256"] if path.is_dir() else sha256_file(path)
 
 
+def _file_hashes(paths: list[Path]) -> list[str]:
+    """:func:`_file_hash` of each path, the files hashed two at a time."""
+    files = [p for p in paths if not p.is_dir()]
+    known = dict(zip(files, sha256_files(files), strict=True))
+    return [known[p] if p in known else _file_hash(p) for p in paths]
+
+
 def _rerun(stage: str) -> str:
     return f"rerun `aamr {stage}`"
 
@@ -270,11 +285,12 @@ class RunDir:
         if stage in self._verified:
             return self._verified[stage]
         man = self.manifest(stage)
-        for name in STAGES[stage].outputs:
-            f = self.folder(stage) / name
+        files = [self.folder(stage) / name for name in STAGES[stage].outputs]
+        for f in files:
             if not f.exists():
                 raise DataError(f"{f}: missing ({stage}/ is incomplete); {_rerun(stage)}")
-            if _file_hash(f) != man["outputs"].get(name):
+        for name, f, h in zip(STAGES[stage].outputs, files, _file_hashes(files), strict=True):
+            if h != man["outputs"].get(name):
                 raise DataError(
                     f"{f}: does not match {self.path(f'{stage}/{MANIFEST}')} "
                     f"(edited or stale); {_rerun(stage)}"
@@ -437,7 +453,8 @@ class StageWriter:
         **details: Any,
     ) -> dict:
         """Hash the outputs, write the manifest last; returns it."""
-        missing = [n for n in STAGES[self.stage].outputs if not (self.folder / n).exists()]
+        outputs = STAGES[self.stage].outputs
+        missing = [n for n in outputs if not (self.folder / n).exists()]
         if missing:
             raise RuntimeError(f"{self.stage}: outputs not written: {', '.join(missing)}")
         man = {
@@ -445,7 +462,9 @@ class StageWriter:
             "fingerprint": fingerprint(inputs, config),
             "inputs": dict(inputs),
             "config": config,
-            "outputs": {n: _file_hash(self.folder / n) for n in STAGES[self.stage].outputs},
+            "outputs": dict(
+                zip(outputs, _file_hashes([self.folder / n for n in outputs]), strict=True)
+            ),
             "counts": dict(counts),
             "timings": {"total_s": time.perf_counter() - self._t0, **timings},
             "warnings": list(warnings or []),

@@ -1,73 +1,212 @@
-"""Benchmark of `aamr model` on a 1 km synthetic run: seconds per metre of trajectory by
-step (grid, mesh, simplify, contacts and planes, observed_at), and ingest + model of the
-run end to end in one fresh subprocess, with its peak memory.
+"""Benchmark of `aamr ingest` + `aamr model` on a 1 km synthetic run: this checkout's code
+against a baseline revision's, both measured in this one run on the same dataset.
+
+Each stage runs as the command line runs it (`python -m cli ingest`, then `python -m cli
+model`, each a fresh process), so the figures include the interpreter's start, the
+imports, and the hashing that checks the inputs. Printed, old beside new:
+- the model stage's steps in ms per metre of trajectory (its manifest's
+  seconds_per_metre: verify and read, grid, mesh, simplify, contacts and planes,
+  observed_at, the tiles' wall time, writing, total), a step summed over the tiles
+  (so over both threads where the tiles run two at a time);
+- the mesh: triangles, the simplified mesh's vertical RMS and max error;
+- ingest, model and their sum, wall and CPU (user + system), and each stage's peak
+  memory (RSS), against the targets: ingest + model <= 20 s, peak <= 3 GB, simplify
+  <= 5 ms/m.
+
+The baseline is the revision --baseline (default BASELINE, the last commit before the
+stage was made fast), taken from this checkout's git history into a temporary folder;
+without git history or with --baseline none, the new code runs alone. A machine shared
+with other work inflates wall times: the CPU times are the steadier figures.
 
 The 1 km dataset is the one bench/bench_ingest.py makes (runs/bench/random-1000, or
-under the same --work DIR). --quick: the bundled sample, the run in a temporary folder.
-Budget: ingest + model <= 60 s, peak memory <= 4 GB.
-Usage: python bench/bench_model.py [--length 1000] [--quick] [--work DIR]
+under --work DIR). --quick: the bundled sample, the new code only unless --baseline is
+given, in a temporary folder.
+Usage: python bench/bench_model.py [--length 1000] [--baseline REV|none] [--quick] [--work DIR]
 """
 
 from __future__ import annotations
 
-import json
+import os
 import subprocess
 import sys
+import tarfile
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
 
 from benchkit import BUNDLED, ROOT, parser, work_dir
 
-CHILD = r"""
-import json, resource, sys, time
-from aamr_pipeline.config import load_named
-from aamr_pipeline.ingest.run import run_ingest
-from aamr_pipeline.model.run import run_model
-cfg = load_named("aamr")
-t0 = time.perf_counter()
-run_ingest(sys.argv[1], sys.argv[2], cfg)
-t1 = time.perf_counter()
-m = run_model(sys.argv[2], cfg)
-t2 = time.perf_counter()
-rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-print(json.dumps({"ingest_s": t1 - t0, "model_s": t2 - t1, "peak_rss_mb": rss,
-                  "model": {k: m[k] for k in ("timings", "seconds_per_metre", "mesh", "dem",
-                                               "planes")}}))
-"""
+from aamr_pipeline.rundir import RunDir
+
+# The last commit before `aamr model` and the run directory's I/O were made fast.
+BASELINE = "a435ab5"
+TARGETS = {"total_s": 20.0, "peak_mb": 3072.0, "simplify_ms_m": 5.0}
+STEPS = (
+    "verify_s",
+    "read_s",
+    "grid_s",
+    "mesh_s",
+    "simplify_s",
+    "contacts_planes_s",
+    "observed_s",
+    "tiles_s",
+    "write_s",
+    "total_s",
+)
+
+
+@dataclass
+class Stage:
+    wall_s: float
+    cpu_s: float
+    peak_mb: float
+
+
+@dataclass
+class Result:
+    name: str
+    ingest: Stage
+    model: Stage
+    manifest: dict
+
+    @property
+    def total_s(self) -> float:
+        return self.ingest.wall_s + self.model.wall_s
+
+    @property
+    def total_cpu_s(self) -> float:
+        return self.ingest.cpu_s + self.model.cpu_s
+
+    @property
+    def peak_mb(self) -> float:
+        return max(self.ingest.peak_mb, self.model.peak_mb)
+
+    def per_metre_ms(self, step: str) -> float | None:
+        v = self.manifest["seconds_per_metre"].get(step)
+        return None if v is None else v * 1e3
+
+
+def run_stage(code: Path, args: list[str]) -> Stage:
+    """One CLI command in a fresh process with ``code`` first on the path: its wall
+    time, CPU time and peak RSS (os.wait4: this child's own usage)."""
+    path = [str(code), *os.environ.get("PYTHONPATH", "").split(os.pathsep)]
+    env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in path if p)}
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli", *args],
+        cwd=code,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    err = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        sys.exit(f"{' '.join(args[:1])} ({code}) failed:\n{err.decode(errors='replace')}")
+    return Stage(wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0)
+
+
+def measure(name: str, code: Path, dataset: Path, run: Path) -> Result:
+    """``aamr ingest`` then ``aamr model`` of ``dataset`` with the code at ``code`` (and
+    its own configs/)."""
+    config = ["--robot-config", str(code / "configs" / "aamr.toml")]
+    ingest = run_stage(code, ["ingest", str(dataset), "--out", str(run), *config])
+    model = run_stage(code, ["model", str(run), *config])
+    return Result(name, ingest, model, RunDir(run).manifest("model"))
+
+
+def baseline_tree(rev: str, into: Path) -> Path | None:
+    """The files of revision ``rev`` of this checkout under ``into``; None without git
+    history that has it."""
+    try:
+        blob = subprocess.run(
+            ["git", "-C", str(ROOT), "archive", "--format=tar", rev],
+            capture_output=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError) as err:
+        print(f"baseline {rev}: not available here ({err}); the new code runs alone")
+        return None
+    tar = into / "baseline.tar"
+    tar.write_bytes(blob)
+    with tarfile.open(tar) as tf:
+        tf.extractall(into / "baseline", filter="data")
+    return into / "baseline"
+
+
+def fmt(v: float | None, spec: str = "8.2f") -> str:
+    return format(v, spec) if v is not None else " " * (int(spec.split(".")[0]) - 1) + "-"
+
+
+def report(results: list[Result]) -> None:
+    new = results[-1]
+    old = results[0] if len(results) > 1 else None
+    m = new.manifest
+    length = m["planes"]["l_range_m"][1] - m["planes"]["l_range_m"][0]
+    names = "  ".join(f"{r.name:>8}" for r in results)
+    print(f"model of {length:.0f} m of trajectory, {m['dem']['tiles']} tiles; ms per metre:")
+    print(f"  {'step':<20} {names}{'   ratio' if old else ''}")
+    for step in STEPS:
+        vals = [r.per_metre_ms(step) for r in results]
+        if all(v is None for v in vals):
+            continue
+        ratio = ""
+        if old and vals[0] and vals[-1]:
+            ratio = f"  {vals[0] / vals[-1]:5.1f}x"
+        print(f"  {step:<20} {'  '.join(fmt(v) for v in vals)}{ratio}")
+    for r in results:
+        me = r.manifest["mesh"]
+        print(
+            f"  mesh ({r.name}, {me['simplifier']}): {me['triangles_full']} -> "
+            f"{me['triangles_simplified']} triangles ({me['kept_fraction']:.2%}), vertical RMS "
+            f"{me['vertical_rms_m'] * 1e3:.2f} mm, max {me['vertical_max_m'] * 1e2:.1f} cm"
+        )
+    for r in results:
+        print(
+            f"{r.name}: ingest {r.ingest.wall_s:.1f} s + model {r.model.wall_s:.1f} s = "
+            f"{r.total_s:.1f} s wall ({r.total_s / TARGETS['total_s']:.2f} x the 20 s target); "
+            f"CPU {r.ingest.cpu_s:.1f} + {r.model.cpu_s:.1f} = {r.total_cpu_s:.1f} s; peak RSS "
+            f"ingest {r.ingest.peak_mb:.0f} MB, model {r.model.peak_mb:.0f} MB "
+            f"({r.peak_mb / TARGETS['peak_mb']:.2f} x the 3 GB target)"
+        )
+    simplify = new.per_metre_ms("simplify_s")
+    print(
+        f"simplify {simplify:.2f} ms/m ({simplify / TARGETS['simplify_ms_m']:.2f} x the "
+        f"5 ms/m target)"
+    )
+    if old:
+        print(
+            f"new / old: wall {new.total_s / old.total_s:.2f}, CPU "
+            f"{new.total_cpu_s / old.total_cpu_s:.2f}, peak RSS {new.peak_mb / old.peak_mb:.2f}"
+        )
 
 
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--length", type=float, default=1000.0)
+    ap.add_argument(
+        "--baseline",
+        default=None,
+        help=f"git revision to compare with (default {BASELINE}; --quick: none), or 'none'",
+    )
     args = ap.parse_args()
+    rev = args.baseline or ("none" if args.quick else BASELINE)
     with work_dir(args.work, None if args.quick else ROOT / "runs" / "bench") as work:
         ds = BUNDLED if args.quick else work / f"random-{args.length:g}"
         if not (ds / "dataset.toml").is_file():
             sys.exit(f"{ds}: missing; run bench/bench_ingest.py first (it makes the dataset)")
-        run = work / "model-run"
-        proc = subprocess.run(
-            [sys.executable, "-c", CHILD, str(ds), str(run)],
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-    r = json.loads(proc.stdout.strip().splitlines()[-1])
-    m = r["model"]
-    length = m["planes"]["l_range_m"][1] - m["planes"]["l_range_m"][0]
-    print(f"model of {ds.name} ({length:.0f} m of trajectory, {m['dem']['tiles']} tiles):")
-    for step, per_m in m["seconds_per_metre"].items():
-        sec = m["timings"][step]
-        print(f"  {step:<20} {sec:7.2f} s  {per_m * 1e3:7.2f} ms/m")
-    me = m["mesh"]
-    print(
-        f"  mesh: {me['triangles_full']} -> {me['triangles_simplified']} triangles "
-        f"({me['kept_fraction']:.1%}), vertical RMS {me['vertical_rms_m'] * 100:.2f} cm, "
-        f"max {me['vertical_max_m'] * 100:.1f} cm ({me['simplifier']})"
-    )
-    total = r["ingest_s"] + r["model_s"]
-    print(
-        f"ingest {r['ingest_s']:.1f} s + model {r['model_s']:.1f} s = {total:.1f} s "
-        f"({total / 60:.2f} x the 60 s budget); peak RSS {r['peak_rss_mb']:.0f} MB "
-        f"({r['peak_rss_mb'] / 4096:.2f} x the 4 GB budget)"
-    )
+        with tempfile.TemporaryDirectory(dir=work) as tmp:
+            tmp = Path(tmp)
+            results = []
+            old = baseline_tree(rev, tmp) if rev != "none" else None
+            if old is not None:
+                results.append(measure("old", old, ds, tmp / "old-run"))
+            results.append(measure("new", ROOT, ds, tmp / "new-run"))
+    print(f"dataset {ds.name}; baseline {rev}")
+    report(results)
 
 
 if __name__ == "__main__":

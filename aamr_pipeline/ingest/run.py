@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -332,6 +333,10 @@ def run_ingest(
     opts = opts or IngestOptions()
     t0 = time.perf_counter()
     src = open_sources(dataset_dir, opts)
+    # The sources' hashes, on the second core while the first registers the scans.
+    hashing = ThreadPoolExecutor(max_workers=1)
+    records = hashing.submit(src.records)
+    hashing.shutdown(wait=False)
     nav = read_navigation(src, cfg.ingest)
     timings = {"ins_s": time.perf_counter() - t0}
     reg = registration(src, nav, cfg.ingest, opts)
@@ -351,7 +356,7 @@ def run_ingest(
             / max(tally.beams, 1),
         }
         return out.finish(
-            src.records(),
+            records.result(),
             ingest_config(cfg, opts),
             counts,
             timings,

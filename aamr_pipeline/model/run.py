@@ -7,7 +7,9 @@ last; a failure leaves any previous RUN/model/ as it was.
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,16 +85,42 @@ def read_cloud(run: RunDir) -> Cloud:
     traj = run.read_table("ingest/trajectory.parquet")
     if len(pts) == 0:
         raise DataError(f"{src}: the cloud is empty")
-    xyz = pts[["x", "y", "z"]].to_numpy()
-    bad = ~np.isfinite(xyz).all(axis=1)
+    x, y, z = (pts[c].to_numpy() for c in ("x", "y", "z"))  # contiguous columns
+    bad = ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(z))
     if bad.any():
         raise DataError(f"{src}: {int(bad.sum())} points have NaN or infinite coordinates")
-    return Cloud(*xyz.T, pts["t"].to_numpy(), pts["scan"].to_numpy(), traj, src)
+    return Cloud(x, y, z, pts["t"].to_numpy(), pts["scan"].to_numpy(), traj, src)
+
+
+# Returns are stored in scan order, so a run of this many of them covers a few metres of
+# the path: the boxes of such runs let a tile test only the returns that can be in it.
+_BOX_RUN = 1 << 16
+
+
+def _run_boxes(x, y):
+    """(xmin, xmax, ymin, ymax) of each run of _BOX_RUN consecutive returns."""
+    n = -(-x.size // _BOX_RUN) * _BOX_RUN
+    pad = lambda v: np.concatenate([v, np.full(n - v.size, v[-1])]).reshape(-1, _BOX_RUN)  # noqa: E731
+    px, py = pad(x), pad(y)
+    return px.min(axis=1), px.max(axis=1), py.min(axis=1), py.max(axis=1)
+
+
+def _in_box(cloud: Cloud, boxes, bx0, bx1, by0, by1) -> np.ndarray:
+    """Indices (ascending) of the returns in the box [bx0, bx1] x [by0, by1]."""
+    xlo, xhi, ylo, yhi = boxes
+    runs = np.flatnonzero((xhi >= bx0) & (xlo <= bx1) & (yhi >= by0) & (ylo <= by1))
+    parts = []
+    for r in runs:
+        a, b = r * _BOX_RUN, min((r + 1) * _BOX_RUN, cloud.x.size)
+        x, y = cloud.x[a:b], cloud.y[a:b]
+        parts.append(a + np.flatnonzero((x >= bx0) & (x <= bx1) & (y >= by0) & (y <= by1)))
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
 
 def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile, np.ndarray]]:
-    """The stretches modelled as one grid each, with the returns each one uses: one
-    grid over the corridor of a short run; tiles along the path of a long one."""
+    """The stretches modelled as one grid each, with the returns each one uses (their
+    indices, ascending): one grid over the corridor of a short run; tiles along the path
+    of a long one."""
     tc = cfg.terrain
     traj = cloud.traj
     l_traj, tx, ty = (traj[c].to_numpy() for c in ("l", "x", "y"))
@@ -103,7 +131,8 @@ def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile
         keep = corridor_mask(cloud.x, cloud.y, tx, ty, w)
         if not keep.any():
             raise DataError(f"{cloud.source}: no return lies within {w} m of the trajectory")
-        return [(_Tile(l_grid, None), keep)]
+        return [(_Tile(l_grid, None), np.flatnonzero(keep))]
+    boxes = _run_boxes(cloud.x, cloud.y)
     edges = np.arange(l_grid[0], l_grid[-1] + tc.tile_length_m, tc.tile_length_m)
     tiles = []
     for la, lb in zip(edges[:-1], edges[1:], strict=True):
@@ -121,8 +150,8 @@ def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile
                 f"ground grid of {cells:.3g} cells (limit {tc.max_single_grid_cells:.3g}); "
                 "a jump in the INS positions?"
             )
-        sel = (cloud.x >= bx0) & (cloud.x <= bx1) & (cloud.y >= by0) & (cloud.y <= by1)
-        if not sel.any():
+        sel = _in_box(cloud, boxes, bx0, bx1, by0, by1)
+        if sel.size == 0:
             raise DataError(
                 f"{cloud.source}: no return near the trajectory for l in "
                 f"[{sel_l[0]:.2f}, {sel_l[-1]:.2f}] m"
@@ -225,24 +254,22 @@ def run_model(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     inputs = run.input_records("model")
+    timings["verify_s"] = time.perf_counter() - t0
     cloud = read_cloud(run)
     timings["read_s"] = time.perf_counter() - t0
     p = ground_params(cfg, reject)
-    parts = []
-    for tile, sel in plan_tiles(cloud, cfg, p.cell_m):
-        c = cloud
-        parts.append(
-            _model_tile(
-                tile, c.x[sel], c.y[sel], c.z[sel], c.t[sel], c.scan[sel], c.traj, cfg, p, timings
-            )
-        )
+    t1 = time.perf_counter()
+    parts = _model_tiles(plan_tiles(cloud, cfg, p.cell_m), cloud, cfg, p, timings)
+    timings["tiles_s"] = time.perf_counter() - t1
     planes = pd.concat([q.planes for q in parts], ignore_index=True)
     win = analysed_window(run, cfg, window)
     check_window(planes, win, cloud, cfg.terrain.plane_step_m)
     contacts = contacts_table(planes, parts, len(cfg.footprint.wheels_xy_m))
     mesh, warnings = mesh_summary(parts, cfg.terrain)
     with run.writer("model") as out:
+        t1 = time.perf_counter()
         write_outputs(out, parts, planes, contacts, p.cell_m)
+        timings["write_s"] = time.perf_counter() - t1
         dems = [q.dem for q in parts]
         length = float(np.ptp(cloud.traj.l.to_numpy()))
         timings["total_s"] = time.perf_counter() - t0
@@ -294,6 +321,32 @@ class _TileResult:
 
 def _add(timings: dict, key: str, t0: float) -> None:
     timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
+
+
+def _model_tiles(tiles, cloud: Cloud, cfg: AamrConfig, p: GroundParams, timings: dict):
+    """Every tile modelled, two at a time: numpy, scipy.ndimage and the simplifier
+    release the GIL for most of a tile's work. ``timings`` adds up each step over the
+    tiles (so over both threads)."""
+
+    def one(item):
+        tile, sel = item
+        c, own = cloud, {}
+        r = _model_tile(
+            tile, c.x[sel], c.y[sel], c.z[sel], c.t[sel], c.scan[sel], c.traj, cfg, p, own
+        )
+        return r, own
+
+    workers = max(1, min(_WORKERS, len(tiles), os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        done = list(pool.map(one, tiles))
+    for _, own in done:
+        for k, v in own.items():
+            timings[k] = timings.get(k, 0.0) + v
+    return [r for r, _ in done]
+
+
+# Tiles modelled at once (threads); more than the machine's cores is no faster.
+_WORKERS = 2
 
 
 def _model_tile(
