@@ -18,6 +18,7 @@ import shutil
 import socket
 import uuid
 import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -134,11 +135,23 @@ def atomic_dir(path: Path | str, force: bool = False) -> Iterator[Path]:
                 p.rmdir()
 
 
+def _deflates(data: bytes | memoryview, pieces: int = 16, piece: int = 1 << 16) -> bool:
+    """Whether deflating ``data`` pays: ``pieces`` samples spread over it shrink by a
+    fifth."""
+    n = len(data)
+    step = max(n // pieces, 1)
+    sample = b"".join(bytes(data[i : i + piece]) for i in range(0, n, step))
+    return len(zlib.compress(sample, 1)) < 0.8 * len(sample)
+
+
 def save_npz(path: Path | str, **arrays: Any) -> None:
-    """``np.savez_compressed`` with fixed member timestamps (byte-reproducible), atomic.
+    """An ``.npz`` archive (``np.load`` reads it) with fixed member timestamps
+    (byte-reproducible), atomic. Members are deflated at the fastest level, or stored
+    as they are when samples of them do not shrink by a fifth (float64 heights: zlib
+    took 3 s of CPU to make 51 MB into 45 on a 1 km run).
 
     A value may be the path of an ``.npy`` file, which is streamed into the archive
-    (bounded memory for large grids).
+    (bounded memory for large grids), deflated at zlib's default level.
     """
     path = Path(path)
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
@@ -151,7 +164,10 @@ def save_npz(path: Path | str, **arrays: Any) -> None:
                 continue
             buf = io.BytesIO()
             np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
-            zf.writestr(info, buf.getvalue())
+            data = buf.getbuffer()
+            if not _deflates(data):
+                info.compress_type = zipfile.ZIP_STORED
+            zf.writestr(info, data, compresslevel=1)
 
 
 def parquet_options(schema: pa.Schema) -> dict[str, Any]:

@@ -228,19 +228,24 @@ def mesh_summary(parts, tc) -> tuple[dict, list[str]]:
 
 
 def write_outputs(out: StageWriter, parts, planes, contacts, cell_m: float) -> None:
-    """dem.npz, the two meshes, contacts and planes."""
-    save_dem(
-        out.path("dem.npz"),
-        [q.dem.layers() for q in parts],
-        cell_m,
-        [q.tile.l_range or (np.nan, np.nan) for q in parts],
-    )
-    write_ply_mesh(out.path("terrain.ply"), *_merge_meshes([(q.verts, q.tris) for q in parts]))
-    write_ply_mesh(
-        out.path("terrain_simplified.ply"), *_merge_meshes([(q.s_verts, q.s_tris) for q in parts])
-    )
-    out.table("contacts.parquet", contacts)
-    out.table("planes.parquet", planes)
+    """dem.npz (deflated on a second thread meanwhile), the two meshes, contacts and
+    planes."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        dem = pool.submit(
+            save_dem,
+            out.path("dem.npz"),
+            [q.dem.layers() for q in parts],
+            cell_m,
+            [q.tile.l_range or (np.nan, np.nan) for q in parts],
+        )
+        write_ply_mesh(out.path("terrain.ply"), *_merge_meshes([(q.verts, q.tris) for q in parts]))
+        write_ply_mesh(
+            out.path("terrain_simplified.ply"),
+            *_merge_meshes([(q.s_verts, q.s_tris) for q in parts]),
+        )
+        out.table("contacts.parquet", contacts)
+        out.table("planes.parquet", planes)
+        dem.result()
 
 
 def run_model(
