@@ -18,6 +18,16 @@ from .contacts import HeightGrid
 
 # The simplifiers `[terrain] simplifier` names (config.TerrainConfig).
 SIMPLIFIERS = ("meshoptimizer", "fast-simplification", "open3d")
+# The shares of the triangles each simplifier tries, smallest first. meshoptimizer keeps
+# its vertices on the grid's nodes, so it needs more triangles for the same error than a
+# simplifier that places them freely: on tiles of a 1 km run, 7.5 % with meshoptimizer
+# gave a vertical RMS of 1.4-1.6 mm and a max of 2 cm, where fast-simplification at 5 %
+# (about 6 % kept) gave 1.3 mm and 4 cm, missing 0.7 % of the nodes at the border.
+FRACTIONS = {
+    "meshoptimizer": (0.075, 0.10),
+    "fast-simplification": (0.05, 0.075, 0.10),
+    "open3d": (0.05, 0.075, 0.10),
+}
 # fast-simplification keeps the mesh in one global state of its extension module.
 _FAST_SIMPLIFICATION = threading.Lock()
 
@@ -259,20 +269,21 @@ def simplify(
     tris,
     nodes,
     z0: float = 0.0,
-    fractions=(0.05, 0.075, 0.10),
+    fractions=None,
     max_rms_m: float = 0.01,
     method: str = "meshoptimizer",
 ):
     """Quadric decimation (``method``, one of :data:`SIMPLIFIERS`) of the full mesh of
     ``grid`` (verts, tris and nodes from :func:`grid_mesh`) to the smallest of
-    ``fractions`` of the triangles whose vertical RMS error against the full mesh is
-    within ``max_rms_m``; then repair. The simplifier works about the local origin
-    (grid node (0, 0), height ``z0``).
+    ``fractions`` of the triangles (default :data:`FRACTIONS` of the method) whose
+    vertical RMS error against the full mesh is within ``max_rms_m``; then repair. The
+    simplifier works about the local origin (grid node (0, 0), height ``z0``).
 
     Returns (verts, tris) in world coordinates and a :class:`MeshReport`.
     """
     if method not in SIMPLIFIERS:
         raise ValueError(f"unknown simplifier {method!r} ({', '.join(SIMPLIFIERS)})")
+    fractions = FRACTIONS[method] if fractions is None else fractions
     if len(tris) == 0:
         return verts, tris, MeshReport(0, 0, 0.0, 0.0, 0.0, {})
     origin = np.array([grid.x0, grid.y0, z0])
