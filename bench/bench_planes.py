@@ -20,6 +20,7 @@ from benchkit import BUNDLED, parser, synth, work_dir
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
 from aamr_pipeline.model.run import run_model
+from aamr_pipeline.rundir import RunDir
 
 CFG = load_named("aamr")
 LOWEST = CFG.model_copy(
@@ -37,7 +38,7 @@ TARGETS = {"sample": (0.10, 0.40), "noise-free": (0.05, 0.25)}
 
 
 def errors(run, ds, window) -> dict[str, float]:
-    est = pd.read_parquet(run / "model" / "planes.parquet")
+    est = RunDir(run).read_table("model/planes.parquet")
     truth = pd.read_parquet(ds / "truth" / "planes.parquet")
     m = est.merge(truth, on="l", suffixes=("", "_t"))
     m = m[(m.l >= window[0] - 1e-9) & (m.l <= window[1] + 1e-9) & m.valid]
