@@ -285,6 +285,20 @@ def sha256_files(paths) -> list[str]:
         return list(pool.map(sha256_file, paths))
 
 
+def _append(src, dst) -> None:
+    """Copy the rest of file ``src`` to the end of file ``dst`` (both unbuffered or
+    flushed), in the kernel where it can (no copy through this process's memory)."""
+    copy_range = getattr(os, "copy_file_range", None)
+    if copy_range is not None:
+        try:
+            while copy_range(src.fileno(), dst.fileno(), 1 << 30):
+                pass
+            return
+        except OSError:
+            pass  # another file system: copy through memory
+    shutil.copyfileobj(src, dst, 1 << 22)
+
+
 class PlyPointWriter:
     """A binary little-endian PLY point cloud written chunk by chunk (bounded memory).
 
@@ -318,7 +332,8 @@ class PlyPointWriter:
         with atomic_path(self.path) as tmp:
             with tmp.open("wb") as out, self._body.open("rb") as body:
                 out.write(("\n".join(header) + "\n").encode("ascii"))
-                shutil.copyfileobj(body, out, 1 << 22)
+                out.flush()
+                _append(body, out)
         self._body.unlink(missing_ok=True)
 
     def abort(self) -> None:
