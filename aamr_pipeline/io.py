@@ -18,6 +18,7 @@ import shutil
 import socket
 import uuid
 import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -143,11 +144,23 @@ def atomic_dir(
                 p.rmdir()
 
 
+def _deflates(data: bytes | memoryview, pieces: int = 16, piece: int = 1 << 16) -> bool:
+    """Whether deflating ``data`` pays: ``pieces`` samples spread over it shrink by a
+    fifth."""
+    n = len(data)
+    step = max(n // pieces, 1)
+    sample = b"".join(bytes(data[i : i + piece]) for i in range(0, n, step))
+    return len(zlib.compress(sample, 1)) < 0.8 * len(sample)
+
+
 def save_npz(path: Path | str, **arrays: Any) -> None:
-    """``np.savez_compressed`` with fixed member timestamps (byte-reproducible), atomic.
+    """An ``.npz`` archive (``np.load`` reads it) with fixed member timestamps
+    (byte-reproducible), atomic. Members are deflated at the fastest level, or stored
+    as they are when samples of them do not shrink by a fifth (float64 heights: zlib
+    took 3 s of CPU to make 51 MB into 45 on a 1 km run).
 
     A value may be the path of an ``.npy`` file, which is streamed into the archive
-    (bounded memory for large grids).
+    (bounded memory for large grids), deflated at zlib's default level.
     """
     path = Path(path)
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
@@ -160,15 +173,32 @@ def save_npz(path: Path | str, **arrays: Any) -> None:
                 continue
             buf = io.BytesIO()
             np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
-            zf.writestr(info, buf.getvalue())
+            data = buf.getbuffer()
+            if not _deflates(data):
+                info.compress_type = zipfile.ZIP_STORED
+            zf.writestr(info, data, compresslevel=1)
+
+
+def parquet_options(schema: pa.Schema) -> dict[str, Any]:
+    """How the stages write Parquet: zstd; float columns byte-stream-split (their bytes
+    regrouped by significance, which zstd compresses well) and without dictionaries, which
+    distinct measurements never fill; dictionaries for the other columns. Measured on a
+    1 km cloud (11 M points): 4.4x less CPU to write than zstd with dictionaries
+    everywhere, a file 38 % smaller (less to hash and to read back)."""
+    floats = [f.name for f in schema if pa.types.is_floating(f.type)]
+    return {
+        "compression": "zstd",
+        "use_dictionary": [f.name for f in schema if f.name not in floats],
+        "use_byte_stream_split": floats,
+    }
 
 
 def write_parquet(path: Path | str, table: pa.Table | Any) -> None:
-    """Write a table (pyarrow or pandas) atomically with zstd compression."""
+    """Write a table (pyarrow or pandas) atomically (:func:`parquet_options`)."""
     if not isinstance(table, pa.Table):
         table = pa.Table.from_pandas(table, preserve_index=False)
     with atomic_path(Path(path)) as tmp:
-        pq.write_table(table, tmp, compression="zstd")
+        pq.write_table(table, tmp, **parquet_options(table.schema))
 
 
 class ChunkedParquetWriter:
@@ -178,7 +208,7 @@ class ChunkedParquetWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = tmp_name(self.path)
-        self._writer = pq.ParquetWriter(self._tmp, schema, compression="zstd")
+        self._writer = pq.ParquetWriter(self._tmp, schema, **parquet_options(schema))
         self.rows = 0
 
     def write(self, table: pa.Table) -> None:
@@ -241,12 +271,41 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def sha256_file(path: Path | str, chunk: int = 1 << 20) -> str:
+def sha256_file(path: Path | str, chunk: int = 1 << 22) -> str:
+    """SHA-256 of a file, read in ``chunk``-byte blocks into one buffer."""
     h = hashlib.sha256()
-    with Path(path).open("rb") as fh:
-        while block := fh.read(chunk):
-            h.update(block)
+    buf = bytearray(chunk)
+    view = memoryview(buf)
+    with Path(path).open("rb", buffering=0) as fh:
+        while n := fh.readinto(buf):
+            h.update(view[:n])
     return h.hexdigest()
+
+
+def sha256_files(paths) -> list[str]:
+    """:func:`sha256_file` of each path, two at a time: hashlib releases the GIL, so two
+    large files take the time of the larger one on two cores."""
+    paths = list(paths)
+    if len(paths) < 2:
+        return [sha256_file(p) for p in paths]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+        return list(pool.map(sha256_file, paths))
+
+
+def _append(src, dst) -> None:
+    """Copy the rest of file ``src`` to the end of file ``dst`` (both unbuffered or
+    flushed), in the kernel where it can (no copy through this process's memory)."""
+    copy_range = getattr(os, "copy_file_range", None)
+    if copy_range is not None:
+        try:
+            while copy_range(src.fileno(), dst.fileno(), 1 << 30):
+                pass
+            return
+        except OSError:
+            pass  # another file system: copy through memory
+    shutil.copyfileobj(src, dst, 1 << 22)
 
 
 class PlyPointWriter:
@@ -282,7 +341,8 @@ class PlyPointWriter:
         with atomic_path(self.path) as tmp:
             with tmp.open("wb") as out, self._body.open("rb") as body:
                 out.write(("\n".join(header) + "\n").encode("ascii"))
-                shutil.copyfileobj(body, out, 1 << 22)
+                out.flush()
+                _append(body, out)
         self._body.unlink(missing_ok=True)
 
     def abort(self) -> None:
@@ -323,9 +383,9 @@ def input_record(path: Path | str) -> dict[str, Any]:
         files = sorted(p for p in path.rglob("*") if p.is_file())
         h = hashlib.sha256()
         size = 0
-        for p in files:
+        for p, digest in zip(files, sha256_files(files), strict=True):
             h.update(str(p.relative_to(path)).encode())
-            h.update(sha256_file(p).encode())
+            h.update(digest.encode())
             size += p.stat().st_size
         return {"path": str(path), "bytes": size, "sha256": h.hexdigest(), "files": len(files)}
     return {"path": str(path), "bytes": path.stat().st_size, "sha256": sha256_file(path)}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -350,6 +351,10 @@ def run_ingest(
 def _ingest(dataset_dir, run_dir, cfg: AamrConfig, opts: IngestOptions, progress) -> dict:
     t0 = time.perf_counter()
     src = open_sources(dataset_dir, opts)
+    # The sources' hashes, on the second core while the first registers the scans.
+    hashing = ThreadPoolExecutor(max_workers=1)
+    records = hashing.submit(src.records)
+    hashing.shutdown(wait=False)
     nav = read_navigation(src, cfg.ingest)
     timings = {"ins_s": time.perf_counter() - t0}
     reg = registration(src, nav, cfg.ingest, opts)
@@ -369,7 +374,7 @@ def _ingest(dataset_dir, run_dir, cfg: AamrConfig, opts: IngestOptions, progress
             / max(tally.beams, 1),
         }
         return out.finish(
-            src.records(),
+            records.result(),
             ingest_config(cfg, opts),
             counts,
             timings,
