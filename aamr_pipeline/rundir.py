@@ -90,6 +90,8 @@ PLANES = _schema(
     ("observed_at", F64),
     ("bridged", I16),
 )
+# A synthetic dataset's truth/planes.parquet: the same but ``bridged`` (it sees all ground).
+TRUTH_PLANES = pa.schema([f for f in PLANES if f.name != "bridged"])
 CONTACTS = _schema(
     ("l", F64),
     ("t", F64),

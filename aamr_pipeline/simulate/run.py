@@ -33,7 +33,7 @@ from ..robot.model import (
     terrain_motion,
     tipover_angles,
 )
-from ..rundir import PLANES, TIMESERIES, RunDir, read_table, stage_config
+from ..rundir import TIMESERIES, TRUTH_PLANES, RunDir, read_table, stage_config
 from .ceiling import stability_ceiling
 
 
@@ -226,7 +226,7 @@ def load_terrain(run: RunDir, cfg: AamrConfig, opts: Options) -> Terrain:
     seen = enveloped_planes(planes, patch)
     plant = seen
     if truth_inputs:
-        tp = read_table(Path(truth_inputs["truth/planes.parquet"]["path"]), PLANES)
+        tp = read_table(Path(truth_inputs["truth/planes.parquet"]["path"]), TRUTH_PLANES)
         plant = enveloped_planes(tp, patch)
     return Terrain(traj, seen, plant, win, inputs)
 
