@@ -643,3 +643,24 @@ def test_an_interlace_the_stated_resolution_does_not_sweep(small_native, tmp_pat
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     _refused(proc, str(toml), "laser.interlace 8 does not match sensors.laser.resolution_deg 1")
     assert not (tmp_path / "run").exists()
+
+
+def test_damaged_data_pages_that_still_decode(good_run, small_native, tmp_path):
+    """Parquet pages carry no checksum: bytes flipped inside a page decoded as other
+    values with exit 0. Values outside the file's own statistics are refused."""
+    ds = _dataset(small_native, tmp_path)
+    scans = next(ds.rglob("scans.parquet"))
+    pq.write_table(pq.read_table(scans), scans, compression="none", use_dictionary=False)
+    meta = pq.ParquetFile(scans).metadata.row_group(0)
+    columns = [meta.column(j) for j in range(meta.num_columns)]
+    chunk = next(c for c in columns if c.path_in_schema.startswith("ranges"))
+    raw = bytearray(scans.read_bytes())
+    mid = chunk.data_page_offset + chunk.total_compressed_size // 2
+    raw[mid : mid + 4] = bytes(b ^ 0xFF for b in raw[mid : mid + 4])
+    scans.write_bytes(bytes(raw))
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("ingest", str(ds), "--out", str(run), check=False)
+    _refused(proc, str(scans), "damaged Parquet data")
+    assert _snapshot(run) == before

@@ -140,17 +140,53 @@ def open_scan_file(path: Path) -> pq.ParquetFile:
     return f
 
 
+def _recorded_ranges(f: pq.ParquetFile, group: int, cols: list[str]) -> dict:
+    """The (min, max) its writer recorded for each floating-point column of a row group
+    (of the elements, for a list column); columns without statistics are left out."""
+    md = f.metadata.row_group(group)
+    out = {}
+    for j in range(md.num_columns):
+        c = md.column(j)
+        name = c.path_in_schema.split(".", 1)[0]
+        st = c.statistics
+        if name in cols and c.physical_type in ("FLOAT", "DOUBLE") and st is not None:
+            if st.has_min_max:
+                out[name] = (float(st.min), float(st.max))
+    return out
+
+
+def _check_recorded(path: Path, batch: pa.RecordBatch, recorded: dict, group: int) -> None:
+    """Values outside the range the file's own statistics record for them are a damaged
+    data page that still decoded (Parquet pages carry no checksum by default)."""
+    for name, (lo, hi) in recorded.items():
+        col = batch.column(name)
+        arr = col.values if pa.types.is_list(col.type) or pa.types.is_large_list(col.type) else col
+        with np.errstate(invalid="ignore"):  # a damaged float may be a signalling NaN
+            v = np.asarray(arr.to_numpy(zero_copy_only=False), dtype=float)
+        v = v[~np.isnan(v)]
+        if v.size and (v.min() < lo or v.max() > hi):
+            bad = float(v.min() if v.min() < lo else v.max())
+            raise DataError(
+                f"{path}: damaged Parquet data: column {name!r} of row group {group} holds "
+                f"{bad:g}, outside the range [{lo:g}, {hi:g}] the file records for it"
+            )
+
+
 def _batches(path: Path, f: pq.ParquetFile, chunk_scans: int, cols: list[str]):
-    """The file's record batches; a damaged file is refused with its name."""
-    it = f.iter_batches(batch_size=chunk_scans, columns=cols)
-    while True:
-        try:
-            batch = next(it)
-        except StopIteration:
-            return
-        except (OSError, pa.ArrowException) as err:
-            raise DataError(f"{path}: damaged Parquet data ({err})") from None
-        yield batch
+    """The file's record batches, row group by row group; a damaged file is refused with
+    its name."""
+    for group in range(f.num_row_groups):
+        recorded = _recorded_ranges(f, group, cols)
+        it = f.iter_batches(batch_size=chunk_scans, columns=cols, row_groups=[group])
+        while True:
+            try:
+                batch = next(it)
+            except StopIteration:
+                break
+            except (OSError, pa.ArrowException) as err:
+                raise DataError(f"{path}: damaged Parquet data ({err})") from None
+            _check_recorded(path, batch, recorded, group)
+            yield batch
 
 
 def iter_native_scans(path: Path, chunk_scans: int = 2000) -> Iterator[ScanBlock]:
