@@ -35,6 +35,7 @@ import json
 import os
 import shutil
 import time
+import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -127,6 +128,15 @@ SCHEMAS: dict[str, pa.Schema] = {
     "model/planes.parquet": PLANES,
     "model/contacts.parquet": CONTACTS,
     "simulate/timeseries.parquet": TIMESERIES,
+}
+# Columns of the contract's tables that are finite in every row (a NaN time, position or
+# distance would be carried into every later result): checked when a stage reads them.
+FINITE: dict[str, tuple[str, ...]] = {
+    "ingest/points.parquet": ("t", "x", "y", "z"),
+    "ingest/trajectory.parquet": TRAJECTORY.names,
+    "model/planes.parquet": ("l", "t", "x", "y", "yaw"),
+    "model/contacts.parquet": ("l", "t"),
+    "simulate/timeseries.parquet": ("t", "l"),
 }
 # The per-tile layers of dem.npz (one schema, one tile or many).
 DEM_LAYERS = ("heights", "counts", "spread", "valid", "label", "origin")
@@ -361,6 +371,9 @@ class RunDir:
     # --- manifests and checks --------------------------------------------------------
     def manifest(self, stage: str) -> dict:
         """The stage's manifest, read and checked for the one shape."""
+        if not self.root.is_dir():
+            what = "a file, not a folder" if self.root.exists() else "does not exist"
+            raise DataError(f"{self.root}: not a run directory ({what})")
         f = self.path(f"{stage}/{MANIFEST}")
         man = load_strict_json(f, stage)
         missing = [k for k in MANIFEST_KEYS if not isinstance(man, dict) or k not in man]
@@ -442,8 +455,20 @@ class RunDir:
     def read_table(self, key: str, columns: list[str] | None = None) -> pd.DataFrame:
         """A Parquet file of the contract, checked against its stage's manifest and
         its schema."""
-        self.verified(key.split("/", 1)[0])
-        return read_table(self.path(key), SCHEMAS[key], columns)
+        stage = key.split("/", 1)[0]
+        self.verified(stage)
+        path = self.path(key)
+        df = read_table(path, SCHEMAS[key], columns)
+        for c in (c for c in FINITE.get(key, ()) if c in df.columns):
+            v = df[c].to_numpy(dtype=float)
+            bad = ~np.isfinite(v)
+            if bad.any():
+                raise DataError(
+                    f"{path}: column {c} is {float(v[bad][0])!r} in row "
+                    f"{int(np.flatnonzero(bad)[0])} "
+                    f"(a finite value in every row is needed); {_rerun(stage)}"
+                )
+        return df
 
     def read_json(self, key: str) -> dict:
         """A JSON file of the contract, checked against its stage's manifest, strict
@@ -691,5 +716,5 @@ def load_dem(path: Path) -> list[dict[str, np.ndarray]]:
                 {name: z[f"{name}_{k:03d}"] for name in DEM_LAYERS} | {"cell": cell}
                 for k in range(n)
             ]
-    except (OSError, KeyError, ValueError) as err:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise DataError(f"{path}: not a ground grid of this pipeline ({err})") from None

@@ -664,3 +664,34 @@ def test_damaged_data_pages_that_still_decode(good_run, small_native, tmp_path):
     proc = aamr("ingest", str(ds), "--out", str(run), check=False)
     _refused(proc, str(scans), "damaged Parquet data")
     assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize(
+    ("key", "damage", "command", "fragment"),
+    [
+        ("ingest/trajectory.parquet", "nan-l", "model", "column l is nan in row 5"),
+        ("model/planes.parquet", "no-rows", "simulate", "no planes cover the window"),
+        ("model/dem.npz", "truncate", "report", "not a ground grid of this pipeline"),
+        ("model/terrain.ply", "truncate", "report", "not a readable PLY mesh"),
+    ],
+)
+def test_damaged_outputs_of_a_consistent_run(good_run, tmp_path, key, damage, command, fragment):
+    """Outputs damaged and re-hashed by another tool: a NaN l went into the model with
+    exit 0; an empty planes table, a truncated dem.npz or PLY ended in a ValueError or
+    BadZipFile."""
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    f = run / key
+    if damage == "truncate":
+        f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    else:
+        t = pq.read_table(f).to_pandas()
+        if damage == "nan-l":
+            t.loc[5, "l"] = float("nan")
+        else:
+            t = t.iloc[:0]
+        pq.write_table(pq.read_table(f).from_pandas(t, preserve_index=False), f)
+    _rehash(run, key)
+    before = _snapshot(run)
+    _refused(aamr(command, str(run), check=False), str(f), fragment)
+    assert _snapshot(run) == before

@@ -57,8 +57,11 @@ def height_colours(z: np.ndarray) -> np.ndarray:
 def read_ply_mesh(path: Path):
     import trimesh
 
-    m = trimesh.load(path, process=False, force="mesh")
-    return np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=np.int64)
+    try:
+        m = trimesh.load(path, process=False, force="mesh")
+        return np.asarray(m.vertices, dtype=float), np.asarray(m.faces, dtype=np.int64)
+    except (OSError, ValueError, KeyError, IndexError, AttributeError, TypeError) as err:
+        raise DataError(f"{path}: not a readable PLY mesh ({err})") from None
 
 
 @dataclass

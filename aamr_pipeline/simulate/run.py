@@ -251,6 +251,14 @@ def check_coverage(run: RunDir, traj, planes, win) -> None:
         )
     inside = (planes.l >= win[0] - 1e-9) & (planes.l <= win[1] + 1e-9)
     cols = planes.loc[inside & planes.valid, ["h", "roll", "pitch"]].to_numpy()
+    l = np.sort(planes.l.to_numpy())
+    step = float(np.max(np.diff(l))) if l.size > 1 else 0.0  # the grid of theta(l)
+    covered = inside.any() and l[0] <= win[0] + step and l[-1] >= win[1] - step
+    if not covered:
+        raise DataError(
+            f"{run.path('model/planes.parquet')}: no planes cover the window "
+            f"[{win[0]:g}, {win[1]:g}] m; rerun `aamr model`"
+        )
     if (inside & ~planes.valid).any() or not np.isfinite(cols).all():
         raise DataError(
             f"{run.path('model/planes.parquet')}: invalid or non-finite planes inside the "
