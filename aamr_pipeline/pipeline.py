@@ -59,7 +59,7 @@ def run_pipeline(
     A stage runs when its folder is missing, incomplete or edited, when an earlier
     stage's outputs changed, or when its config did (its fingerprint, rundir); else it
     is skipped. ``force`` runs every stage."""
-    from .ingest.run import run_ingest
+    from .ingest.run import check_apart, run_ingest
     from .model.run import run_model
     from .report.run import run_report
     from .simulate.run import run_simulate
@@ -67,6 +67,7 @@ def run_pipeline(
     dataset, root = Path(dataset), Path(run)
     if not (dataset / "dataset.toml").is_file():
         raise DataError(f"{dataset}: not a dataset folder (no dataset.toml)")
+    check_apart(dataset, root)
     funcs = {
         "ingest": lambda: run_ingest(dataset, root, cfg),
         "model": lambda: run_model(root, cfg),

@@ -695,3 +695,14 @@ def test_damaged_outputs_of_a_consistent_run(good_run, tmp_path, key, damage, co
     before = _snapshot(run)
     _refused(aamr(command, str(run), check=False), str(f), fragment)
     assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize("inside", [".", "run"])
+def test_a_run_directory_in_the_dataset_folder(small_native, tmp_path, inside):
+    """`--out DATASET` or `--out DATASET/run` wrote ingest/ into the raw data folder."""
+    ds = _dataset(small_native, tmp_path)
+    before, names = _snapshot(ds), sorted(p.name for p in ds.iterdir())
+    out = ds / inside
+    for args in (("ingest", str(ds), "--out", str(out)), ("run", str(ds), "--out", str(out))):
+        _refused(aamr(*args, check=False), str(out), "inside the dataset folder")
+    assert _snapshot(ds) == before and sorted(p.name for p in ds.iterdir()) == names

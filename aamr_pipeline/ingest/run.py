@@ -22,7 +22,7 @@ from ..config import AamrConfig, IngestConfig, to_plain
 from ..errors import DataError
 from ..geodesy import EnuOrigin
 from ..io import ChunkedParquetWriter, PlyPointWriter, input_record
-from ..rundir import POINTS, RunDir, StageWriter, stage_config
+from ..rundir import POINTS, STAGES, RunDir, StageWriter, stage_config
 from ..timebase import SECONDS_PER_WEEK
 from .dataset import Dataset
 from .poses import (
@@ -297,6 +297,24 @@ def trajectory_table(nav: Navigation, src: Sources, icfg: IngestConfig) -> pd.Da
     )
 
 
+def check_apart(dataset_dir: Path | str, run_dir: Path | str) -> None:
+    """The run directory may not be the dataset folder or lie inside it (raw data is
+    never written), nor may the dataset lie inside a stage folder of the run directory
+    (a stage replaces its folder)."""
+    ds, run = Path(dataset_dir).resolve(), Path(run_dir).resolve()
+    if run.is_relative_to(ds):
+        raise DataError(
+            f"{run_dir}: the run directory is inside the dataset folder {dataset_dir}; "
+            "raw data is never written, choose --out elsewhere"
+        )
+    for stage in STAGES:
+        if ds.is_relative_to(run / stage):
+            raise DataError(
+                f"{dataset_dir}: the dataset lies inside {run / stage}, which `aamr {stage}` "
+                "replaces; choose --out elsewhere"
+            )
+
+
 def check_window_in(l: np.ndarray, src: Sources) -> None:
     """The analysed window that dataset.toml sets must lie within the travelled
     distance of the trajectory (the model and the simulation cover only that)."""
@@ -342,6 +360,7 @@ def run_ingest(
 ) -> dict:
     """Ingest ``dataset_dir`` into ``run_dir/ingest``; returns the manifest."""
     opts = opts or IngestOptions()
+    check_apart(dataset_dir, run_dir)
     # From the first read of an existing run directory: a second command fails at once.
     with RunDir(run_dir).lock():
         return _ingest(dataset_dir, run_dir, cfg, opts, progress)
