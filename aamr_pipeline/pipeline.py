@@ -227,11 +227,25 @@ class TlsFiles:
     key: Path
 
     def security(self):
+        import ssl
+
         from distributed.security import Security
 
         for f in (self.ca_file, self.cert, self.key):
             if not Path(f).is_file():
                 raise DataError(f"{f}: missing (a TLS file for the scheduler)")
+        # Read here, so that a file that is no PEM is named (the connection would fail
+        # with the scheduler's address and an OpenSSL code).
+        try:
+            ctx = ssl.create_default_context(cafile=str(self.ca_file))
+        except (ssl.SSLError, OSError, ValueError) as err:
+            raise DataError(f"{self.ca_file}: not a CA certificate in PEM ({err})") from None
+        try:
+            ctx.load_cert_chain(str(self.cert), str(self.key), password=lambda: b"")
+        except (ssl.SSLError, OSError, ValueError) as err:
+            raise DataError(
+                f"{self.cert}, {self.key}: not a client certificate and its key in PEM ({err})"
+            ) from None
         return Security(
             tls_ca_file=str(self.ca_file),
             tls_client_cert=str(self.cert),
@@ -282,7 +296,13 @@ def connect(address: str, timeout_s: float = 5.0, tls: TlsFiles | None = None):
 
     scheme, sep, rest = address.partition("://")
     host, _, port = rest.rpartition(":")
-    if not sep or scheme not in SCHEDULER_SCHEMES or not host or not port.isdigit():
+    if (
+        not sep
+        or scheme not in SCHEDULER_SCHEMES
+        or not host
+        or not port.isdigit()
+        or not 0 < int(port) < 65536
+    ):
         raise DataError(
             f"{address}: not a Dask scheduler address (expected scheme://host:port, "
             f"scheme one of {', '.join(SCHEDULER_SCHEMES)})"
@@ -292,6 +312,8 @@ def connect(address: str, timeout_s: float = 5.0, tls: TlsFiles | None = None):
         raise DataError(f"{address}: a TLS scheduler; give the TLS files to reach it")
     try:
         return Client(address, timeout=f"{timeout_s}s", security=security)
+    except ValueError as err:  # a host Dask cannot parse (an unclosed IPv6 bracket)
+        raise DataError(f"{address}: not a Dask scheduler address ({err})") from None
     except (OSError, TimeoutError) as err:
         raise DataError(f"{address}: no Dask scheduler answers ({err})") from None
 

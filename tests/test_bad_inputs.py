@@ -171,7 +171,12 @@ def test_an_error_no_command_caught_is_one_line():
 
 @pytest.mark.parametrize(
     ("address", "why"),
-    [("notaurl", "not a Dask scheduler address"), ("tcp://127.0.0.1:9", "no Dask scheduler")],
+    [
+        ("notaurl", "not a Dask scheduler address"),
+        ("tcp://127.0.0.1:9", "no Dask scheduler"),
+        ("tcp://[::1:8786", "not a Dask scheduler address"),  # was a ValueError
+        ("tcp://127.0.0.1:99999", "not a Dask scheduler address"),
+    ],
 )
 def test_batch_scheduler_that_cannot_be_used(small_native, tmp_path, address, why):
     """A malformed address was a ValueError traceback; an unreachable one hung 30 s."""
@@ -643,6 +648,22 @@ def test_an_interlace_the_stated_resolution_does_not_sweep(small_native, tmp_pat
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     _refused(proc, str(toml), "laser.interlace 8 does not match sensors.laser.resolution_deg 1")
     assert not (tmp_path / "run").exists()
+
+
+def test_tls_files_that_are_not_pem(small_native, tmp_path):
+    """Garbage certificates were reported as `no Dask scheduler answers ([X509: ...])`."""
+    root = tmp_path / "root"
+    shutil.copytree(small_native, root / "lane")
+    files = []
+    for name in ("ca.pem", "client.pem", "client.key"):
+        (tmp_path / name).write_text("not a certificate\n")
+        files.append(str(tmp_path / name))
+    proc = aamr(
+        "batch", str(root), "--out", str(tmp_path / "runs"), "--scheduler", "tls://127.0.0.1:9",
+        "--tls-ca-file", files[0], "--tls-cert", files[1], "--tls-key", files[2], check=False,
+    )  # fmt: skip
+    _refused(proc, files[0], "not a CA certificate in PEM")
+    assert not (tmp_path / "runs").exists()
 
 
 def test_damaged_data_pages_that_still_decode(good_run, small_native, tmp_path):
