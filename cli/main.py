@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import sys
+import warnings
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
@@ -16,7 +17,7 @@ from typing import Annotated
 import typer
 
 from aamr_pipeline import __version__
-from aamr_pipeline.control.registry import CONTROLLERS, Plant, Preview
+from aamr_pipeline.control.registry import CONTROLLERS, Plant, Preview, check_names
 from aamr_pipeline.errors import AamrError
 from aamr_pipeline.ingest.formats import INS_FORMATS, LASER_FORMATS
 from aamr_pipeline.synth.choices import FORMATS as SYNTH_FORMATS
@@ -59,6 +60,11 @@ def _main(
 ) -> None:
     """aamr: ingest -> model -> simulate -> report."""
     _STATE["debug"] = debug
+    if not debug:
+        # Warnings of the libraries (numpy's RuntimeWarnings, above all) are no message
+        # to a user: they would add lines beside the one that names a problem. The
+        # pipeline's own warnings go to the manifests and the summary tables.
+        warnings.simplefilter("ignore")
 
 
 _STATE = {"debug": False}
@@ -372,7 +378,12 @@ def simulate(
     from aamr_pipeline.config import load_named
     from aamr_pipeline.simulate.run import run_simulate
 
-    names = None if controllers is None else controllers.split(",")
+    names = None
+    if controllers is not None:
+        try:
+            names = check_names(controllers.split(","))
+        except ValueError as err:
+            _fail(f"--controllers: {err}")
     if ceiling_cm is not None and not 0.0 < ceiling_cm < 100.0:
         _fail(f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_cm:g}")
     try:
@@ -677,13 +688,29 @@ def _click_errors():
     return no_args, usage, base
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised where the process is, so that what it was writing is cleaned up
+    as for Ctrl-C (temporary folders removed, a run's replaced stages put back)."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated()
+
+
 def main() -> None:
+    import signal
+
     no_args, usage, click_error = _click_errors()
     command = typer.main.get_command(app)
+    signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         code = command.main(prog_name="aamr", standalone_mode=False)
     except KeyboardInterrupt:
+        typer.secho("error: interrupted; nothing was left half-written", err=True, fg="red")
         sys.exit(130)
+    except _Terminated:
+        typer.secho("error: terminated; nothing was left half-written", err=True, fg="red")
+        sys.exit(143)
     except no_args as err:  # `aamr` or `aamr config` alone: the help
         err.show()
         sys.exit(2)
@@ -702,6 +729,8 @@ def main() -> None:
         message, code = _describe(err)
         typer.secho(f"error: {message}", err=True, fg="red")
         sys.exit(code)
+    if code == 130:  # Ctrl-C, which typer turns into an exit status
+        typer.secho("error: interrupted; nothing was left half-written", err=True, fg="red")
     sys.exit(code if isinstance(code, int) else 0)
 
 

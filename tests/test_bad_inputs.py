@@ -390,6 +390,7 @@ def test_a_missing_ins_column_lists_every_name_accepted(small_native, tmp_path):
         (("nosuch",), "No such command 'nosuch'"),
         (("simulate", "ROOT", "--plant", "moon"), "--plant"),
         (("model", "ROOT", "--window", "-inf,inf"), "--window"),
+        (("simulate", "ROOT", "--controllers", ","), "--controllers: an empty controller name"),
     ],
 )
 def test_usage_errors_are_one_line(tmp_path, args, fragment):
@@ -727,3 +728,36 @@ def test_a_run_directory_in_the_dataset_folder(small_native, tmp_path, inside):
     for args in (("ingest", str(ds), "--out", str(out)), ("run", str(ds), "--out", str(out))):
         _refused(aamr(*args, check=False), str(out), "inside the dataset folder")
     assert _snapshot(ds) == before and sorted(p.name for p in ds.iterdir()) == names
+
+
+def test_sigterm_leaves_nothing_half_written(tmp_path):
+    """SIGTERM (a scheduler's kill, `timeout`) ended the process where it was: a hidden
+    temporary folder stayed, and the run directory it had made."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.conftest import BUNDLED
+
+    run = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli", "ingest", str(BUNDLED), "--out", str(run)],
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    t0 = time.time()
+    while not (run.is_dir() and any(p.name.startswith(".ingest.tmp-") for p in run.iterdir())):
+        assert time.time() - t0 < 120 and proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == ["error: terminated; nothing was left half-written"], err
+    assert not run.exists(), list(run.iterdir())
+    assert os.listdir(tmp_path) == []
