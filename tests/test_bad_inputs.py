@@ -171,7 +171,12 @@ def test_an_error_no_command_caught_is_one_line():
 
 @pytest.mark.parametrize(
     ("address", "why"),
-    [("notaurl", "not a Dask scheduler address"), ("tcp://127.0.0.1:9", "no Dask scheduler")],
+    [
+        ("notaurl", "not a Dask scheduler address"),
+        ("tcp://127.0.0.1:9", "no Dask scheduler"),
+        ("tcp://[::1:8786", "not a Dask scheduler address"),  # was a ValueError
+        ("tcp://127.0.0.1:99999", "not a Dask scheduler address"),
+    ],
 )
 def test_batch_scheduler_that_cannot_be_used(small_native, tmp_path, address, why):
     """A malformed address was a ValueError traceback; an unreachable one hung 30 s."""
@@ -385,6 +390,7 @@ def test_a_missing_ins_column_lists_every_name_accepted(small_native, tmp_path):
         (("nosuch",), "No such command 'nosuch'"),
         (("simulate", "ROOT", "--plant", "moon"), "--plant"),
         (("model", "ROOT", "--window", "-inf,inf"), "--window"),
+        (("simulate", "ROOT", "--controllers", ","), "--controllers: an empty controller name"),
     ],
 )
 def test_usage_errors_are_one_line(tmp_path, args, fragment):
@@ -643,3 +649,115 @@ def test_an_interlace_the_stated_resolution_does_not_sweep(small_native, tmp_pat
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
     _refused(proc, str(toml), "laser.interlace 8 does not match sensors.laser.resolution_deg 1")
     assert not (tmp_path / "run").exists()
+
+
+def test_tls_files_that_are_not_pem(small_native, tmp_path):
+    """Garbage certificates were reported as `no Dask scheduler answers ([X509: ...])`."""
+    root = tmp_path / "root"
+    shutil.copytree(small_native, root / "lane")
+    files = []
+    for name in ("ca.pem", "client.pem", "client.key"):
+        (tmp_path / name).write_text("not a certificate\n")
+        files.append(str(tmp_path / name))
+    proc = aamr(
+        "batch", str(root), "--out", str(tmp_path / "runs"), "--scheduler", "tls://127.0.0.1:9",
+        "--tls-ca-file", files[0], "--tls-cert", files[1], "--tls-key", files[2], check=False,
+    )  # fmt: skip
+    _refused(proc, files[0], "not a CA certificate in PEM")
+    assert not (tmp_path / "runs").exists()
+
+
+def test_damaged_data_pages_that_still_decode(good_run, small_native, tmp_path):
+    """Parquet pages carry no checksum: bytes flipped inside a page decoded as other
+    values with exit 0. Values outside the file's own statistics are refused."""
+    ds = _dataset(small_native, tmp_path)
+    scans = next(ds.rglob("scans.parquet"))
+    pq.write_table(pq.read_table(scans), scans, compression="none", use_dictionary=False)
+    meta = pq.ParquetFile(scans).metadata.row_group(0)
+    columns = [meta.column(j) for j in range(meta.num_columns)]
+    chunk = next(c for c in columns if c.path_in_schema.startswith("ranges"))
+    raw = bytearray(scans.read_bytes())
+    mid = chunk.data_page_offset + chunk.total_compressed_size // 2
+    raw[mid : mid + 4] = bytes(b ^ 0xFF for b in raw[mid : mid + 4])
+    scans.write_bytes(bytes(raw))
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("ingest", str(ds), "--out", str(run), check=False)
+    _refused(proc, str(scans), "damaged Parquet data")
+    assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize(
+    ("key", "damage", "command", "fragment"),
+    [
+        ("ingest/trajectory.parquet", "nan-l", "model", "column l is nan in row 5"),
+        ("model/planes.parquet", "no-rows", "simulate", "no planes cover the window"),
+        ("model/dem.npz", "truncate", "report", "not a ground grid of this pipeline"),
+        ("model/terrain.ply", "truncate", "report", "not a readable PLY mesh"),
+    ],
+)
+def test_damaged_outputs_of_a_consistent_run(good_run, tmp_path, key, damage, command, fragment):
+    """Outputs damaged and re-hashed by another tool: a NaN l went into the model with
+    exit 0; an empty planes table, a truncated dem.npz or PLY ended in a ValueError or
+    BadZipFile."""
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    f = run / key
+    if damage == "truncate":
+        f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    else:
+        t = pq.read_table(f).to_pandas()
+        if damage == "nan-l":
+            t.loc[5, "l"] = float("nan")
+        else:
+            t = t.iloc[:0]
+        pq.write_table(pq.read_table(f).from_pandas(t, preserve_index=False), f)
+    _rehash(run, key)
+    before = _snapshot(run)
+    _refused(aamr(command, str(run), check=False), str(f), fragment)
+    assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize("inside", [".", "run"])
+def test_a_run_directory_in_the_dataset_folder(small_native, tmp_path, inside):
+    """`--out DATASET` or `--out DATASET/run` wrote ingest/ into the raw data folder."""
+    ds = _dataset(small_native, tmp_path)
+    before, names = _snapshot(ds), sorted(p.name for p in ds.iterdir())
+    out = ds / inside
+    for args in (("ingest", str(ds), "--out", str(out)), ("run", str(ds), "--out", str(out))):
+        _refused(aamr(*args, check=False), str(out), "inside the dataset folder")
+    assert _snapshot(ds) == before and sorted(p.name for p in ds.iterdir()) == names
+
+
+def test_sigterm_leaves_nothing_half_written(tmp_path):
+    """SIGTERM (a scheduler's kill, `timeout`) ended the process where it was: a hidden
+    temporary folder stayed, and the run directory it had made."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.conftest import BUNDLED
+
+    run = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli", "ingest", str(BUNDLED), "--out", str(run)],
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    t0 = time.time()
+    while not (run.is_dir() and any(p.name.startswith(".ingest.tmp-") for p in run.iterdir())):
+        assert time.time() - t0 < 120 and proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == ["error: terminated; nothing was left half-written"], err
+    assert not run.exists(), list(run.iterdir())
+    assert os.listdir(tmp_path) == []
