@@ -100,9 +100,8 @@ def footprint_lattice(radius_m: float, width_m: float, du_m: float = DU_M, dv_m:
 
 
 def disc_lift(u, radius_m: float):
-    """Height of the disc's rim above its lowest point at u along the heading:
-    r - sqrt(r^2 - u^2) below the centre, i.e. the centre sits sqrt(r^2 - u^2) above
-    ground touched at u."""
+    """How high above ground that it touches at u along the heading (m) a disc of radius
+    ``radius_m`` has its centre: sqrt(r^2 - u^2)."""
     u = np.asarray(u, dtype=float)
     return np.sqrt(np.maximum(radius_m * radius_m - u * u, 0.0))
 
