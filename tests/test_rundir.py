@@ -184,6 +184,7 @@ def test_tables_are_written_and_read_in_their_schema(tmp_path):
             "y": [0.0, 0.0],
             "z": [0.3, 0.4],
             "valid": [True, False],
+            "bridged": [False, False],
         }
     )
     table = conform(df, CONTACTS)
