@@ -761,3 +761,13 @@ def test_sigterm_leaves_nothing_half_written(tmp_path):
     assert lines == ["error: terminated; nothing was left half-written"], err
     assert not run.exists(), list(run.iterdir())
     assert os.listdir(tmp_path) == []
+
+
+def test_a_truncated_truth_terrain_is_named_by_preview(small_native, tmp_path):
+    ds = _dataset(small_native, tmp_path)
+    npz = ds / "truth" / "terrain.npz"
+    npz.write_bytes(npz.read_bytes()[:1000])
+    out = tmp_path / "preview.rrd"
+    proc = aamr("preview", str(ds), "--out", str(out), check=False)
+    _refused(proc, str(npz))
+    assert not out.exists()

@@ -5,6 +5,7 @@ true theta(l) as time series."""
 from __future__ import annotations
 
 import tomllib
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -87,14 +88,18 @@ def _log_terrain(rec, truth: Path) -> None:
     from ..model.contacts import HeightGrid
     from ..model.mesh import grid_triangles
 
-    z = np.load(truth / "terrain.npz")
-    grid = HeightGrid(
-        z["heights"][::5, ::5].astype(float),
-        float(z["origin"][0]),
-        float(z["origin"][1]),
-        float(z["cell"]) * 5,
-        yaw=float(z["yaw"]),
-    )
+    path = truth / "terrain.npz"
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            grid = HeightGrid(
+                z["heights"][::5, ::5].astype(float),
+                float(z["origin"][0]),
+                float(z["origin"][1]),
+                float(z["cell"]) * 5,
+                yaw=float(z["yaw"]),
+            )
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as err:
+        raise DataError(f"{path}: not a terrain grid of `aamr synth` ({err})") from None
     verts, tris = grid_triangles(grid)
     rec.log(
         "world/terrain/truth",
