@@ -60,23 +60,26 @@ def run_pipeline(
     stage's outputs changed, or when its config did (its fingerprint, rundir); else it
     is skipped. ``force`` runs every stage."""
     from .ingest.run import check_apart, run_ingest
-    from .model.run import run_model
-    from .report.run import run_report
-    from .simulate.run import run_simulate
 
     dataset, root = Path(dataset), Path(run)
     if not (dataset / "dataset.toml").is_file():
         raise DataError(f"{dataset}: not a dataset folder (no dataset.toml)")
     check_apart(dataset, root)
-    funcs = {
-        "ingest": lambda: run_ingest(dataset, root, cfg),
-        "model": lambda: run_model(root, cfg),
-        "simulate": lambda: run_simulate(root, cfg, ccfg),
-        "report": lambda: run_report(root),
-    }
     rd = RunDir(root)
     # All or nothing: a stage that fails puts back every stage folder this run replaced.
+    # The run directory is held before the later stages' modules load (seconds), so a
+    # second command on it fails at once.
     with rd.transaction():
+        from .model.run import run_model
+        from .report.run import run_report
+        from .simulate.run import run_simulate
+
+        funcs = {
+            "ingest": lambda: run_ingest(dataset, root, cfg),
+            "model": lambda: run_model(root, cfg),
+            "simulate": lambda: run_simulate(root, cfg, ccfg),
+            "report": lambda: run_report(root),
+        }
         status = _run_stages(rd, dataset, cfg, ccfg, force, funcs, progress)
         controllers = rd.read_json("simulate/summary.json")["controllers"]
     return {"dataset": str(dataset), "run": str(root), "stages": status, "controllers": controllers}

@@ -347,14 +347,14 @@ def test_interlaced_scans_register_exactly(tmp_path):
     ingest(ds, tmp_path / "run")
     err = registration_error(ds, tmp_path / "run")
     assert np.median(err) <= 1e-3 and np.quantile(err, 0.999) <= 5e-3
-    # Ignoring the interlace (every beam in the first sweep) is visibly wrong.
+    # Ignoring the interlace (every beam in the first sweep) would be visibly wrong: an
+    # interlace that the stated resolution does not sweep is refused where it enters.
+    from aamr_pipeline.errors import ConfigError
     from aamr_pipeline.ingest.dataset import Dataset
 
     edit_toml(ds, lambda d: d["laser"].update(interlace=1))
-    assert Dataset(ds).spec.laser.interlace == 1
-    ingest(ds, tmp_path / "wrong")
-    wrong = registration_error(ds, tmp_path / "wrong")
-    assert np.quantile(wrong, 0.75) > 5e-3
+    with pytest.raises(ConfigError, match="interlace 1 does not match"):
+        Dataset(ds)
 
 
 def test_a_run_across_a_gps_week_boundary(small, tmp_path):

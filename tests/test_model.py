@@ -87,7 +87,7 @@ def test_soergel_mesh_and_outputs(soergel_run):
     assert int(dem["tiles"]) == 1 and np.isnan(dem["tile_l_range"]).all()
     assert dem["valid_000"].sum() == np.isfinite(dem["heights_000"]).sum()
     contacts = pd.read_parquet(out / "contacts.parquet")
-    assert list(contacts.columns) == ["l", "t", "wheel", "x", "y", "z", "valid"]
+    assert list(contacts.columns) == ["l", "t", "wheel", "x", "y", "z", "valid", "bridged"]
     planes = pd.read_parquet(out / "planes.parquet")
     assert len(contacts) == 4 * len(planes)
 
