@@ -280,7 +280,9 @@ def test_nan_coordinates(small_run, tmp_path):
         return p
 
     run = edited_run(small_run, tmp_path, edit)
-    expect_model_failure(run, "points.parquet", "6 points have NaN or infinite")
+    expect_model_failure(
+        run, "points.parquet", "is inf in row 5 (a finite value in every row is needed)"
+    )
 
 
 def test_cloud_that_does_not_cover_the_trajectory(small_run, tmp_path):
