@@ -35,8 +35,9 @@ demo: system-deps $(STAMP)
 	@echo "open the run in the Rerun viewer: $(VENV)/bin/aamr view $(DEMO_RUN)   (--web on a headless machine)"
 	@echo "the dataset's ground truth: $(VENV)/bin/rerun $(DEMO_RUN)/dataset-preview.rrd"
 
+# The test files run on every core (pytest-xdist), each file on one worker.
 test: system-deps $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto --dist loadfile
 
 bench: system-deps $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[test,bench]'
