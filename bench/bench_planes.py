@@ -1,5 +1,7 @@
 """Accuracy of theta(l) against the generator's truth: roll and pitch RMS and max (deg),
-the height's common offset and its spread with the offset removed (cm), for the bundled
+the height's common offset and its spread with the offset removed (cm), and the same for
+the wheel-contact heights (model/contacts.parquet against truth/contacts.parquet, every
+wheel: the common offset, the spread and the largest error with it removed), for the bundled
 sample and noise-free (--noise 0) soergel, slope and random runs, with the ground
 estimator of the model stage ("fit") beside the lowest-return grid it replaced
 ("lowest", wheel footprints sampled at the cell, no scan-line levelling), both measured
@@ -51,6 +53,21 @@ def errors(run, ds, window) -> dict[str, float]:
         "pitch_max": float(np.abs(dp).max()),
         "h_offset_cm": float(dh.mean()),
         "h_std_cm": float(dh.std()),
+    } | contact_errors(run, ds, window)
+
+
+def contact_errors(run, ds, window) -> dict[str, float]:
+    """Contact heights of every wheel against the truth's: common offset, spread and
+    largest error with the offset removed (cm)."""
+    est = RunDir(run).read_table("model/contacts.parquet")
+    truth = pd.read_parquet(ds / "truth" / "contacts.parquet")
+    m = est.merge(truth, on=["l", "wheel"], suffixes=("", "_t"))
+    m = m[(m.l >= window[0] - 1e-9) & (m.l <= window[1] + 1e-9) & m.valid & m.valid_t]
+    dz = (m.z - m.z_t).to_numpy() * 100
+    return {
+        "c_offset_cm": float(dz.mean()),
+        "c_std_cm": float(dz.std()),
+        "c_max_cm": float(np.abs(dz - dz.mean()).max()),
     }
 
 
@@ -65,7 +82,8 @@ def main() -> None:
             cases.append((f"{sc} --noise 0", ds, (0.0, length)))
         print(
             f"{'run':<18} {'estimator':<8} {'roll RMS':>8} {'max':>6} {'pitch RMS':>9} "
-            f"{'max':>6} {'h off cm':>8} {'h std cm':>8}  target (RMS, max)"
+            f"{'max':>6} {'h off cm':>8} {'h std cm':>8} | contacts: {'off cm':>6} "
+            f"{'std cm':>6} {'max cm':>6} | target (RMS, max)"
         )
         for name, ds, window in cases:
             run = work / f"run-{name.split()[0]}"
@@ -77,7 +95,8 @@ def main() -> None:
                 print(
                     f"{name:<18} {label:<8} {e['roll_rms']:8.3f} {e['roll_max']:6.3f} "
                     f"{e['pitch_rms']:9.3f} {e['pitch_max']:6.3f} {e['h_offset_cm']:8.3f} "
-                    f"{e['h_std_cm']:8.3f}  <= {target[0]}, {target[1]} deg",
+                    f"{e['h_std_cm']:8.3f} |           {e['c_offset_cm']:6.3f} "
+                    f"{e['c_std_cm']:6.3f} {e['c_max_cm']:6.3f} | <= {target[0]}, {target[1]} deg",
                     flush=True,
                 )
 

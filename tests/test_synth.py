@@ -287,6 +287,7 @@ def test_bundled_sample_is_what_the_generator_makes(tmp_path):
     assert (out / "dataset.toml").read_text() == (BUNDLED / "dataset.toml").read_text()
     for name in (
         "truth/planes.parquet",
+        "truth/contacts.parquet",
         "truth/trajectory.parquet",
         "truth/returns.parquet",
         "scans.parquet",

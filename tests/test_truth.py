@@ -295,3 +295,37 @@ def test_generator_and_calibration_take_the_truth_from_synth_truth():
         assert "true_planes" in names, module
         shared = names & {"plane_sequence", "wheel_contacts", "fit_planes", "plane_angles"}
         assert not shared, (module, shared)
+
+
+def test_bundled_truth_contacts_carry_its_planes():
+    """truth/contacts.parquet holds the wheels under truth/planes.parquet: each wheel at
+    its offset from the reference pose, and the least-squares plane through the four
+    contact heights (numpy's lstsq here) is the stored theta(l)."""
+    import pandas as pd
+
+    truth = ROOT / "data" / "soergel-sim" / "truth"
+    planes = pd.read_parquet(truth / "planes.parquet")
+    wheels = pd.read_parquet(truth / "contacts.parquet")
+    assert list(wheels.columns) == ["l", "t", "wheel", "x", "y", "z", "valid"]
+    n = len(WHEELS)
+    assert len(wheels) == n * len(planes)
+    assert (wheels.l.to_numpy().reshape(-1, n) == planes.l.to_numpy()[:, None]).all()
+    off = np.asarray(WHEELS)
+    yaw = planes.yaw.to_numpy()[:, None]
+    cx = planes.x.to_numpy()[:, None] + np.cos(yaw) * off[:, 0] - np.sin(yaw) * off[:, 1]
+    cy = planes.y.to_numpy()[:, None] + np.sin(yaw) * off[:, 0] + np.cos(yaw) * off[:, 1]
+    np.testing.assert_allclose(wheels.x.to_numpy().reshape(-1, n), cx, atol=1e-9)
+    np.testing.assert_allclose(wheels.y.to_numpy().reshape(-1, n), cy, atol=1e-9)
+    ok = planes.valid.to_numpy()
+    assert ok.mean() > 0.9
+    assert (wheels.valid.to_numpy().reshape(-1, n).all(axis=1) == ok).all()
+    z = wheels.z.to_numpy().reshape(-1, n)[ok]
+    design = np.column_stack([off, np.ones(n)])
+    a, b, c = np.linalg.lstsq(design, z.T, rcond=None)[0]
+    norm = np.sqrt(a * a + b * b + 1)
+    nx, ny, nz = -a / norm, -b / norm, 1 / norm
+    np.testing.assert_allclose(planes.h.to_numpy()[ok], c, atol=1e-9)
+    np.testing.assert_allclose(
+        planes.roll.to_numpy()[ok], np.arctan2(-ny, np.hypot(nx, nz)), atol=1e-9
+    )
+    np.testing.assert_allclose(planes.pitch.to_numpy()[ok], np.arctan2(nx, nz), atol=1e-9)

@@ -1,8 +1,8 @@
 """Wheel contacts on a height grid and the terrain plane sequence theta(l) (eq 13-17).
 
-Pure functions, arrays in and arrays out; the model stage applies them to its ground
-grid and `aamr synth` to the true terrain, so the estimate and the truth of theta(l)
-are computed the same way.
+Pure functions, arrays in and arrays out, applied by the model stage to its ground
+grid. The truth that the estimate is scored against has its own solver on the analytic
+surface (:mod:`aamr_pipeline.synth.truth`), which shares none of this code.
 
 A wheel is a disc of radius r and width w rolling in the heading direction: it rests
 on the highest ground under it, i.e. its centre sits at

@@ -1,4 +1,5 @@
-"""Ground extraction: a grid of the lowest returns, cleared of grass and trunks.
+"""Ground extraction: the returns cleared of grass and trunks, and the ground's height
+at every cell from the ground returns around it.
 
 Pure functions, arrays in and arrays out (ENU m, float64):
 
@@ -14,9 +15,12 @@ Pure functions, arrays in and arrays out (ENU m, float64):
 4. Holes: cells without data are filled from their neighbours only where at least
    ``fill_min_neighbours`` of the 8 neighbours have data, ``fill_passes`` times — gaps of
    up to ``fill_passes`` cells between scan lines are bridged, occlusion shadows are not.
-   Filled cells are labelled.
-5. Heights: a light Gaussian smoothing (``smooth_cells``) over data cells only, which
-   averages the range noise that the max of a wheel's footprint would otherwise pick.
+   Filled cells are labelled. A light Gaussian smoothing (``smooth_cells``) gives the
+   first surface, which decides which returns may be ground.
+5. Heights (``estimator = "fit"``, :func:`fit_ground`): scan lines levelled against
+   their neighbours, then a robust Gaussian-weighted local plane through the ground
+   returns around every cell, refitted without the returns above its band, and a
+   residual pass (twicing). ``estimator = "lowest"`` keeps the first surface.
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ class GroundParams:
     fit_band_sigma: float = 2.5  # ground: at most this many robust sigmas above the plane
     fit_band_min_m: float = 0.005  # ... and at least this band
     fit_min_weight: float = 0.5  # Gaussian-weighted returns in a window (1 at its centre)
+    fit_twicing: bool = True  # add the residuals' own planes (cancels curvature bias)
     level_lines: bool = True  # level the scan lines (needs each return's scan index)
     level_prior_returns: float = 20.0
     level_sigma_cells: float = 3.0
@@ -353,9 +358,11 @@ def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams
             return first
         band = _band(r[fin & (w > 0)], p) if p.reject else np.inf
         w = (fin & (r <= band)).astype(float)
-    # Twicing: the residuals' own local planes, added back.
-    _, _, cr, _ = _local_planes(ix, iy, dx, dy, np.where(np.isfinite(r), r, 0.0), w, shape, p)
-    out = c + np.nan_to_num(cr)
+    out = c
+    if p.fit_twicing:  # the residuals' own local planes, added back
+        r0 = np.where(np.isfinite(r), r, 0.0)
+        _, _, cr, _ = _local_planes(ix, iy, dx, dy, r0, w, shape, p)
+        out = c + np.nan_to_num(cr)
     return np.where(np.isfinite(out) & np.isfinite(first), out, first)
 
 

@@ -148,12 +148,13 @@ def _truth_pass(
     planes_l: dict,
     wheel_first: np.ndarray,
 ) -> pd.DataFrame:
-    """Write truth/ terrain, trajectory and theta(l); return theta(l)."""
+    """Write truth/ terrain, trajectory, theta(l) and the wheel contacts; return theta(l)."""
     _write_truth_terrain(tmp / "truth" / "terrain.npz", world)
     traj = _truth_trajectory(poses)
     write_parquet(tmp / "truth" / "trajectory.parquet", traj)
-    planes = _truth_planes(world, traj, robot, planes_l, wheel_first)
+    planes, contacts = _truth_planes(world, traj, robot, planes_l, wheel_first)
     write_parquet(tmp / "truth" / "planes.parquet", planes)
+    write_parquet(tmp / "truth" / "contacts.parquet", contacts)
     return planes
 
 
@@ -595,14 +596,16 @@ def _write_truth_terrain(path: Path, world: World) -> None:
 
 def _truth_planes(
     world: World, traj: pd.DataFrame, robot: AamrConfig, planes_l: dict, wheel_first: np.ndarray
-) -> pd.DataFrame:
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """True theta(l) over the whole trajectory: the footprint at the true pose of each l
     (the path itself), resting on the analytic terrain (synth.truth, which shares no code
-    with the model stage), and when the laser had first seen the ground under it."""
+    with the model stage), and when the laser had first seen the ground under it; and
+    the wheels' contacts, one row per l and wheel (the columns of model/contacts.parquet
+    but ``bridged``)."""
     fp = robot.footprint
     l = planes_l["l"]
     t, yaw = _times_and_yaw_at(traj, l, planes_l["yaw"])
-    planes, _ = true_planes(
+    planes, contacts = true_planes(
         world.terrain.height,
         planes_l["x"],
         planes_l["y"],
@@ -612,7 +615,19 @@ def _truth_planes(
         fp.wheel_width_m,
     )
     obs = observed_at(wheel_first)
-    return pd.DataFrame(
+    n_wheels = contacts.z.shape[1]
+    wheels = pd.DataFrame(
+        {
+            "l": np.repeat(l, n_wheels),
+            "t": np.repeat(t, n_wheels),
+            "wheel": np.tile(np.arange(n_wheels, dtype=np.int16), len(l)),
+            "x": contacts.x.ravel(),
+            "y": contacts.y.ravel(),
+            "z": np.where(contacts.valid, contacts.z, np.nan).ravel(),
+            "valid": contacts.valid.ravel(),
+        }
+    )
+    theta = pd.DataFrame(
         {
             "l": l,
             "t": t,
@@ -629,6 +644,7 @@ def _truth_planes(
             "observed_at": np.where(np.isfinite(obs), obs, np.nan),
         }
     )
+    return theta, wheels
 
 
 def _times_and_yaw_at(traj: pd.DataFrame, l, path_yaw):
