@@ -21,7 +21,7 @@ from aamr_pipeline.config import InsConfig, load_named
 from aamr_pipeline.errors import DataError
 from aamr_pipeline.frames import euler_to_matrix, matrix_from_quat, quat_from_matrix
 from aamr_pipeline.geodesy import EnuOrigin
-from aamr_pipeline.ingest.poses import order_records, vehicle_poses
+from aamr_pipeline.ingest.poses import order_records, savgol_quadratic, vehicle_poses
 from aamr_pipeline.ingest.register import (
     beam_times,
     interpolate,
@@ -402,3 +402,21 @@ def test_a_run_across_a_gps_week_boundary(small, tmp_path):
     assert len(a) == len(b) > 0
     assert np.allclose(a[["x", "y", "z"]], b[["x", "y", "z"]], atol=1e-6)
     assert np.allclose(a.t - b.t, span, atol=1e-6)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(min_value=6, max_value=400),
+    half=st.integers(min_value=2, max_value=40),
+    seed=st.integers(min_value=0, max_value=2**32 - 1),
+)
+def test_travelled_distance_smoothing_is_scipys_savgol(n, half, seed):
+    """The quadratic Savitzky-Golay smoothing of the positions (numpy) equals
+    scipy.signal.savgol_filter's, edges included, to 1e-9 m on a random walk."""
+    from scipy.signal import savgol_filter
+
+    window = min(2 * half + 1, n - 1 - n % 2)  # odd, at least 5, shorter than the data
+    v = np.cumsum(np.random.default_rng(seed).standard_normal((n, 2)), axis=0) + [250.0, -80.0]
+    np.testing.assert_allclose(
+        savgol_quadratic(v, window), savgol_filter(v, window, 2, axis=0), rtol=0, atol=1e-9
+    )
