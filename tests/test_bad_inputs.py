@@ -732,7 +732,9 @@ def test_a_run_directory_in_the_dataset_folder(small_native, tmp_path, inside):
 
 def test_sigterm_leaves_nothing_half_written(tmp_path):
     """SIGTERM (a scheduler's kill, `timeout`) ended the process where it was: a hidden
-    temporary folder stayed, and the run directory it had made."""
+    temporary folder stayed, and the run directory it had made. Sent while `aamr run`
+    simulates (seconds of work; ingest and model of the sample are over in a fraction of
+    one): every stage it made goes."""
     import os
     import signal
     import subprocess
@@ -743,14 +745,15 @@ def test_sigterm_leaves_nothing_half_written(tmp_path):
 
     run = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli", "ingest", str(BUNDLED), "--out", str(run)],
+        [sys.executable, "-m", "cli", "run", str(BUNDLED), "--out", str(run)],
+        stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
         cwd=ROOT,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     t0 = time.time()
-    while not (run.is_dir() and any(p.name.startswith(".ingest.tmp-") for p in run.iterdir())):
+    while not (run.is_dir() and any(p.name.startswith(".simulate.tmp-") for p in run.iterdir())):
         assert time.time() - t0 < 120 and proc.poll() is None
         time.sleep(0.05)
     time.sleep(0.3)

@@ -226,13 +226,26 @@ class Tally:
 
 def register_scans(src: Sources, reg: Registration, icfg: IngestConfig, out: StageWriter, progress):
     """Every block of scans registered and written to points.parquet and cloud.ply;
-    the outcome checked before the cloud is complete."""
+    the outcome checked before the cloud is complete. A block is written on a second
+    thread while the next one is read and registered (pyarrow's writer and the file
+    writes release the GIL); at most two blocks wait to be written."""
     tally = Tally()
     ply = PlyPointWriter(
         out.path("cloud.ply"), [("x", "f8"), ("y", "f8"), ("z", "f8"), ("intensity", "f4")]
     )
+
+    def write(pw: ChunkedParquetWriter, p: dict) -> None:
+        pw.write(pa.table(p, schema=POINTS))
+        ply.write(x=p["x"], y=p["y"], z=p["z"], intensity=p["intensity"])
+
+    pending: list = []
     try:
-        with ChunkedParquetWriter(out.path("points.parquet"), POINTS) as pw:
+        with (
+            ChunkedParquetWriter(out.path("points.parquet"), POINTS) as pw,
+            ThreadPoolExecutor(max_workers=1) as writer,
+        ):
+            # On an error the pool's exit waits for the writes under way, then the
+            # Parquet writer removes its temporary file.
             for block in iter_scans(
                 src.laser_path, src.spec.laser, src.laser_format, icfg.chunk_scans
             ):
@@ -240,11 +253,13 @@ def register_scans(src: Sources, reg: Registration, icfg: IngestConfig, out: Sta
                 r = register_block(block, reg)
                 tally.core_s += time.perf_counter() - t0
                 tally.add(len(block), r)
-                pw.write(pa.table(r.points, schema=POINTS))
-                p = r.points
-                ply.write(x=p["x"], y=p["y"], z=p["z"], intensity=p["intensity"])
+                pending.append(writer.submit(write, pw, r.points))
+                while len(pending) > 2:
+                    pending.pop(0).result()
                 if progress is not None:
                     progress(tally.scans)
+            for f in pending:
+                f.result()
             check_outcome(src, reg.pose_t, tally, icfg.max_dropped_share)
         ply.close()
     except BaseException:
