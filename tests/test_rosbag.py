@@ -15,7 +15,7 @@ from aamr_pipeline.errors import DataError
 from aamr_pipeline.frames import euler_to_matrix, ned_frd_to_enu_flu
 from aamr_pipeline.geodesy import EnuOrigin, LocalENU, local_level_to_enu
 from aamr_pipeline.ingest.dataset import InsSource, LaserSource
-from aamr_pipeline.ingest.readers.rosbag import iter_scans_rosbag, read_ins_rosbag
+from aamr_pipeline.ingest.readers.rosbag import decode_bulk, iter_scans_rosbag, read_ins_rosbag
 from aamr_pipeline.synth.formats.rosbag import split_stamp, write_rosbag_sources
 from aamr_pipeline.timebase import gps_sow_to_unix
 
@@ -308,3 +308,100 @@ def test_empty_topic_and_bad_bag(tmp_path):
     assert str(junk) in str(err.value) and "\n" not in str(err.value)
     with pytest.raises(DataError, match="does not exist"):
         read_ins_rosbag(tmp_path / "nothing.bag", InsSource(format="rosbag", path="x"))
+
+
+def _topic_messages(path: Path):
+    """{topic: (msgtype, serialised messages, AnyReader's messages), is ROS2} of a bag."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        out = {}
+        for name, info in reader.topics.items():
+            conns = [c for c in reader.connections if c.topic == name]
+            raws = [raw for _, _, raw in reader.messages(connections=conns)]
+            out[name] = (info.msgtype, raws, [reader.deserialize(r, info.msgtype) for r in raws])
+        return out, reader.is2
+
+
+def _fields(msgtype: str, msgs) -> dict[str, np.ndarray]:
+    """What the bulk decoder reads, taken from AnyReader's message objects."""
+    col = lambda get: np.array([get(m) for m in msgs])  # noqa: E731
+    out = {
+        "sec": col(lambda m: m.header.stamp.sec),
+        "nanosec": col(lambda m: m.header.stamp.nanosec),
+    }
+    quat = lambda q: (q.x, q.y, q.z, q.w)  # noqa: E731
+    if msgtype.endswith("LaserScan"):
+        for k in ("angle_min", "angle_max", "angle_increment", "time_increment", "scan_time"):
+            out[k] = col(lambda m, k=k: getattr(m, k))
+        out |= {k: col(lambda m, k=k: getattr(m, k)) for k in ("range_min", "range_max")}
+        out["ranges"] = np.stack([m.ranges for m in msgs])
+        out["intensities"] = np.stack([m.intensities for m in msgs])
+    elif msgtype.endswith("NavSatFix"):
+        out["status"] = col(lambda m: m.status.status)
+        out["service"] = col(lambda m: m.status.service)
+        out |= {k: col(lambda m, k=k: getattr(m, k)) for k in ("latitude", "longitude", "altitude")}
+    elif msgtype.endswith("Imu"):
+        out["orientation"] = col(lambda m: quat(m.orientation))
+    else:  # Odometry
+        out["position"] = col(
+            lambda m: (m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z)
+        )
+        out["orientation"] = col(lambda m: quat(m.pose.pose.orientation))
+    return out
+
+
+@pytest.mark.parametrize(("version", "storage"), KINDS, ids=KIND_IDS)
+@pytest.mark.parametrize("ins_messages", ["navsat_imu", "odometry"])
+def test_bulk_decoding_equals_anyreader_field_by_field(bags, version, storage, ins_messages):
+    """Every topic of the bags `aamr synth` writes (ROS1, ROS2 sqlite3 and MCAP) is
+    decoded in bulk, each field equal to AnyReader's deserialisation of each message."""
+    path, _ = bags[version, storage, ins_messages]
+    topics, is2 = _topic_messages(path)
+    assert is2 == (version == 2)
+    assert len(topics) == (3 if ins_messages == "navsat_imu" else 2)
+    for name, (msgtype, raws, msgs) in topics.items():
+        got = decode_bulk(raws, msgtype, is2)
+        assert got is not None, name
+        want = _fields(msgtype, msgs)
+        assert set(want) <= set(got), (name, set(want) - set(got))
+        for k, v in want.items():
+            assert got[k].shape == v.shape, (name, k)
+            np.testing.assert_array_equal(got[k], v, err_msg=f"{name}.{k}")
+
+
+@pytest.mark.parametrize("version", [1, 2], ids=["ros1", "ros2"])
+def test_scans_of_several_layouts_are_read_one_by_one(bags, monkeypatch, version):
+    """Messages that do not share one layout (here a longer frame_id in one of them) are
+    not decoded in bulk; the message-by-message reader gives the blocks the bulk decoder
+    gives."""
+    import aamr_pipeline.ingest.readers.rosbag as rb
+
+    path, tables = bags[version, "sqlite3", "navsat_imu"]
+    topics, is2 = _topic_messages(path)
+    msgtype, raws, msgs = next(v for v in topics.values() if v[0].endswith("LaserScan"))
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE if is2 else Stores.ROS1_NOETIC)
+    ser = store.serialize_cdr if is2 else store.serialize_ros1
+    msgs[1].header.frame_id = msgs[1].header.frame_id + "_rear"
+    mixed = [raws[0], bytes(ser(msgs[1], msgtype)), *raws[2:]]
+    assert decode_bulk(mixed, msgtype, is2) is None
+    assert decode_bulk(mixed[1:2], msgtype, is2)["ranges"].shape == (1, len(msgs[1].ranges))
+
+    spec = _spec_laser(tables)
+    bulk = list(iter_scans_rosbag(path, spec, chunk_scans=300))
+    ins_bulk = read_ins_rosbag(path, _spec_ins(tables))
+    monkeypatch.setattr(rb, "decode_bulk", lambda *a: None)
+    one_by_one = list(iter_scans_rosbag(path, spec, chunk_scans=300))
+    ins_one = read_ins_rosbag(path, _spec_ins(tables))
+    assert len(bulk) == len(one_by_one)
+    for a, b in zip(bulk, one_by_one, strict=True):
+        for k in ("stamps", "ranges", "intensities", "angle_min", "angle_increment"):
+            np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+        for k in ("time_increment", "range_min", "range_max"):
+            np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+        assert a.first_scan == b.first_scan
+    np.testing.assert_array_equal(ins_bulk.t, ins_one.t)
+    np.testing.assert_array_equal(ins_bulk.quat_xyzw, ins_one.quat_xyzw)
+    np.testing.assert_array_equal(ins_bulk.lat_deg, ins_one.lat_deg)

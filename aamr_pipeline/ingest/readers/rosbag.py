@@ -101,26 +101,49 @@ def _topic(
     return found[0]
 
 
-def _messages(reader, path: Path, topic: str):
-    """Deserialised messages of one topic, in bag order; a damaged bag is a DataError."""
+def _raws(reader, path: Path, topic: str) -> Iterator[bytes]:
+    """Serialised messages of one topic, in bag order; a damaged bag is a DataError."""
     conns = [c for c in reader.connections if c.topic == topic]
     it = reader.messages(connections=conns)
     i = 0
     while True:
-        # Only the library's reading and decoding is guarded; the consumer's code runs
-        # outside this frame, so its own errors are not mistaken for a damaged bag.
+        # Only the library's reading is guarded; the consumer's code runs outside this
+        # frame, so its own errors are not mistaken for a damaged bag.
         try:
             item = next(it, None)
-            if item is None:
-                return
-            conn, _, raw = item
-            msg = reader.deserialize(raw, conn.msgtype)
         except _BAG_FAILURES as err:
-            raise DataError(
-                f"{path}: cannot read message {i} of topic {topic}: {_one_line(err)}"
-            ) from err
-        yield msg
+            raise _unreadable(path, topic, i, err) from err
+        if item is None:
+            return
+        yield item[2]
         i += 1
+
+
+def _unreadable(path: Path, topic: str, i: int, err: BaseException) -> DataError:
+    return DataError(f"{path}: cannot read message {i} of topic {topic}: {_one_line(err)}")
+
+
+def _deserialised(reader, path: Path, topic: str, raws: list[bytes], first: int = 0):
+    """``raws`` of ``topic`` (message ``first`` on) as message objects."""
+    msgtype = reader.topics[topic].msgtype
+    for i, raw in enumerate(raws, first):
+        try:
+            msg = reader.deserialize(raw, msgtype)
+        except _BAG_FAILURES as err:
+            raise _unreadable(path, topic, i, err) from err
+        yield msg
+
+
+def _chunks(reader, path: Path, topic: str, size: int) -> Iterator[tuple[int, list[bytes]]]:
+    """(index of the first, serialised messages) of ``topic`` in runs of ``size``."""
+    first, raws = 0, []
+    for raw in _raws(reader, path, topic):
+        raws.append(raw)
+        if len(raws) == size:
+            yield first, raws
+            first, raws = first + size, []
+    if raws:
+        yield first, raws
 
 
 def _stamp(msg) -> float:
@@ -171,18 +194,25 @@ def read_ins_rosbag(path: Path, spec: InsSource) -> InsRecords:
 
 def _read_poses(reader, path: Path, topic: str | None) -> InsRecords:
     topic = _topic(reader, path, topic, POSE_TYPES, "INS pose", "[ins] topic")
-    is_odom = reader.topics[topic].msgtype == ODOMETRY
-    t: list[float] = []
-    xyz: list[float] = []
-    xyzw: list[float] = []
-    for msg in _messages(reader, path, topic):
-        t.append(_stamp(msg))
-        pose = msg.pose.pose if is_odom else msg.pose
-        p = pose.position
-        xyz += (p.x, p.y, p.z)
-        _quat(pose.orientation, xyzw)
-    if not t:
+    msgtype = reader.topics[topic].msgtype
+    raws = list(_raws(reader, path, topic))
+    if not raws:
         raise _no_messages(path, topic)
+    cols = decode_bulk(raws, msgtype, reader.is2)
+    if cols is not None:
+        t, xyz, xyzw = _stamps(cols), cols["position"], cols["orientation"]
+    else:
+        is_odom = msgtype == ODOMETRY
+        stamps: list[float] = []
+        flat_p: list[float] = []
+        flat_q: list[float] = []
+        for msg in _deserialised(reader, path, topic, raws):
+            stamps.append(_stamp(msg))
+            pose = msg.pose.pose if is_odom else msg.pose
+            p = pose.position
+            flat_p += (p.x, p.y, p.z)
+            _quat(pose.orientation, flat_q)
+        t, xyz, xyzw = stamps, flat_p, flat_q
     return InsRecords(
         t=np.asarray(t, dtype=np.float64),
         kind="local_enu",
@@ -192,31 +222,42 @@ def _read_poses(reader, path: Path, topic: str | None) -> InsRecords:
     )
 
 
+def _fixes(reader, path: Path, topic: str):
+    """(t, lat, lon, h) of a NavSatFix topic, float64 arrays."""
+    raws = list(_raws(reader, path, topic))
+    if not raws:
+        raise _no_messages(path, topic)
+    cols = decode_bulk(raws, NAVSAT_FIX, reader.is2)
+    if cols is not None:
+        return _stamps(cols), cols["latitude"], cols["longitude"], cols["altitude"]
+    rows = [
+        (_stamp(m), m.latitude, m.longitude, m.altitude)
+        for m in _deserialised(reader, path, topic, raws)
+    ]
+    return tuple(np.asarray(c, dtype=np.float64) for c in zip(*rows, strict=True))
+
+
+def _orientations(reader, path: Path, topic: str):
+    """(t, quaternions x y z w (N, 4), unit) of an Imu topic."""
+    raws = list(_raws(reader, path, topic))
+    if not raws:
+        raise _no_messages(path, topic)
+    cols = decode_bulk(raws, IMU, reader.is2)
+    if cols is not None:
+        return _stamps(cols), _unit_quats(path, topic, cols["orientation"])
+    t: list[float] = []
+    xyzw: list[float] = []
+    for msg in _deserialised(reader, path, topic, raws):
+        t.append(_stamp(msg))
+        _quat(msg.orientation, xyzw)
+    return np.asarray(t, dtype=np.float64), _unit_quats(path, topic, xyzw)
+
+
 def _read_fix_imu(reader, path: Path, fix_topic: str | None, imu_topic: str | None):
     fix_topic = _topic(reader, path, fix_topic, (NAVSAT_FIX,), "INS position", "[ins] fix_topic")
     imu_topic = _topic(reader, path, imu_topic, (IMU,), "INS attitude", "[ins] imu_topic")
-    t: list[float] = []
-    lat: list[float] = []
-    lon: list[float] = []
-    h: list[float] = []
-    for msg in _messages(reader, path, fix_topic):
-        t.append(_stamp(msg))
-        lat.append(msg.latitude)
-        lon.append(msg.longitude)
-        h.append(msg.altitude)
-    if not t:
-        raise _no_messages(path, fix_topic)
-    t_imu: list[float] = []
-    xyzw: list[float] = []
-    for msg in _messages(reader, path, imu_topic):
-        t_imu.append(_stamp(msg))
-        _quat(msg.orientation, xyzw)
-    if not t_imu:
-        raise _no_messages(path, imu_topic)
-
-    t_fix = np.asarray(t, dtype=np.float64)
-    ti = np.asarray(t_imu, dtype=np.float64)
-    qi = _unit_quats(path, imu_topic, xyzw)
+    t_fix, lat, lon, h = _fixes(reader, path, fix_topic)
+    ti, qi = _orientations(reader, path, imu_topic)
     # Slerp needs strictly increasing times; a bag is in receive order, not stamp order.
     order = np.argsort(ti, kind="stable")
     ti, qi = ti[order], qi[order]
@@ -259,35 +300,71 @@ def iter_scans_rosbag(
         raise ValueError("chunk_scans must be at least 1")
     with _open(path) as reader:
         topic = _topic(reader, path, spec.topic, (LASER_SCAN,), "laser", "[laser] topic")
-        first = 0
         n_beams: int | None = None
-        rows: dict[str, list] = _empty_rows()
-        for msg in _messages(reader, path, topic):
-            n = len(msg.ranges)
+        seen = False
+        for first, raws in _chunks(reader, path, topic, chunk_scans):
+            seen = True
+            cols = decode_bulk(raws, LASER_SCAN, reader.is2)
+            if cols is None:
+                block, n_beams = _scan_messages(reader, path, topic, raws, first, n_beams)
+                yield block
+                continue
+            n = cols["ranges"].shape[1]
             if n_beams is None:
                 n_beams = n
             if n != n_beams:
-                raise DataError(
-                    f"{path}: topic {topic} scan {first + len(rows['stamps'])} has {n} ranges, "
-                    f"the first scan has {n_beams}"
-                )
-            rows["stamps"].append(_stamp(msg))
-            rows["ranges"].append(msg.ranges)
-            inten = msg.intensities
-            rows["intensities"].append(inten if len(inten) == n else None)
-            rows["angle_min"].append(msg.angle_min)
-            rows["angle_increment"].append(msg.angle_increment)
-            rows["time_increment"].append(msg.time_increment)
-            rows["range_min"].append(msg.range_min)
-            rows["range_max"].append(msg.range_max)
-            if len(rows["stamps"]) == chunk_scans:
-                yield _block(rows, n_beams, first)
-                first += chunk_scans
-                rows = _empty_rows()
-        if rows["stamps"]:
-            yield _block(rows, n_beams or 0, first)
-        elif first == 0:
+                raise _beam_count(path, topic, first, n, n_beams)
+            inten = cols["intensities"]
+            yield ScanBlock(
+                stamps=_stamps(cols),
+                ranges=cols["ranges"].astype(np.float64),
+                intensities=(
+                    inten.astype(np.float64)
+                    if inten.shape[1] == n
+                    else np.zeros((len(raws), n), dtype=np.float64)
+                ),
+                **{
+                    k: cols[k].astype(np.float64)
+                    for k in (
+                        "angle_min",
+                        "angle_increment",
+                        "time_increment",
+                        "range_min",
+                        "range_max",
+                    )
+                },
+                first_scan=first,
+            )
+        if not seen:
             raise _no_messages(path, topic)
+
+
+def _beam_count(path: Path, topic: str, scan: int, n: int, n_beams: int) -> DataError:
+    return DataError(
+        f"{path}: topic {topic} scan {scan} has {n} ranges, the first scan has {n_beams}"
+    )
+
+
+def _scan_messages(reader, path: Path, topic: str, raws, first: int, n_beams: int | None):
+    """A block of LaserScan messages deserialised one by one (they do not share one
+    layout); returns it and the beam count."""
+    rows: dict[str, list] = _empty_rows()
+    for i, msg in enumerate(_deserialised(reader, path, topic, raws, first), first):
+        n = len(msg.ranges)
+        if n_beams is None:
+            n_beams = n
+        if n != n_beams:
+            raise _beam_count(path, topic, i, n, n_beams)
+        rows["stamps"].append(_stamp(msg))
+        rows["ranges"].append(msg.ranges)
+        inten = msg.intensities
+        rows["intensities"].append(inten if len(inten) == n else None)
+        rows["angle_min"].append(msg.angle_min)
+        rows["angle_increment"].append(msg.angle_increment)
+        rows["time_increment"].append(msg.time_increment)
+        rows["range_min"].append(msg.range_min)
+        rows["range_max"].append(msg.range_max)
+    return _block(rows, n_beams or 0, first), n_beams
 
 
 def _empty_rows() -> dict[str, list]:
@@ -329,3 +406,115 @@ def _block(rows: dict[str, list], n_beams: int, first: int) -> ScanBlock:
         range_max=col("range_max"),
         first_scan=first,
     )
+
+
+# --------------------------------------------------------------------------- bulk decoding
+# A topic's messages nearly always share one layout (the same frame_id, the same number of
+# beams), so they are decoded together: their bytes stacked into one (n, length) array and
+# each field read as a column, instead of one Python object per message. The layout comes
+# from the first message, walked field by field as the ROS1 or CDR (ROS2) serialisation
+# lays it out; every message must have its length and the same string lengths and
+# sequence counts, else the messages are deserialised one by one as before.
+
+_SIZE = {"i1": 1, "u1": 1, "u2": 2, "i4": 4, "u4": 4, "f4": 4, "f8": 8}
+
+# The fields read, in serialisation order (a field not needed but before one that is, is
+# listed too; fixed-size fields after the last one needed are not). "str": a string;
+# "f4[]": a float32 sequence; "f8*4": four float64.
+_HEADER = (("sec", "u4|i4"), ("nanosec", "u4"), ("frame_id", "str"))
+_HEADER1 = (("seq", "u4"),)
+_FIELDS = {
+    LASER_SCAN: (
+        ("angle_min", "f4"),
+        ("angle_max", "f4"),
+        ("angle_increment", "f4"),
+        ("time_increment", "f4"),
+        ("scan_time", "f4"),
+        ("range_min", "f4"),
+        ("range_max", "f4"),
+        ("ranges", "f4[]"),
+        ("intensities", "f4[]"),
+    ),
+    NAVSAT_FIX: (
+        ("status", "i1"),
+        ("service", "u2"),
+        ("latitude", "f8"),
+        ("longitude", "f8"),
+        ("altitude", "f8"),
+    ),
+    IMU: (("orientation", "f8*4"),),
+    ODOMETRY: (("child_frame_id", "str"), ("position", "f8*3"), ("orientation", "f8*4")),
+    POSE_STAMPED: (("position", "f8*3"), ("orientation", "f8*4")),
+}
+
+
+def _layout(raw: bytes, msgtype: str, is2: bool):
+    """(fields {name: (offset, dtype, count, is an array)}, offsets of the length words,
+    length) of a message laid out as ``raw``; None if it does not hold them."""
+    fields = (_HEADER if is2 else _HEADER1 + _HEADER) + _FIELDS[msgtype]
+    base = 4 if is2 else 0  # CDR: a 4-byte encapsulation header; alignment after it
+    if is2 and raw[1:2] != b"\x01":  # only little-endian CDR is decoded in bulk
+        return None
+    pos, out, words = base, {}, [0] if is2 else []
+
+    def align(n: int) -> None:
+        nonlocal pos
+        if is2:
+            pos += -(pos - base) % n
+
+    def word() -> int | None:
+        nonlocal pos
+        align(4)
+        if pos + 4 > len(raw):
+            return None
+        words.append(pos)
+        pos += 4
+        return int.from_bytes(raw[pos - 4 : pos], "little")
+
+    for name, kind in fields:
+        if kind == "str" or kind.endswith("[]"):
+            count = word()
+            if count is None:
+                return None
+            if kind == "str":
+                pos += count
+                continue
+            dt = kind[:-2]
+        else:
+            dt, _, n = kind.partition("*")
+            dt = dt.split("|")[1 if is2 else 0] if "|" in dt else dt
+            count = int(n or 1)
+            align(_SIZE[dt])
+        out[name] = (pos, dt, count, kind.endswith("[]") or "*" in kind)
+        pos += _SIZE[dt] * count
+    return (out, words, len(raw)) if pos <= len(raw) else None
+
+
+def decode_bulk(raws: list[bytes], msgtype: str, is2: bool) -> dict[str, np.ndarray] | None:
+    """The fields of ``raws`` (serialised messages of ``msgtype``, ROS1 or CDR) as arrays
+    (n,) or (n, count) in their own types, or None when the messages do not share the
+    first one's layout (then deserialise them one by one)."""
+    if not raws:
+        return None
+    lay = _layout(raws[0], msgtype, is2)
+    if lay is None:
+        return None
+    fields, words, length = lay
+    if any(len(r) != length for r in raws):
+        return None
+    buf = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), length)
+    for w in words:
+        col = buf[:, w : w + 4]
+        if not (col == col[0]).all():
+            return None
+    out = {}
+    for name, (off, dt, count, array) in fields.items():
+        cols = np.ascontiguousarray(buf[:, off : off + _SIZE[dt] * count])
+        a = cols.view(np.dtype(dt).newbyteorder("<"))
+        out[name] = a if array else a[:, 0]
+    return out
+
+
+def _stamps(cols: dict[str, np.ndarray]) -> np.ndarray:
+    """Header stamps as :func:`_stamp` computes them, float64 s."""
+    return cols["sec"].astype(np.float64) + cols["nanosec"].astype(np.float64) * 1e-9
