@@ -7,6 +7,10 @@ frame at the fix, REP 103/145). Laser: sensor_msgs/msg/LaserScan. Times are the
 messages' header stamps, ``sec + nanosec * 1e-9`` float64 seconds in the bag's clock
 (``time_base`` in dataset.toml says which).
 
+rosbags reads the messages; a topic whose messages share one layout (nearly always) is
+decoded in bulk, one column per field (:func:`decode_bulk`), the rest by rosbags'
+deserialiser one message at a time.
+
 Every problem with a bag is a DataError naming the bag and the problem.
 """
 
