@@ -207,79 +207,91 @@ def _kernel(sigma_cells: float, power: int) -> np.ndarray:
     return np.exp(-0.5 * (i / sigma_cells) ** 2) * i**power
 
 
-class _Window:
-    """Sums over every cell's neighbourhood, weighted by a Gaussian of the offset (i, j)
-    in cells times i^p j^q: ``sum(m, p, q)`` (separable: x along axis 1, y along 0)."""
+def _window_sums(m: dict, sigma_cells: float, c: float) -> dict:
+    """The Gaussian-window sums of the returns' moments around every cell centre.
 
-    def __init__(self, sigma_cells: float):
-        self.k = [_kernel(sigma_cells, n) for n in range(3)]
-        self._x: dict = {}
+    ``m`` holds per-cell sums of w, w dx, w dy, w dx^2, w dx dy, w dy^2, w z, w z dx,
+    w z dy (offsets from each return's own cell centre). Around a cell, a return of
+    the cell (i, j) cells away lies at X = dx + i c, Y = dy + j c, so each window sum
+    is a sum of separable correlations with the taps g(i) i^p (x along axis 1) times
+    g(j) j^q (y along axis 0); the x passes that share a y pass are added first.
+    """
+    k = [_kernel(sigma_cells, n) for n in range(3)]
 
-    def sum(self, name: str, m: np.ndarray, p: int, q: int) -> np.ndarray:
-        key = (name, p)
-        if key not in self._x:
-            self._x[key] = ndimage.correlate1d(m, self.k[p], axis=1, mode="constant")
-        return ndimage.correlate1d(self._x[key], self.k[q], axis=0, mode="constant")
+    def X(a, p):
+        return ndimage.correlate1d(a, k[p], axis=1, mode="constant")
+
+    def Y(a, q):
+        return ndimage.correlate1d(a, k[q], axis=0, mode="constant")
+
+    n0 = X(m["n"], 0)
+    sy0 = X(m["sy"], 0)
+    sz0 = X(m["sz"], 0)
+    sxn = X(m["sx"], 0) + c * X(m["n"], 1)  # x-moment about the target column
+    return {
+        "N": Y(n0, 0),
+        "SX": Y(sxn, 0),
+        "SY": Y(sy0, 0) + c * Y(n0, 1),
+        "SXX": Y(X(m["sxx"], 0) + 2 * c * X(m["sx"], 1) + c * c * X(m["n"], 2), 0),
+        "SYY": Y(X(m["syy"], 0), 0) + 2 * c * Y(sy0, 1) + c * c * Y(n0, 2),
+        "SXY": Y(X(m["sxy"], 0) + c * X(m["sy"], 1), 0) + c * Y(sxn, 1),
+        "SZ": Y(sz0, 0),
+        "SXZ": Y(X(m["sxz"], 0) + c * X(m["sz"], 1), 0),
+        "SYZ": Y(X(m["syz"], 0), 0) + c * Y(sz0, 1),
+    }
 
 
-def _local_planes(ix, iy, dx, dy, z, w, shape, p: GroundParams):
+def _local_planes(cid, dx, dy, z, w, shape, p: GroundParams):
     """Weighted least-squares plane z = a X + b Y + c around every cell centre through
     the returns of the cells within the Gaussian window (X, Y from the centre).
 
-    Per-cell moments of the returns (offsets dx, dy from their own cell's centre) are
-    moved to each target cell's centre by expanding X = dx + i cell, Y = dy + j cell, so
-    every window sum is a separable convolution. Returns (a, b, c, weight), NaN where
-    the window's Gaussian-weighted count of returns is below ``fit_min_weight`` (a
-    return at the centre counts 1) or they do not span a plane.
+    ``cid`` is each return's cell (flat index into ``shape``, row-major), dx, dy its
+    offset from that cell's centre. Per-cell moments of the returns are moved to each
+    target cell's centre by expanding X = dx + i cell, Y = dy + j cell, so every window
+    sum is a separable convolution (:func:`_window_sums`). The 3x3 normal equations
+    are solved in closed form (cofactors of the symmetric matrix) on the cells with
+    enough returns only. Returns (a, b, c, weight), NaN where the window's
+    Gaussian-weighted count of returns is below ``fit_min_weight`` (a return at the
+    centre counts 1) or they do not span a plane.
     """
-    ny, nx = shape
-    cid = iy * nx + ix
-    c = p.cell_m
+    size = shape[0] * shape[1]
 
     def cells(v):
-        return np.bincount(cid, weights=v, minlength=ny * nx).reshape(shape)
+        return np.bincount(cid, weights=v, minlength=size).reshape(shape)
 
     wz, wdx, wdy = w * z, w * dx, w * dy
-    n, sx, sy = cells(w), cells(wdx), cells(wdy)
-    sxx, sxy, syy = cells(wdx * dx), cells(wdx * dy), cells(wdy * dy)
-    sz, sxz, syz = cells(wz), cells(wz * dx), cells(wz * dy)
-    win = _Window(p.fit_sigma_cells)
-    S = win.sum
-    N = S("n", n, 0, 0)
-    SX = S("sx", sx, 0, 0) + c * S("n", n, 1, 0)
-    SY = S("sy", sy, 0, 0) + c * S("n", n, 0, 1)
-    SXX = S("sxx", sxx, 0, 0) + 2 * c * S("sx", sx, 1, 0) + c * c * S("n", n, 2, 0)
-    SYY = S("syy", syy, 0, 0) + 2 * c * S("sy", sy, 0, 1) + c * c * S("n", n, 0, 2)
-    SXY = (
-        S("sxy", sxy, 0, 0)
-        + c * S("sy", sy, 1, 0)
-        + c * S("sx", sx, 0, 1)
-        + c * c * S("n", n, 1, 1)
-    )
-    SZ = S("sz", sz, 0, 0)
-    SXZ = S("sxz", sxz, 0, 0) + c * S("sz", sz, 1, 0)
-    SYZ = S("syz", syz, 0, 0) + c * S("sz", sz, 0, 1)
-    ok = N >= p.fit_min_weight
-    a = np.full(shape, np.nan)
-    b = np.full(shape, np.nan)
-    cc = np.full(shape, np.nan)
-    A = np.stack(
-        [
-            np.stack([SXX[ok], SXY[ok], SX[ok]], -1),
-            np.stack([SXY[ok], SYY[ok], SY[ok]], -1),
-            np.stack([SX[ok], SY[ok], N[ok]], -1),
-        ],
-        -2,
-    )
-    rhs = np.stack([SXZ[ok], SYZ[ok], SZ[ok]], -1)
-    det = np.linalg.det(A)
-    scale = N[ok] ** 3 * c**4
-    good = np.abs(det) > 1e-6 * scale
-    sol = np.full(rhs.shape, np.nan)
-    if good.any():
-        sol[good] = np.linalg.solve(A[good], rhs[good][..., None])[..., 0]
-    a[ok], b[ok], cc[ok] = sol[:, 0], sol[:, 1], sol[:, 2]
-    return a, b, cc, N
+    m = {
+        "n": cells(w),
+        "sx": cells(wdx),
+        "sy": cells(wdy),
+        "sxx": cells(wdx * dx),
+        "sxy": cells(wdx * dy),
+        "syy": cells(wdy * dy),
+        "sz": cells(wz),
+        "sxz": cells(wz * dx),
+        "syz": cells(wz * dy),
+    }
+    S = _window_sums(m, p.fit_sigma_cells, p.cell_m)
+    on = np.flatnonzero(S["N"].ravel() >= p.fit_min_weight)
+    g = {key: v.ravel()[on] for key, v in S.items()}
+    n, sx, sy, sxx, sxy, syy = (g[key] for key in ("N", "SX", "SY", "SXX", "SXY", "SYY"))
+    # Cofactors of [[sxx, sxy, sx], [sxy, syy, sy], [sx, sy, n]] (symmetric).
+    c11 = syy * n - sy * sy
+    c12 = sx * sy - sxy * n
+    c13 = sxy * sy - sx * syy
+    c22 = sxx * n - sx * sx
+    c23 = sxy * sx - sxx * sy
+    c33 = sxx * syy - sxy * sxy
+    det = sxx * c11 + sxy * c12 + sx * c13
+    good = np.abs(det) > 1e-6 * n**3 * p.cell_m**4
+    inv = np.where(good, 1.0 / np.where(good, det, 1.0), np.nan)
+    rz, rxz, ryz = g["SZ"], g["SXZ"], g["SYZ"]
+    out = [np.full(size, np.nan) for _ in range(3)]
+    out[0][on] = (c11 * rxz + c12 * ryz + c13 * rz) * inv
+    out[1][on] = (c12 * rxz + c22 * ryz + c23 * rz) * inv
+    out[2][on] = (c13 * rxz + c23 * ryz + c33 * rz) * inv
+    a, b, cc = (v.reshape(shape) for v in out)
+    return a, b, cc, S["N"]
 
 
 def _band(r: np.ndarray, p: GroundParams) -> float:
@@ -288,15 +300,15 @@ def _band(r: np.ndarray, p: GroundParams) -> float:
     return max(p.fit_band_min_m, p.fit_band_sigma * sigma)
 
 
-def _level_lines(ix, iy, dx, dy, z, line, shape, p: GroundParams) -> np.ndarray:
+def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams) -> np.ndarray:
     """z with every scan line moved by its mean residual against wider local planes
     (``level_sigma_cells``), iterated; a line's own share of the planes is small there."""
     _, lid = np.unique(line, return_inverse=True)
     wide = replace(p, fit_sigma_cells=p.level_sigma_cells)
     w = np.ones(z.size)
     for _ in range(p.level_iterations):
-        a, b, c, _ = _local_planes(ix, iy, dx, dy, z, w, shape, wide)
-        r = z - (c[iy, ix] + a[iy, ix] * dx + b[iy, ix] * dy)
+        a, b, c, _ = _local_planes(cid, dx, dy, z, w, shape, wide)
+        r = z - (c.ravel()[cid] + a.ravel()[cid] * dx + b.ravel()[cid] * dy)
         fin = np.isfinite(r)
         band = _band(r[fin & (w > 0)], wide)
         w = (fin & (np.abs(r) <= band)).astype(float)
@@ -342,19 +354,20 @@ def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams
     iy = np.clip(np.floor(fy + 0.5).astype(np.int64), 0, ny - 1)
     dx = (fx - ix) * p.cell_m
     dy = (fy - iy) * p.cell_m
+    cid = iy * nx + ix
     if line is not None and p.level_lines:
-        zs = _level_lines(ix, iy, dx, dy, zs, np.asarray(line)[cand], shape, p)
+        zs = _level_lines(cid, dx, dy, zs, np.asarray(line)[cand], shape, p)
     w = np.ones(xs.size)
     for _ in range(max(1, p.fit_iterations)):
-        a, b, c, _ = _local_planes(ix, iy, dx, dy, zs, w, shape, p)
-        r = zs - (c[iy, ix] + a[iy, ix] * dx + b[iy, ix] * dy)
+        a, b, c, _ = _local_planes(cid, dx, dy, zs, w, shape, p)
+        r = zs - (c.ravel()[cid] + a.ravel()[cid] * dx + b.ravel()[cid] * dy)
         fin = np.isfinite(r)
         if not fin.any():
             return first
         band = _band(r[fin & (w > 0)], p) if p.reject else np.inf
         w = (fin & (r <= band)).astype(float)
     # Twicing: the residuals' own local planes, added back.
-    _, _, cr, _ = _local_planes(ix, iy, dx, dy, np.where(np.isfinite(r), r, 0.0), w, shape, p)
+    _, _, cr, _ = _local_planes(cid, dx, dy, np.where(np.isfinite(r), r, 0.0), w, shape, p)
     out = c + np.nan_to_num(cr)
     return np.where(np.isfinite(out) & np.isfinite(first), out, first)
 
