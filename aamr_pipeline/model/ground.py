@@ -200,9 +200,24 @@ def build_dem(
     )
 
 
+def _cv2():
+    """OpenCV, one thread per call: the model stage runs its tiles on threads of its
+    own."""
+    import cv2
+
+    if cv2.getNumThreads() != 1:
+        cv2.setNumThreads(1)
+    return cv2
+
+
+def _half(sigma_cells: float) -> int:
+    """How many cells either side the taps of :func:`_kernel` reach."""
+    return max(1, int(np.ceil(2.5 * sigma_cells)))
+
+
 def _kernel(sigma_cells: float, power: int) -> np.ndarray:
     """Taps g(i) i^power of a Gaussian truncated at 2.5 sigma (i in cells)."""
-    half = max(1, int(np.ceil(2.5 * sigma_cells)))
+    half = _half(sigma_cells)
     i = np.arange(-half, half + 1, dtype=float)
     return np.exp(-0.5 * (i / sigma_cells) ** 2) * i**power
 
@@ -214,15 +229,20 @@ def _window_sums(m: dict, sigma_cells: float, c: float) -> dict:
     w z dy (offsets from each return's own cell centre). Around a cell, a return of
     the cell (i, j) cells away lies at X = dx + i c, Y = dy + j c, so each window sum
     is a sum of separable correlations with the taps g(i) i^p (x along axis 1) times
-    g(j) j^q (y along axis 0); the x passes that share a y pass are added first.
+    g(j) j^q (y along axis 0), zero beyond the array (OpenCV's filter2D, a few times
+    faster than scipy.ndimage.correlate1d); the x passes that share a y pass are added
+    first.
     """
+    cv2 = _cv2()
     k = [_kernel(sigma_cells, n) for n in range(3)]
+    kx = [t[None, :] for t in k]
+    ky = [t[:, None] for t in k]
 
     def X(a, p):
-        return ndimage.correlate1d(a, k[p], axis=1, mode="constant")
+        return cv2.filter2D(a, cv2.CV_64F, kx[p], borderType=cv2.BORDER_CONSTANT)
 
     def Y(a, q):
-        return ndimage.correlate1d(a, k[q], axis=0, mode="constant")
+        return cv2.filter2D(a, cv2.CV_64F, ky[q], borderType=cv2.BORDER_CONSTANT)
 
     n0 = X(m["n"], 0)
     sy0 = X(m["sy"], 0)
@@ -241,23 +261,110 @@ def _window_sums(m: dict, sigma_cells: float, c: float) -> dict:
     }
 
 
-def _local_planes(cid, dx, dy, z, w, shape, p: GroundParams):
+class _Bands:
+    """The cells within ``half`` cells of a return, packed as bands of rows.
+
+    The grid's rows are cut into bands of ``rows`` rows. A band with returns in its
+    rows or within ``half`` rows of them keeps the columns from ``half`` left of the
+    leftmost of those returns to ``half`` right of the rightmost one, plus a halo of
+    ``half`` rows of its neighbours above and below. The bands lie side by side in one
+    array (rows + 2 half, total width), zero where there is no return, so each band's
+    first and last ``half`` columns are zeros that keep it apart from the next: a
+    correlation whose taps reach at most ``half`` cells gives on each band's own rows
+    exactly what it gives on the whole grid. A bounding-box grid of a diagonal stretch
+    of the path is mostly empty, so the bands hold a fraction of its cells; ``rows`` is
+    the one of :data:`_BAND_ROWS` (or the whole grid) that gives the smallest array.
+    """
+
+    def __init__(self, cid: np.ndarray, shape: tuple[int, int], half: int):
+        ny, nx = shape
+        has = np.bincount(cid, minlength=ny * nx).reshape(shape) > 0
+        occupied = has.any(axis=1)
+        lo = np.where(occupied, np.argmax(has, axis=1), nx)
+        hi = np.where(occupied, nx - 1 - np.argmax(has[:, ::-1], axis=1), -1)
+        best = None
+        for rows in [r for r in _BAND_ROWS if half <= r < ny] + [ny]:
+            ext = [slice(max(s - half, 0), s + rows + half) for s in range(0, ny, rows)]
+            band = np.array([k for k, e in enumerate(ext) if occupied[e].any()], dtype=np.int64)
+            c0 = np.array([lo[ext[k]].min() - half for k in band], dtype=np.int64)
+            c1 = np.array([hi[ext[k]].max() + half for k in band], dtype=np.int64)
+            size = (rows + 2 * half) * int((c1 - c0 + 1).sum())
+            if best is None or size < best[0]:
+                best = (size, rows, band, c0, c1 - c0 + 1)
+        _, self.rows, self.band, self.c0, width = best
+        self.half, self.nx, self.shape = half, nx, shape
+        self.at = np.concatenate([[0], np.cumsum(width)])  # each band's first column
+        self.packed = (self.rows + 2 * half, int(self.at[-1]))
+        self._index = np.full(-(-ny // self.rows), -1)
+        self._index[self.band] = np.arange(self.band.size)
+        # Each band's own rows inside the grid, and their cells' flat index in the grid.
+        k = np.repeat(np.arange(self.band.size), width)
+        i = np.arange(self.packed[0])[:, None]
+        row = self.band[k][None, :] * self.rows - half + i
+        col = (self.c0[k] + np.arange(self.packed[1]) - self.at[k])[None, :]
+        core = (i >= half) & (i < half + self.rows) & (row < ny) & (col >= 0) & (col < nx)
+        self.core = core.ravel()
+        self.cell = np.where(core, row * nx + col, -1).ravel()
+
+    def of_cells(self, cid: np.ndarray) -> np.ndarray:
+        """The packed index (flat) of the grid cells ``cid`` (flat) in their own band."""
+        r, c = np.divmod(cid, self.nx)
+        b = r // self.rows
+        k = self._index[b]
+        return (r - b * self.rows + self.half) * self.packed[1] + self.at[k] + c - self.c0[k]
+
+    def sums(self, pidx: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """Per-cell sums (packed) of ``weights`` over the returns at packed indices
+        ``pidx``, the halos copied from the neighbouring bands' own rows."""
+        out = np.bincount(pidx, weights=weights, minlength=self.core.size)
+        out = out.reshape(self.packed)
+        h, rows = self.half, self.rows
+        for k in range(1, self.band.size):
+            if self.band[k] != self.band[k - 1] + 1:
+                continue
+            # k's top halo is k-1's last rows and k-1's bottom halo is k's first rows;
+            # the returns there lie within both bands' columns.
+            s0 = max(self.c0[k], self.c0[k - 1])
+            s1 = min(
+                self.c0[k] + self.at[k + 1] - self.at[k],
+                self.c0[k - 1] + self.at[k] - self.at[k - 1],
+            )
+            if s1 <= s0:
+                continue
+            a = slice(self.at[k] + s0 - self.c0[k], self.at[k] + s1 - self.c0[k])
+            b = slice(self.at[k - 1] + s0 - self.c0[k - 1], self.at[k - 1] + s1 - self.c0[k - 1])
+            out[:h, a] = out[rows : rows + h, b]
+            out[rows + h :, b] = out[h : 2 * h, a]
+        return out
+
+    def to_grid(self, values: np.ndarray) -> np.ndarray:
+        """Packed values (flat) on the grid, NaN on the cells the bands do not hold."""
+        out = np.full(self.shape[0] * self.shape[1], np.nan)
+        out[self.cell[self.core]] = values[self.core]
+        return out.reshape(self.shape)
+
+
+# Band heights :class:`_Bands` tries (rows).
+_BAND_ROWS = (16, 24, 32, 48, 64, 96, 128, 192, 256)
+
+
+def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
     """Weighted least-squares plane z = a X + b Y + c around every cell centre through
     the returns of the cells within the Gaussian window (X, Y from the centre).
 
-    ``cid`` is each return's cell (flat index into ``shape``, row-major), dx, dy its
+    ``pidx`` is each return's cell in ``bands`` (:meth:`_Bands.of_cells`), dx, dy its
     offset from that cell's centre. Per-cell moments of the returns are moved to each
     target cell's centre by expanding X = dx + i cell, Y = dy + j cell, so every window
     sum is a separable convolution (:func:`_window_sums`). The 3x3 normal equations
     are solved in closed form (cofactors of the symmetric matrix) on the cells with
-    enough returns only. Returns (a, b, c, weight), NaN where the window's
-    Gaussian-weighted count of returns is below ``fit_min_weight`` (a return at the
-    centre counts 1) or they do not span a plane.
+    enough returns only. Returns (a, b, c), flat over the packed bands, NaN where the
+    window's Gaussian-weighted count of returns is below ``fit_min_weight`` (a return
+    at the centre counts 1), where they do not span a plane and off the bands' own
+    rows.
     """
-    size = shape[0] * shape[1]
 
     def cells(v):
-        return np.bincount(cid, weights=v, minlength=size).reshape(shape)
+        return bands.sums(pidx, v)
 
     wz, wdx, wdy = w * z, w * dx, w * dy
     m = {
@@ -272,7 +379,7 @@ def _local_planes(cid, dx, dy, z, w, shape, p: GroundParams):
         "syz": cells(wz * dy),
     }
     S = _window_sums(m, p.fit_sigma_cells, p.cell_m)
-    on = np.flatnonzero(S["N"].ravel() >= p.fit_min_weight)
+    on = np.flatnonzero(bands.core & (S["N"].ravel() >= p.fit_min_weight))
     g = {key: v.ravel()[on] for key, v in S.items()}
     n, sx, sy, sxx, sxy, syy = (g[key] for key in ("N", "SX", "SY", "SXX", "SXY", "SYY"))
     # Cofactors of [[sxx, sxy, sx], [sxy, syy, sy], [sx, sy, n]] (symmetric).
@@ -286,12 +393,12 @@ def _local_planes(cid, dx, dy, z, w, shape, p: GroundParams):
     good = np.abs(det) > 1e-6 * n**3 * p.cell_m**4
     inv = np.where(good, 1.0 / np.where(good, det, 1.0), np.nan)
     rz, rxz, ryz = g["SZ"], g["SXZ"], g["SYZ"]
-    out = [np.full(size, np.nan) for _ in range(3)]
-    out[0][on] = (c11 * rxz + c12 * ryz + c13 * rz) * inv
-    out[1][on] = (c12 * rxz + c22 * ryz + c23 * rz) * inv
-    out[2][on] = (c13 * rxz + c23 * ryz + c33 * rz) * inv
-    a, b, cc = (v.reshape(shape) for v in out)
-    return a, b, cc, S["N"]
+    size = bands.core.size
+    a, b, c = (np.full(size, np.nan) for _ in range(3))
+    a[on] = (c11 * rxz + c12 * ryz + c13 * rz) * inv
+    b[on] = (c12 * rxz + c22 * ryz + c23 * rz) * inv
+    c[on] = (c13 * rxz + c23 * ryz + c33 * rz) * inv
+    return a, b, c
 
 
 def _band(r: np.ndarray, p: GroundParams) -> float:
@@ -305,10 +412,12 @@ def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams) -> np.ndarray:
     (``level_sigma_cells``), iterated; a line's own share of the planes is small there."""
     _, lid = np.unique(line, return_inverse=True)
     wide = replace(p, fit_sigma_cells=p.level_sigma_cells)
+    bands = _Bands(cid, shape, _half(wide.fit_sigma_cells))
+    pidx = bands.of_cells(cid)
     w = np.ones(z.size)
     for _ in range(p.level_iterations):
-        a, b, c, _ = _local_planes(cid, dx, dy, z, w, shape, wide)
-        r = z - (c.ravel()[cid] + a.ravel()[cid] * dx + b.ravel()[cid] * dy)
+        a, b, c = _local_planes(bands, pidx, dx, dy, z, w, wide)
+        r = z - (c[pidx] + a[pidx] * dx + b[pidx] * dy)
         fin = np.isfinite(r)
         band = _band(r[fin & (w > 0)], wide)
         w = (fin & (np.abs(r) <= band)).astype(float)
@@ -357,18 +466,20 @@ def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams
     cid = iy * nx + ix
     if line is not None and p.level_lines:
         zs = _level_lines(cid, dx, dy, zs, np.asarray(line)[cand], shape, p)
+    bands = _Bands(cid, shape, _half(p.fit_sigma_cells))
+    pidx = bands.of_cells(cid)
     w = np.ones(xs.size)
     for _ in range(max(1, p.fit_iterations)):
-        a, b, c, _ = _local_planes(cid, dx, dy, zs, w, shape, p)
-        r = zs - (c.ravel()[cid] + a.ravel()[cid] * dx + b.ravel()[cid] * dy)
+        a, b, c = _local_planes(bands, pidx, dx, dy, zs, w, p)
+        r = zs - (c[pidx] + a[pidx] * dx + b[pidx] * dy)
         fin = np.isfinite(r)
         if not fin.any():
             return first
         band = _band(r[fin & (w > 0)], p) if p.reject else np.inf
         w = (fin & (r <= band)).astype(float)
     # Twicing: the residuals' own local planes, added back.
-    _, _, cr, _ = _local_planes(cid, dx, dy, np.where(np.isfinite(r), r, 0.0), w, shape, p)
-    out = c + np.nan_to_num(cr)
+    _, _, cr = _local_planes(bands, pidx, dx, dy, np.where(np.isfinite(r), r, 0.0), w, p)
+    out = bands.to_grid(c + np.nan_to_num(cr))
     return np.where(np.isfinite(out) & np.isfinite(first), out, first)
 
 
