@@ -393,27 +393,40 @@ def input_record(path: Path | str) -> dict[str, Any]:
 
 def write_ply_mesh(path: Path | str, verts: np.ndarray, tris: np.ndarray) -> None:
     """Binary little-endian PLY triangle mesh, double vertices (world coordinates)."""
+    write_ply_meshes(path, [(verts, tris)])
+
+
+def write_ply_meshes(path: Path | str, meshes) -> None:
+    """The meshes ``meshes`` ((verts, tris) each) as one binary PLY mesh
+    (:func:`write_ply_mesh`; each mesh's triangles index its own vertices), written
+    mesh by mesh rather than merged in memory first."""
     path = Path(path)
+    n_verts = sum(len(v) for v, _ in meshes)
+    n_tris = sum(len(t) for _, t in meshes)
     header = (
         "\n".join(
             [
                 "ply",
                 "format binary_little_endian 1.0",
-                f"element vertex {len(verts)}",
+                f"element vertex {n_verts}",
                 "property double x",
                 "property double y",
                 "property double z",
-                f"element face {len(tris)}",
+                f"element face {n_tris}",
                 "property list uchar int vertex_indices",
                 "end_header",
             ]
         )
         + "\n"
     )
-    faces = np.empty(len(tris), dtype=[("n", "u1"), ("i", "<i4", (3,))])
-    faces["n"] = 3
-    faces["i"] = tris
     with atomic_path(path) as tmp, tmp.open("wb") as fh:
         fh.write(header.encode("ascii"))
-        np.asarray(verts, dtype="<f8").tofile(fh)
-        faces.tofile(fh)
+        for verts, _ in meshes:
+            np.asarray(verts, dtype="<f8").tofile(fh)
+        offset = 0
+        for verts, tris in meshes:
+            faces = np.empty(len(tris), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+            faces["n"] = 3
+            faces["i"] = np.asarray(tris) + offset
+            faces.tofile(fh)
+            offset += len(verts)

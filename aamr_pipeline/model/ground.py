@@ -132,14 +132,37 @@ def _opening(z: np.ndarray, size: int) -> np.ndarray:
     return ndimage.maximum_filter(ero, size=size, mode="nearest")
 
 
+def _cv2():
+    """OpenCV, one thread per call: the model stage runs its tiles on threads of its
+    own."""
+    import cv2
+
+    if cv2.getNumThreads() != 1:
+        cv2.setNumThreads(1)
+    return cv2
+
+
+def _gaussian_taps(sigma_cells: float) -> np.ndarray:
+    """The normalised Gaussian taps of scipy.ndimage.gaussian_filter (out to 4 sigma)."""
+    radius = int(4.0 * sigma_cells + 0.5)
+    i = np.arange(-radius, radius + 1, dtype=float)
+    g = np.exp(-0.5 / sigma_cells**2 * i**2)
+    return g / g.sum()
+
+
 def _fill_and_smooth(ground: np.ndarray, label: np.ndarray, p: GroundParams) -> np.ndarray:
     """Bounded hole filling (labels FILLED in place) and smoothing over data cells."""
+    cv2 = _cv2()
+
+    def box(a):  # the sum over the 3x3 neighbourhood, zero beyond the grid
+        return cv2.filter2D(a, cv2.CV_64F, k, borderType=cv2.BORDER_CONSTANT)
+
     ground = ground.copy()
     k = np.ones((3, 3))
     for _ in range(p.fill_passes):
         have = np.isfinite(ground)
-        num = ndimage.convolve(np.where(have, ground, 0.0), k, mode="constant")
-        den = ndimage.convolve(have.astype(float), k, mode="constant")
+        num = box(np.where(have, ground, 0.0))
+        den = box(have.astype(float))
         fill = ~have & (den >= p.fill_min_neighbours) & (label != REJECTED_STEP)
         if not fill.any():
             break
@@ -148,8 +171,13 @@ def _fill_and_smooth(ground: np.ndarray, label: np.ndarray, p: GroundParams) -> 
     if p.smooth_cells <= 0:
         return ground
     have = np.isfinite(ground)
-    num = ndimage.gaussian_filter(np.where(have, ground, 0.0), p.smooth_cells, mode="constant")
-    den = ndimage.gaussian_filter(have.astype(float), p.smooth_cells, mode="constant")
+    g = _gaussian_taps(p.smooth_cells)
+
+    def smooth(a):
+        return cv2.sepFilter2D(a, cv2.CV_64F, g, g, borderType=cv2.BORDER_CONSTANT)
+
+    num = smooth(np.where(have, ground, 0.0))
+    den = smooth(have.astype(float))
     return np.where(have, num / np.maximum(den, 1e-12), np.nan)
 
 
@@ -198,16 +226,6 @@ def build_dem(
         y0=y0,
         cell_m=p.cell_m,
     )
-
-
-def _cv2():
-    """OpenCV, one thread per call: the model stage runs its tiles on threads of its
-    own."""
-    import cv2
-
-    if cv2.getNumThreads() != 1:
-        cv2.setNumThreads(1)
-    return cv2
 
 
 def _half(sigma_cells: float) -> int:

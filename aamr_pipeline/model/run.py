@@ -18,7 +18,7 @@ import pandas as pd
 
 from ..config import AamrConfig, to_plain
 from ..errors import DataError
-from ..io import write_ply_mesh
+from ..io import write_ply_meshes
 from ..rundir import RunDir, StageWriter, save_dem, stage_config
 from .contacts import (
     bridge_gaps,
@@ -271,11 +271,8 @@ def write_outputs(out: StageWriter, parts, planes, contacts, cell_m: float) -> N
             cell_m,
             [q.tile.l_range or (np.nan, np.nan) for q in parts],
         )
-        write_ply_mesh(out.path("terrain.ply"), *_merge_meshes([(q.verts, q.tris) for q in parts]))
-        write_ply_mesh(
-            out.path("terrain_simplified.ply"),
-            *_merge_meshes([(q.s_verts, q.s_tris) for q in parts]),
-        )
+        write_ply_meshes(out.path("terrain.ply"), [(q.verts, q.tris) for q in parts])
+        write_ply_meshes(out.path("terrain_simplified.ply"), [(q.s_verts, q.s_tris) for q in parts])
         out.table("contacts.parquet", contacts)
         out.table("planes.parquet", planes)
         dem.result()
@@ -441,13 +438,3 @@ def _model_tile(
     c["first_seen"] = wf
     _add(timings, "observed_s", t0)
     return _TileResult(tile, dem, planes, c, verts, tris, s_verts, s_tris, report, int(x.size))
-
-
-def _merge_meshes(meshes):
-    verts = [v for v, _ in meshes]
-    offsets = np.cumsum([0] + [len(v) for v in verts[:-1]])
-    tris = [t + o for (_, t), o in zip(meshes, offsets, strict=True)]
-    return (
-        np.concatenate(verts) if verts else np.zeros((0, 3)),
-        np.concatenate(tris) if tris else np.zeros((0, 3), dtype=np.int64),
-    )
