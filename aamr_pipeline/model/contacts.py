@@ -74,16 +74,21 @@ class HeightGrid:
         iyc = np.clip(iy, 0, max(ny - 2, 0))
         tx = fx - ixc
         ty = fy - iyc
-        h = self.heights
-        z00 = h[iyc, ixc].astype(float)
-        z01 = h[iyc, ixc + 1].astype(float)
-        z10 = h[iyc + 1, ixc].astype(float)
-        z11 = h[iyc + 1, ixc + 1].astype(float)
+        if nx < 2 or ny < 2:  # no cell: indices past the grid, so that the gathers raise
+            ixc, iyc = ixc + nx, iyc + ny
+        # Flat indices of the four nodes (cheaper to gather than pairs of indices).
+        k00 = iyc * nx + ixc
+        k10 = k00 + nx
+        h = self.heights.ravel()
+        z00 = h[k00].astype(float)
+        z01 = h[k00 + 1].astype(float)
+        z10 = h[k10].astype(float)
+        z11 = h[k10 + 1].astype(float)
         z = (z00 * (1 - tx) + z01 * tx) * (1 - ty) + (z10 * (1 - tx) + z11 * tx) * ty
         ok = inside & np.isfinite(z)
         if self.valid is not None:
-            v = self.valid
-            ok &= v[iyc, ixc] & v[iyc, ixc + 1] & v[iyc + 1, ixc] & v[iyc + 1, ixc + 1]
+            v = self.valid.ravel()
+            ok &= v[k00] & v[k00 + 1] & v[k10] & v[k10 + 1]
         return np.where(ok, z, np.nan), ok
 
 

@@ -98,9 +98,11 @@ class Dem:
 
 
 def cell_statistics(x, y, z, x0: float, y0: float, cell_m: float, shape: tuple[int, int]):
-    """Per-cell count, lowest and highest return, and where the lowest one lies
-    (vectorised: one sort). Returns (counts, lowest, highest, x_low, y_low)."""
+    """Per-cell count, lowest and highest return, and where the lowest one lies (the
+    first of equally low ones in the input's order); vectorised, unbuffered minimum and
+    maximum per cell. Returns (counts, lowest, highest, x_low, y_low)."""
     ny, nx = shape
+    size = nx * ny
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
     ix = np.floor((x - x0) / cell_m + 0.5).astype(np.int64)
@@ -109,18 +111,20 @@ def cell_statistics(x, y, z, x0: float, y0: float, cell_m: float, shape: tuple[i
     cid = (iy * nx + ix)[inside]
     zz = np.asarray(z, dtype=float)[inside]
     xx, yy = x[inside], y[inside]
-    order = np.lexsort((zz, cid))
-    cs = cid[order]
-    first = np.flatnonzero(np.concatenate([[True], cs[1:] != cs[:-1]])) if cs.size else cs
-    last = np.concatenate([first[1:] - 1, [cs.size - 1]]) if cs.size else cs
-    cells = cs[first]
-    counts = np.zeros(nx * ny, dtype=np.int32)
-    counts[cells] = (last - first + 1).astype(np.int32)
-    out = [np.full(nx * ny, np.nan) for _ in range(4)]
-    out[0][cells] = zz[order][first]
-    out[1][cells] = zz[order][last]
-    out[2][cells] = xx[order][first]
-    out[3][cells] = yy[order][first]
+    counts = np.bincount(cid, minlength=size).astype(np.int32)
+    low = np.full(size, np.inf)
+    np.minimum.at(low, cid, zz)
+    high = np.full(size, -np.inf)
+    np.maximum.at(high, cid, zz)
+    at_low = np.flatnonzero(zz == low[cid])
+    first = np.full(size, cid.size)
+    np.minimum.at(first, cid[at_low], at_low)
+    has = counts > 0
+    out = [np.full(size, np.nan) for _ in range(4)]
+    out[0][has] = low[has]
+    out[1][has] = high[has]
+    out[2][has] = xx[first[has]]
+    out[3][has] = yy[first[has]]
     lowest, highest, x_low, y_low = (a.reshape(shape) for a in out)
     return counts.reshape(shape), lowest, highest, x_low, y_low
 

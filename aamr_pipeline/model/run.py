@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from ..config import AamrConfig, to_plain
 from ..errors import DataError
@@ -91,7 +92,11 @@ def read_cloud(run: RunDir) -> Cloud:
     bad = ~(np.isfinite(x) & np.isfinite(y) & np.isfinite(z))
     if bad.any():
         raise DataError(f"{src}: {int(bad.sum())} points have NaN or infinite coordinates")
-    return Cloud(x, y, z, pts["t"].to_numpy(), pts["scan"].to_numpy(), traj, src)
+    cloud = Cloud(x, y, z, pts["t"].to_numpy(), pts["scan"].to_numpy(), traj, src)
+    # Arrow's allocator keeps the buffers the read decoded into: twice the cloud's
+    # size on a 1 km run, for the rest of the stage.
+    pa.default_memory_pool().release_unused()
+    return cloud
 
 
 # Returns are stored in scan order, so a run of this many of them covers a few metres of
