@@ -144,7 +144,7 @@ def atomic_dir(
                 p.rmdir()
 
 
-def _deflates(data: bytes | memoryview, pieces: int = 16, piece: int = 1 << 16) -> bool:
+def _deflates(data: bytes | memoryview, pieces: int = 8, piece: int = 1 << 14) -> bool:
     """Whether deflating ``data`` pays: ``pieces`` samples spread over it shrink by a
     fifth."""
     n = len(data)
@@ -162,21 +162,34 @@ def save_npz(path: Path | str, **arrays: Any) -> None:
     A value may be the path of an ``.npy`` file, which is streamed into the archive
     (bounded memory for large grids), deflated at zlib's default level.
     """
+    with npz_writer(path) as add:
+        for name, value in arrays.items():
+            add(name, value)
+
+
+@contextlib.contextmanager
+def npz_writer(path: Path | str) -> Iterator:
+    """:func:`save_npz` member by member: yields ``add(name, value)``, which appends one
+    (calls from one thread at a time); the archive is complete, and in place, when the
+    block ends without an error."""
     path = Path(path)
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name, value in arrays.items():
+
+        def add(name: str, value: Any) -> None:
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
             info.compress_type = zipfile.ZIP_DEFLATED
             if isinstance(value, Path):
                 with value.open("rb") as src, zf.open(info, "w", force_zip64=True) as dst:
                     shutil.copyfileobj(src, dst, 1 << 22)
-                continue
+                return
             buf = io.BytesIO()
             np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
             data = buf.getbuffer()
             if not _deflates(data):
                 info.compress_type = zipfile.ZIP_STORED
             zf.writestr(info, data, compresslevel=1)
+
+        yield add
 
 
 def parquet_options(schema: pa.Schema) -> dict[str, Any]:

@@ -50,8 +50,8 @@ from .errors import DataError
 from .io import (
     atomic_dir,
     input_record,
+    npz_writer,
     package_versions,
-    save_npz,
     sha256_file,
     sha256_files,
     tmp_name,
@@ -718,14 +718,26 @@ def save_dem(path: Path, tiles: list[dict[str, np.ndarray]], cell_m: float, l_ra
     ``NAME_kkk``: heights (float64, NaN where no ground), counts (int32 returns per
     cell), spread (float32 highest minus lowest return), valid (bool), label (uint8,
     model.ground.LABEL_NAMES), origin (x0, y0 of cell (0, 0)'s centre, m)."""
-    layers: dict[str, np.ndarray] = {
-        "tiles": np.array(len(tiles)),
-        "cell": np.array(float(cell_m)),
-        "tile_l_range": np.array(l_ranges, dtype=float).reshape(len(tiles), 2),
-    }
-    for k, t in enumerate(tiles):
-        layers |= {f"{name}_{k:03d}": np.asarray(t[name]) for name in DEM_LAYERS}
-    save_npz(path, **layers)
+    with dem_writer(path, cell_m, l_ranges) as add:
+        for k, t in enumerate(tiles):
+            add(k, t)
+
+
+@contextlib.contextmanager
+def dem_writer(path: Path, cell_m: float, l_ranges) -> Iterator:
+    """:func:`save_dem` tile by tile, the same bytes: yields ``add(k, layers)`` for the
+    tiles k = 0, 1, ... in order (one l range each in ``l_ranges``)."""
+    n = len(l_ranges)
+    with npz_writer(path) as put:
+        put("tiles", np.array(n))
+        put("cell", np.array(float(cell_m)))
+        put("tile_l_range", np.array(l_ranges, dtype=float).reshape(n, 2))
+
+        def add(k: int, layers: dict[str, np.ndarray]) -> None:
+            for name in DEM_LAYERS:
+                put(f"{name}_{k:03d}", np.asarray(layers[name]))
+
+        yield add
 
 
 def load_dem(path: Path) -> list[dict[str, np.ndarray]]:

@@ -20,7 +20,7 @@ import pyarrow as pa
 from ..config import AamrConfig, to_plain
 from ..errors import DataError
 from ..io import write_ply_meshes
-from ..rundir import RunDir, StageWriter, save_dem, stage_config
+from ..rundir import RunDir, StageWriter, dem_writer, stage_config
 from .contacts import (
     bridge_gaps,
     first_seen_grid,
@@ -265,22 +265,12 @@ def mesh_summary(parts, tc) -> tuple[dict, list[str]]:
     }, warnings
 
 
-def write_outputs(out: StageWriter, parts, planes, contacts, cell_m: float) -> None:
-    """dem.npz (deflated on a second thread meanwhile), the two meshes, contacts and
-    planes."""
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        dem = pool.submit(
-            save_dem,
-            out.path("dem.npz"),
-            [q.dem.layers() for q in parts],
-            cell_m,
-            [q.tile.l_range or (np.nan, np.nan) for q in parts],
-        )
-        write_ply_meshes(out.path("terrain.ply"), [(q.verts, q.tris) for q in parts])
-        write_ply_meshes(out.path("terrain_simplified.ply"), [(q.s_verts, q.s_tris) for q in parts])
-        out.table("contacts.parquet", contacts)
-        out.table("planes.parquet", planes)
-        dem.result()
+def write_outputs(out: StageWriter, parts, planes, contacts) -> None:
+    """The two meshes, contacts and planes (dem.npz is written as the tiles finish)."""
+    write_ply_meshes(out.path("terrain.ply"), [(q.verts, q.tris) for q in parts])
+    write_ply_meshes(out.path("terrain_simplified.ply"), [(q.s_verts, q.s_tris) for q in parts])
+    out.table("contacts.parquet", contacts)
+    out.table("planes.parquet", planes)
 
 
 def run_model(
@@ -298,18 +288,33 @@ def run_model(
     cloud = read_cloud(run)
     timings["read_s"] = time.perf_counter() - t0
     p = ground_params(cfg, reject)
-    t1 = time.perf_counter()
-    parts = _model_tiles(plan_tiles(cloud, cfg, p.cell_m), cloud, cfg, p, timings)
-    timings["tiles_s"] = time.perf_counter() - t1
-    planes = pd.concat([q.planes for q in parts], ignore_index=True)
-    planes, gaps = bridge(planes, parts, cfg)
-    win = analysed_window(run, cfg, window)
-    check_window(planes, win, cloud, cfg.terrain.plane_step_m)
-    contacts = contacts_table(planes, parts, len(cfg.footprint.wheels_xy_m))
-    mesh, warnings = mesh_summary(parts, cfg.terrain)
+    tiles = plan_tiles(cloud, cfg, p.cell_m)
+    l_ranges = [tile.l_range or (np.nan, np.nan) for tile, _ in tiles]
     with run.writer("model") as out:
-        t1 = time.perf_counter()
-        write_outputs(out, parts, planes, contacts, p.cell_m)
+        # dem.npz is deflated on a thread of its own while the tiles are modelled, each
+        # tile's grid as soon as it and the ones before it are done.
+        with (
+            dem_writer(out.path("dem.npz"), p.cell_m, l_ranges) as add_dem,
+            ThreadPoolExecutor(max_workers=1) as dem_pool,
+        ):
+            written = []
+
+            def done(k: int, q: _TileResult) -> None:
+                written.append(dem_pool.submit(add_dem, k, q.dem.layers()))
+
+            t1 = time.perf_counter()
+            parts = _model_tiles(tiles, cloud, cfg, p, timings, done)
+            timings["tiles_s"] = time.perf_counter() - t1
+            planes = pd.concat([q.planes for q in parts], ignore_index=True)
+            planes, gaps = bridge(planes, parts, cfg)
+            win = analysed_window(run, cfg, window)
+            check_window(planes, win, cloud, cfg.terrain.plane_step_m)
+            contacts = contacts_table(planes, parts, len(cfg.footprint.wheels_xy_m))
+            mesh, warnings = mesh_summary(parts, cfg.terrain)
+            t1 = time.perf_counter()
+            write_outputs(out, parts, planes, contacts)
+            for f in written:
+                f.result()
         timings["write_s"] = time.perf_counter() - t1
         dems = [q.dem for q in parts]
         length = float(np.ptp(cloud.traj.l.to_numpy()))
@@ -368,10 +373,11 @@ def _add(timings: dict, key: str, t0: float) -> None:
     timings[key] = timings.get(key, 0.0) + time.perf_counter() - t0
 
 
-def _model_tiles(tiles, cloud: Cloud, cfg: AamrConfig, p: GroundParams, timings: dict):
-    """Every tile modelled, two at a time: numpy, scipy.ndimage and the simplifier
-    release the GIL for most of a tile's work. ``timings`` adds up each step over the
-    tiles (so over both threads)."""
+def _model_tiles(tiles, cloud: Cloud, cfg: AamrConfig, p: GroundParams, timings: dict, done=None):
+    """Every tile modelled, two at a time: numpy, scipy.ndimage, OpenCV and the
+    simplifier release the GIL for most of a tile's work. ``timings`` adds up each step
+    over the tiles (so over both threads). ``done(k, result)``, if given, is called
+    for the tiles in order as they are done."""
 
     def one(item):
         tile, sel = item
@@ -382,12 +388,15 @@ def _model_tiles(tiles, cloud: Cloud, cfg: AamrConfig, p: GroundParams, timings:
         return r, own
 
     workers = max(1, min(_WORKERS, len(tiles), os.cpu_count() or 1))
+    results = []
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        done = list(pool.map(one, tiles))
-    for _, own in done:
-        for k, v in own.items():
-            timings[k] = timings.get(k, 0.0) + v
-    return [r for r, _ in done]
+        for k, (r, own) in enumerate(pool.map(one, tiles)):
+            if done is not None:
+                done(k, r)
+            results.append(r)
+            for key, v in own.items():
+                timings[key] = timings.get(key, 0.0) + v
+    return results
 
 
 # Tiles modelled at once (threads); more than the machine's cores is no faster.
