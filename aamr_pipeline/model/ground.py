@@ -289,13 +289,14 @@ class _Bands:
     The grid's rows are cut into bands of ``rows`` rows. A band with returns in its
     rows or within ``half`` rows of them keeps the columns from ``half`` left of the
     leftmost of those returns to ``half`` right of the rightmost one, plus a halo of
-    ``half`` rows of its neighbours above and below. The bands lie side by side in one
-    array (rows + 2 half, total width), zero where there is no return, so each band's
-    first and last ``half`` columns are zeros that keep it apart from the next: a
-    correlation whose taps reach at most ``half`` cells gives on each band's own rows
-    exactly what it gives on the whole grid. A bounding-box grid of a diagonal stretch
-    of the path is mostly empty, so the bands hold a fraction of its cells; ``rows`` is
-    the one of :data:`_BAND_ROWS` (or the whole grid) that gives the smallest array.
+    ``half`` rows of its neighbours above and below. The bands lie side by side in
+    rows of bands about :data:`_PACKED_WIDTH` columns wide, stacked into one array
+    (zero where there is no return); each band's first and last ``half`` columns are
+    zeros that keep it apart from the next. A correlation whose taps reach at most
+    ``half`` cells gives on each band's own rows exactly what it gives on the whole
+    grid. A bounding-box grid of a diagonal stretch of the path is mostly empty, so
+    the bands hold a fraction of its cells; ``rows`` is the one of :data:`_BAND_ROWS`
+    (or the whole grid) that gives the fewest cells.
     """
 
     def __init__(self, cid: np.ndarray, shape: tuple[int, int], half: int):
@@ -313,27 +314,48 @@ class _Bands:
             size = (rows + 2 * half) * int((c1 - c0 + 1).sum())
             if best is None or size < best[0]:
                 best = (size, rows, band, c0, c1 - c0 + 1)
-        _, self.rows, self.band, self.c0, width = best
+        _, self.rows, self.band, self.c0, self.width = best
         self.half, self.nx, self.shape = half, nx, shape
-        self.at = np.concatenate([[0], np.cumsum(width)])  # each band's first column
-        self.packed = (self.rows + 2 * half, int(self.at[-1]))
+        # Rows of bands: each band's first packed row and column.
+        n_rows = self.rows + 2 * half
+        limit = max(_PACKED_WIDTH, int(self.width.max()))
+        self.row0 = np.zeros(self.band.size, dtype=np.int64)
+        self.col0 = np.zeros(self.band.size, dtype=np.int64)
+        g, at = 0, 0
+        for k, w in enumerate(self.width):
+            if at + w > limit:
+                g, at = g + 1, 0
+            self.row0[k], self.col0[k] = g * n_rows, at
+            at += w
+        width = max(int((self.col0 + self.width)[self.row0 == r].max()) for r in set(self.row0))
+        self.packed = ((g + 1) * n_rows, width)
         self._index = np.full(-(-ny // self.rows), -1)
         self._index[self.band] = np.arange(self.band.size)
         # Each band's own rows inside the grid, and their cells' flat index in the grid.
-        k = np.repeat(np.arange(self.band.size), width)
-        i = np.arange(self.packed[0])[:, None]
-        row = self.band[k][None, :] * self.rows - half + i
-        col = (self.c0[k] + np.arange(self.packed[1]) - self.at[k])[None, :]
-        core = (i >= half) & (i < half + self.rows) & (row < ny) & (col >= 0) & (col < nx)
+        core = np.zeros(self.packed, dtype=bool)
+        cell = np.full(self.packed, -1, dtype=np.int64)
+        i = np.arange(half, half + self.rows)[:, None]
+        for k in range(self.band.size):
+            j = np.arange(self.width[k])[None, :]
+            row = self.band[k] * self.rows - half + i
+            col = self.c0[k] + j
+            inside = (row < ny) & (col >= 0) & (col < nx)
+            at = (
+                slice(self.row0[k] + half, self.row0[k] + half + self.rows),
+                slice(self.col0[k], self.col0[k] + self.width[k]),
+            )
+            core[at] = inside
+            cell[at] = np.where(inside, row * nx + col, -1)
         self.core = core.ravel()
-        self.cell = np.where(core, row * nx + col, -1).ravel()
+        self.cell = cell.ravel()
 
     def of_cells(self, cid: np.ndarray) -> np.ndarray:
         """The packed index (flat) of the grid cells ``cid`` (flat) in their own band."""
         r, c = np.divmod(cid, self.nx)
         b = r // self.rows
         k = self._index[b]
-        return (r - b * self.rows + self.half) * self.packed[1] + self.at[k] + c - self.c0[k]
+        row = self.row0[k] + r - b * self.rows + self.half
+        return row * self.packed[1] + self.col0[k] + c - self.c0[k]
 
     def sums(self, pidx: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """Per-cell sums (packed) of ``weights`` over the returns at packed indices
@@ -347,16 +369,16 @@ class _Bands:
             # k's top halo is k-1's last rows and k-1's bottom halo is k's first rows;
             # the returns there lie within both bands' columns.
             s0 = max(self.c0[k], self.c0[k - 1])
-            s1 = min(
-                self.c0[k] + self.at[k + 1] - self.at[k],
-                self.c0[k - 1] + self.at[k] - self.at[k - 1],
-            )
+            s1 = min(self.c0[k] + self.width[k], self.c0[k - 1] + self.width[k - 1])
             if s1 <= s0:
                 continue
-            a = slice(self.at[k] + s0 - self.c0[k], self.at[k] + s1 - self.c0[k])
-            b = slice(self.at[k - 1] + s0 - self.c0[k - 1], self.at[k - 1] + s1 - self.c0[k - 1])
-            out[:h, a] = out[rows : rows + h, b]
-            out[rows + h :, b] = out[h : 2 * h, a]
+            a = slice(self.col0[k] + s0 - self.c0[k], self.col0[k] + s1 - self.c0[k])
+            b = slice(
+                self.col0[k - 1] + s0 - self.c0[k - 1], self.col0[k - 1] + s1 - self.c0[k - 1]
+            )
+            ra, rb = self.row0[k], self.row0[k - 1]
+            out[ra : ra + h, a] = out[rb + rows : rb + rows + h, b]
+            out[rb + rows + h : rb + rows + 2 * h, b] = out[ra + h : ra + 2 * h, a]
         return out
 
     def to_grid(self, values: np.ndarray) -> np.ndarray:
@@ -368,6 +390,10 @@ class _Bands:
 
 # Band heights :class:`_Bands` tries (rows).
 _BAND_ROWS = (16, 24, 32, 48, 64, 96, 128, 192, 256)
+# About how wide :class:`_Bands` packs its rows of bands (columns): OpenCV filters
+# arrays a thousand or two columns wide fastest, two to four times faster than a few
+# thousand.
+_PACKED_WIDTH = 1536
 
 
 def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
