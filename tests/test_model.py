@@ -166,6 +166,55 @@ def test_the_local_planes_follow_a_curved_surface():
     assert np.nanmax(err_low) > 1.5e-3
 
 
+@pytest.mark.parametrize("packed_width", [1536, 40])
+def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell(
+    monkeypatch, packed_width
+):
+    """Gaussian-weighted planes around every cell of a grid whose returns lie on a
+    diagonal strip (packed as bands of rows; with a narrow packing, several rows of
+    bands): the same as the weighted least-squares plane written out cell by cell."""
+    from aamr_pipeline.model import ground
+
+    monkeypatch.setattr(ground, "_PACKED_WIDTH", packed_width)
+    rng = np.random.default_rng(3)
+    p = GroundParams()
+    c, (ny, nx) = p.cell_m, (60, 64)
+    t, u = rng.uniform(0, 1, 6000), rng.normal(0, 0.08, 6000)
+    x, y = 0.3 + 2.6 * t + 0.7 * u, 0.3 + 2.3 * t - 0.7 * u
+    ix, iy = np.floor(x / c + 0.5).astype(np.int64), np.floor(y / c + 0.5).astype(np.int64)
+    inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    x, y, ix, iy = x[inside], y[inside], ix[inside], iy[inside]
+    z = 0.1 * x - 0.05 * y + 0.02 * np.sin(3 * x) + rng.normal(0, 0.003, x.size)
+    w = (rng.random(x.size) > 0.1).astype(float)
+    dx, dy, cid = x - ix * c, y - iy * c, iy * nx + ix
+    bands = ground._Bands(cid, (ny, nx), ground._half(p.fit_sigma_cells))
+    assert bands.band.size > 1
+    if packed_width < 100:
+        assert len(set(bands.row0.tolist())) > 1
+    a, b, c0 = (
+        bands.to_grid(v) for v in ground._local_planes(bands, bands.of_cells(cid), dx, dy, z, w, p)
+    )
+    half = ground._half(p.fit_sigma_cells)
+    g = np.exp(-0.5 * (np.arange(-half, half + 1) / p.fit_sigma_cells) ** 2)
+    checked = 0
+    for j in range(ny):
+        for i in range(nx):
+            di, dj = ix - i, iy - j
+            near = (np.abs(di) <= half) & (np.abs(dj) <= half)
+            wk = w[near] * g[di[near] + half] * g[dj[near] + half]
+            if wk.sum() < p.fit_min_weight:
+                assert np.isnan(c0[j, i])
+                continue
+            A = np.column_stack([x[near] - i * c, y[near] - j * c, np.ones(wk.size)])
+            normal = (A * wk[:, None]).T @ A
+            if abs(np.linalg.det(normal)) <= 1e-6 * wk.sum() ** 3 * c**4:
+                continue
+            want = np.linalg.solve(normal, (A * wk[:, None]).T @ z[near])
+            np.testing.assert_allclose([a[j, i], b[j, i], c0[j, i]], want, rtol=0, atol=1e-9)
+            checked += 1
+    assert checked > 500
+
+
 def test_scan_lines_lifted_by_the_ins_are_levelled():
     """Lines across the path, each moved up or down by its own offset (the INS's
     position noise at the line's time): levelling removes most of it."""
