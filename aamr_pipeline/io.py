@@ -144,7 +144,7 @@ def atomic_dir(
                 p.rmdir()
 
 
-def _deflates(data: bytes | memoryview, pieces: int = 16, piece: int = 1 << 16) -> bool:
+def _deflates(data: bytes | memoryview, pieces: int = 8, piece: int = 1 << 14) -> bool:
     """Whether deflating ``data`` pays: ``pieces`` samples spread over it shrink by a
     fifth."""
     n = len(data)
@@ -162,21 +162,34 @@ def save_npz(path: Path | str, **arrays: Any) -> None:
     A value may be the path of an ``.npy`` file, which is streamed into the archive
     (bounded memory for large grids), deflated at zlib's default level.
     """
+    with npz_writer(path) as add:
+        for name, value in arrays.items():
+            add(name, value)
+
+
+@contextlib.contextmanager
+def npz_writer(path: Path | str) -> Iterator:
+    """:func:`save_npz` member by member: yields ``add(name, value)``, which appends one
+    (calls from one thread at a time); the archive is complete, and in place, when the
+    block ends without an error."""
     path = Path(path)
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name, value in arrays.items():
+
+        def add(name: str, value: Any) -> None:
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_EPOCH)
             info.compress_type = zipfile.ZIP_DEFLATED
             if isinstance(value, Path):
                 with value.open("rb") as src, zf.open(info, "w", force_zip64=True) as dst:
                     shutil.copyfileobj(src, dst, 1 << 22)
-                continue
+                return
             buf = io.BytesIO()
             np.lib.format.write_array(buf, np.asanyarray(value), allow_pickle=False)
             data = buf.getbuffer()
             if not _deflates(data):
                 info.compress_type = zipfile.ZIP_STORED
             zf.writestr(info, data, compresslevel=1)
+
+        yield add
 
 
 def parquet_options(schema: pa.Schema) -> dict[str, Any]:
@@ -393,27 +406,40 @@ def input_record(path: Path | str) -> dict[str, Any]:
 
 def write_ply_mesh(path: Path | str, verts: np.ndarray, tris: np.ndarray) -> None:
     """Binary little-endian PLY triangle mesh, double vertices (world coordinates)."""
+    write_ply_meshes(path, [(verts, tris)])
+
+
+def write_ply_meshes(path: Path | str, meshes) -> None:
+    """The meshes ``meshes`` ((verts, tris) each) as one binary PLY mesh
+    (:func:`write_ply_mesh`; each mesh's triangles index its own vertices), written
+    mesh by mesh rather than merged in memory first."""
     path = Path(path)
+    n_verts = sum(len(v) for v, _ in meshes)
+    n_tris = sum(len(t) for _, t in meshes)
     header = (
         "\n".join(
             [
                 "ply",
                 "format binary_little_endian 1.0",
-                f"element vertex {len(verts)}",
+                f"element vertex {n_verts}",
                 "property double x",
                 "property double y",
                 "property double z",
-                f"element face {len(tris)}",
+                f"element face {n_tris}",
                 "property list uchar int vertex_indices",
                 "end_header",
             ]
         )
         + "\n"
     )
-    faces = np.empty(len(tris), dtype=[("n", "u1"), ("i", "<i4", (3,))])
-    faces["n"] = 3
-    faces["i"] = tris
     with atomic_path(path) as tmp, tmp.open("wb") as fh:
         fh.write(header.encode("ascii"))
-        np.asarray(verts, dtype="<f8").tofile(fh)
-        faces.tofile(fh)
+        for verts, _ in meshes:
+            np.asarray(verts, dtype="<f8").tofile(fh)
+        offset = 0
+        for verts, tris in meshes:
+            faces = np.empty(len(tris), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+            faces["n"] = 3
+            faces["i"] = np.asarray(tris) + offset
+            faces.tofile(fh)
+            offset += len(verts)

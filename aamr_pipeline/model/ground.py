@@ -103,9 +103,11 @@ class Dem:
 
 
 def cell_statistics(x, y, z, x0: float, y0: float, cell_m: float, shape: tuple[int, int]):
-    """Per-cell count, lowest and highest return, and where the lowest one lies
-    (vectorised: one sort). Returns (counts, lowest, highest, x_low, y_low)."""
+    """Per-cell count, lowest and highest return, and where the lowest one lies (the
+    first of equally low ones in the input's order); vectorised, unbuffered minimum and
+    maximum per cell. Returns (counts, lowest, highest, x_low, y_low)."""
     ny, nx = shape
+    size = nx * ny
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
     ix = np.floor((x - x0) / cell_m + 0.5).astype(np.int64)
@@ -114,18 +116,20 @@ def cell_statistics(x, y, z, x0: float, y0: float, cell_m: float, shape: tuple[i
     cid = (iy * nx + ix)[inside]
     zz = np.asarray(z, dtype=float)[inside]
     xx, yy = x[inside], y[inside]
-    order = np.lexsort((zz, cid))
-    cs = cid[order]
-    first = np.flatnonzero(np.concatenate([[True], cs[1:] != cs[:-1]])) if cs.size else cs
-    last = np.concatenate([first[1:] - 1, [cs.size - 1]]) if cs.size else cs
-    cells = cs[first]
-    counts = np.zeros(nx * ny, dtype=np.int32)
-    counts[cells] = (last - first + 1).astype(np.int32)
-    out = [np.full(nx * ny, np.nan) for _ in range(4)]
-    out[0][cells] = zz[order][first]
-    out[1][cells] = zz[order][last]
-    out[2][cells] = xx[order][first]
-    out[3][cells] = yy[order][first]
+    counts = np.bincount(cid, minlength=size).astype(np.int32)
+    low = np.full(size, np.inf)
+    np.minimum.at(low, cid, zz)
+    high = np.full(size, -np.inf)
+    np.maximum.at(high, cid, zz)
+    at_low = np.flatnonzero(zz == low[cid])
+    first = np.full(size, cid.size)
+    np.minimum.at(first, cid[at_low], at_low)
+    has = counts > 0
+    out = [np.full(size, np.nan) for _ in range(4)]
+    out[0][has] = low[has]
+    out[1][has] = high[has]
+    out[2][has] = xx[first[has]]
+    out[3][has] = yy[first[has]]
     lowest, highest, x_low, y_low = (a.reshape(shape) for a in out)
     return counts.reshape(shape), lowest, highest, x_low, y_low
 
@@ -137,14 +141,37 @@ def _opening(z: np.ndarray, size: int) -> np.ndarray:
     return ndimage.maximum_filter(ero, size=size, mode="nearest")
 
 
+def _cv2():
+    """OpenCV, one thread per call: the model stage runs its tiles on threads of its
+    own."""
+    import cv2
+
+    if cv2.getNumThreads() != 1:
+        cv2.setNumThreads(1)
+    return cv2
+
+
+def _gaussian_taps(sigma_cells: float) -> np.ndarray:
+    """The normalised Gaussian taps of scipy.ndimage.gaussian_filter (out to 4 sigma)."""
+    radius = int(4.0 * sigma_cells + 0.5)
+    i = np.arange(-radius, radius + 1, dtype=float)
+    g = np.exp(-0.5 / sigma_cells**2 * i**2)
+    return g / g.sum()
+
+
 def _fill_and_smooth(ground: np.ndarray, label: np.ndarray, p: GroundParams) -> np.ndarray:
     """Bounded hole filling (labels FILLED in place) and smoothing over data cells."""
+    cv2 = _cv2()
+
+    def box(a):  # the sum over the 3x3 neighbourhood, zero beyond the grid
+        return cv2.filter2D(a, cv2.CV_64F, k, borderType=cv2.BORDER_CONSTANT)
+
     ground = ground.copy()
     k = np.ones((3, 3))
     for _ in range(p.fill_passes):
         have = np.isfinite(ground)
-        num = ndimage.convolve(np.where(have, ground, 0.0), k, mode="constant")
-        den = ndimage.convolve(have.astype(float), k, mode="constant")
+        num = box(np.where(have, ground, 0.0))
+        den = box(have.astype(float))
         fill = ~have & (den >= p.fill_min_neighbours) & (label != REJECTED_STEP)
         if not fill.any():
             break
@@ -153,8 +180,13 @@ def _fill_and_smooth(ground: np.ndarray, label: np.ndarray, p: GroundParams) -> 
     if p.smooth_cells <= 0:
         return ground
     have = np.isfinite(ground)
-    num = ndimage.gaussian_filter(np.where(have, ground, 0.0), p.smooth_cells, mode="constant")
-    den = ndimage.gaussian_filter(have.astype(float), p.smooth_cells, mode="constant")
+    g = _gaussian_taps(p.smooth_cells)
+
+    def smooth(a):
+        return cv2.sepFilter2D(a, cv2.CV_64F, g, g, borderType=cv2.BORDER_CONSTANT)
+
+    num = smooth(np.where(have, ground, 0.0))
+    den = smooth(have.astype(float))
     return np.where(have, num / np.maximum(den, 1e-12), np.nan)
 
 
@@ -205,86 +237,221 @@ def build_dem(
     )
 
 
+def _half(sigma_cells: float) -> int:
+    """How many cells either side the taps of :func:`_kernel` reach."""
+    return max(1, int(np.ceil(2.5 * sigma_cells)))
+
+
 def _kernel(sigma_cells: float, power: int) -> np.ndarray:
     """Taps g(i) i^power of a Gaussian truncated at 2.5 sigma (i in cells)."""
-    half = max(1, int(np.ceil(2.5 * sigma_cells)))
+    half = _half(sigma_cells)
     i = np.arange(-half, half + 1, dtype=float)
     return np.exp(-0.5 * (i / sigma_cells) ** 2) * i**power
 
 
-class _Window:
-    """Sums over every cell's neighbourhood, weighted by a Gaussian of the offset (i, j)
-    in cells times i^p j^q: ``sum(m, p, q)`` (separable: x along axis 1, y along 0)."""
+def _window_sums(m: dict, sigma_cells: float, c: float) -> dict:
+    """The Gaussian-window sums of the returns' moments around every cell centre.
 
-    def __init__(self, sigma_cells: float):
-        self.k = [_kernel(sigma_cells, n) for n in range(3)]
-        self._x: dict = {}
+    ``m`` holds per-cell sums of w, w dx, w dy, w dx^2, w dx dy, w dy^2, w z, w z dx,
+    w z dy (offsets from each return's own cell centre). Around a cell, a return of
+    the cell (i, j) cells away lies at X = dx + i c, Y = dy + j c, so each window sum
+    is a sum of separable correlations with the taps g(i) i^p (x along axis 1) times
+    g(j) j^q (y along axis 0), zero beyond the array (OpenCV's filter2D, a few times
+    faster than scipy.ndimage.correlate1d); the x passes that share a y pass are added
+    first.
+    """
+    cv2 = _cv2()
+    k = [_kernel(sigma_cells, n) for n in range(3)]
+    kx = [t[None, :] for t in k]
+    ky = [t[:, None] for t in k]
 
-    def sum(self, name: str, m: np.ndarray, p: int, q: int) -> np.ndarray:
-        key = (name, p)
-        if key not in self._x:
-            self._x[key] = ndimage.correlate1d(m, self.k[p], axis=1, mode="constant")
-        return ndimage.correlate1d(self._x[key], self.k[q], axis=0, mode="constant")
+    def X(a, p):
+        return cv2.filter2D(a, cv2.CV_64F, kx[p], borderType=cv2.BORDER_CONSTANT)
+
+    def Y(a, q):
+        return cv2.filter2D(a, cv2.CV_64F, ky[q], borderType=cv2.BORDER_CONSTANT)
+
+    n0 = X(m["n"], 0)
+    sy0 = X(m["sy"], 0)
+    sz0 = X(m["sz"], 0)
+    sxn = X(m["sx"], 0) + c * X(m["n"], 1)  # x-moment about the target column
+    return {
+        "N": Y(n0, 0),
+        "SX": Y(sxn, 0),
+        "SY": Y(sy0, 0) + c * Y(n0, 1),
+        "SXX": Y(X(m["sxx"], 0) + 2 * c * X(m["sx"], 1) + c * c * X(m["n"], 2), 0),
+        "SYY": Y(X(m["syy"], 0), 0) + 2 * c * Y(sy0, 1) + c * c * Y(n0, 2),
+        "SXY": Y(X(m["sxy"], 0) + c * X(m["sy"], 1), 0) + c * Y(sxn, 1),
+        "SZ": Y(sz0, 0),
+        "SXZ": Y(X(m["sxz"], 0) + c * X(m["sz"], 1), 0),
+        "SYZ": Y(X(m["syz"], 0), 0) + c * Y(sz0, 1),
+    }
 
 
-def _local_planes(ix, iy, dx, dy, z, w, shape, p: GroundParams):
+class _Bands:
+    """The cells within ``half`` cells of a return, packed as bands of rows.
+
+    The grid's rows are cut into bands of ``rows`` rows. A band with returns in its
+    rows or within ``half`` rows of them keeps the columns from ``half`` left of the
+    leftmost of those returns to ``half`` right of the rightmost one, plus a halo of
+    ``half`` rows of its neighbours above and below. The bands lie side by side in
+    rows of bands about :data:`_PACKED_WIDTH` columns wide, stacked into one array
+    (zero where there is no return); each band's first and last ``half`` columns are
+    zeros that keep it apart from the next. A correlation whose taps reach at most
+    ``half`` cells gives on each band's own rows exactly what it gives on the whole
+    grid. A bounding-box grid of a diagonal stretch of the path is mostly empty, so
+    the bands hold a fraction of its cells; ``rows`` is the one of :data:`_BAND_ROWS`
+    (or the whole grid) that gives the fewest cells.
+    """
+
+    def __init__(self, cid: np.ndarray, shape: tuple[int, int], half: int):
+        ny, nx = shape
+        has = np.bincount(cid, minlength=ny * nx).reshape(shape) > 0
+        occupied = has.any(axis=1)
+        lo = np.where(occupied, np.argmax(has, axis=1), nx)
+        hi = np.where(occupied, nx - 1 - np.argmax(has[:, ::-1], axis=1), -1)
+        best = None
+        for rows in [r for r in _BAND_ROWS if half <= r < ny] + [ny]:
+            ext = [slice(max(s - half, 0), s + rows + half) for s in range(0, ny, rows)]
+            band = np.array([k for k, e in enumerate(ext) if occupied[e].any()], dtype=np.int64)
+            c0 = np.array([lo[ext[k]].min() - half for k in band], dtype=np.int64)
+            c1 = np.array([hi[ext[k]].max() + half for k in band], dtype=np.int64)
+            size = (rows + 2 * half) * int((c1 - c0 + 1).sum())
+            if best is None or size < best[0]:
+                best = (size, rows, band, c0, c1 - c0 + 1)
+        _, self.rows, self.band, self.c0, self.width = best
+        self.half, self.nx, self.shape = half, nx, shape
+        # Rows of bands: each band's first packed row and column.
+        n_rows = self.rows + 2 * half
+        limit = max(_PACKED_WIDTH, int(self.width.max()))
+        self.row0 = np.zeros(self.band.size, dtype=np.int64)
+        self.col0 = np.zeros(self.band.size, dtype=np.int64)
+        g, at = 0, 0
+        for k, w in enumerate(self.width):
+            if at + w > limit:
+                g, at = g + 1, 0
+            self.row0[k], self.col0[k] = g * n_rows, at
+            at += w
+        width = max(int((self.col0 + self.width)[self.row0 == r].max()) for r in set(self.row0))
+        self.packed = ((g + 1) * n_rows, width)
+        self._index = np.full(-(-ny // self.rows), -1)
+        self._index[self.band] = np.arange(self.band.size)
+        # Each band's own rows inside the grid, and their cells' flat index in the grid.
+        core = np.zeros(self.packed, dtype=bool)
+        cell = np.full(self.packed, -1, dtype=np.int64)
+        i = np.arange(half, half + self.rows)[:, None]
+        for k in range(self.band.size):
+            j = np.arange(self.width[k])[None, :]
+            row = self.band[k] * self.rows - half + i
+            col = self.c0[k] + j
+            inside = (row < ny) & (col >= 0) & (col < nx)
+            at = (
+                slice(self.row0[k] + half, self.row0[k] + half + self.rows),
+                slice(self.col0[k], self.col0[k] + self.width[k]),
+            )
+            core[at] = inside
+            cell[at] = np.where(inside, row * nx + col, -1)
+        self.core = core.ravel()
+        self.cell = cell.ravel()
+
+    def of_cells(self, cid: np.ndarray) -> np.ndarray:
+        """The packed index (flat) of the grid cells ``cid`` (flat) in their own band."""
+        r, c = np.divmod(cid, self.nx)
+        b = r // self.rows
+        k = self._index[b]
+        row = self.row0[k] + r - b * self.rows + self.half
+        return row * self.packed[1] + self.col0[k] + c - self.c0[k]
+
+    def sums(self, pidx: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """Per-cell sums (packed) of ``weights`` over the returns at packed indices
+        ``pidx``, the halos copied from the neighbouring bands' own rows."""
+        out = np.bincount(pidx, weights=weights, minlength=self.core.size)
+        out = out.reshape(self.packed)
+        h, rows = self.half, self.rows
+        for k in range(1, self.band.size):
+            if self.band[k] != self.band[k - 1] + 1:
+                continue
+            # k's top halo is k-1's last rows and k-1's bottom halo is k's first rows;
+            # the returns there lie within both bands' columns.
+            s0 = max(self.c0[k], self.c0[k - 1])
+            s1 = min(self.c0[k] + self.width[k], self.c0[k - 1] + self.width[k - 1])
+            if s1 <= s0:
+                continue
+            a = slice(self.col0[k] + s0 - self.c0[k], self.col0[k] + s1 - self.c0[k])
+            b = slice(
+                self.col0[k - 1] + s0 - self.c0[k - 1], self.col0[k - 1] + s1 - self.c0[k - 1]
+            )
+            ra, rb = self.row0[k], self.row0[k - 1]
+            out[ra : ra + h, a] = out[rb + rows : rb + rows + h, b]
+            out[rb + rows + h : rb + rows + 2 * h, b] = out[ra + h : ra + 2 * h, a]
+        return out
+
+    def to_grid(self, values: np.ndarray) -> np.ndarray:
+        """Packed values (flat) on the grid, NaN on the cells the bands do not hold."""
+        out = np.full(self.shape[0] * self.shape[1], np.nan)
+        out[self.cell[self.core]] = values[self.core]
+        return out.reshape(self.shape)
+
+
+# Band heights :class:`_Bands` tries (rows).
+_BAND_ROWS = (16, 24, 32, 48, 64, 96, 128, 192, 256)
+# About how wide :class:`_Bands` packs its rows of bands (columns): OpenCV filters
+# arrays a thousand or two columns wide fastest, two to four times faster than a few
+# thousand.
+_PACKED_WIDTH = 1536
+
+
+def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
     """Weighted least-squares plane z = a X + b Y + c around every cell centre through
     the returns of the cells within the Gaussian window (X, Y from the centre).
 
-    Per-cell moments of the returns (offsets dx, dy from their own cell's centre) are
-    moved to each target cell's centre by expanding X = dx + i cell, Y = dy + j cell, so
-    every window sum is a separable convolution. Returns (a, b, c, weight), NaN where
-    the window's Gaussian-weighted count of returns is below ``fit_min_weight`` (a
-    return at the centre counts 1) or they do not span a plane.
+    ``pidx`` is each return's cell in ``bands`` (:meth:`_Bands.of_cells`), dx, dy its
+    offset from that cell's centre. Per-cell moments of the returns are moved to each
+    target cell's centre by expanding X = dx + i cell, Y = dy + j cell, so every window
+    sum is a separable convolution (:func:`_window_sums`). The 3x3 normal equations
+    are solved in closed form (cofactors of the symmetric matrix) on the cells with
+    enough returns only. Returns (a, b, c), flat over the packed bands, NaN where the
+    window's Gaussian-weighted count of returns is below ``fit_min_weight`` (a return
+    at the centre counts 1), where they do not span a plane and off the bands' own
+    rows.
     """
-    ny, nx = shape
-    cid = iy * nx + ix
-    c = p.cell_m
 
     def cells(v):
-        return np.bincount(cid, weights=v, minlength=ny * nx).reshape(shape)
+        return bands.sums(pidx, v)
 
     wz, wdx, wdy = w * z, w * dx, w * dy
-    n, sx, sy = cells(w), cells(wdx), cells(wdy)
-    sxx, sxy, syy = cells(wdx * dx), cells(wdx * dy), cells(wdy * dy)
-    sz, sxz, syz = cells(wz), cells(wz * dx), cells(wz * dy)
-    win = _Window(p.fit_sigma_cells)
-    S = win.sum
-    N = S("n", n, 0, 0)
-    SX = S("sx", sx, 0, 0) + c * S("n", n, 1, 0)
-    SY = S("sy", sy, 0, 0) + c * S("n", n, 0, 1)
-    SXX = S("sxx", sxx, 0, 0) + 2 * c * S("sx", sx, 1, 0) + c * c * S("n", n, 2, 0)
-    SYY = S("syy", syy, 0, 0) + 2 * c * S("sy", sy, 0, 1) + c * c * S("n", n, 0, 2)
-    SXY = (
-        S("sxy", sxy, 0, 0)
-        + c * S("sy", sy, 1, 0)
-        + c * S("sx", sx, 0, 1)
-        + c * c * S("n", n, 1, 1)
-    )
-    SZ = S("sz", sz, 0, 0)
-    SXZ = S("sxz", sxz, 0, 0) + c * S("sz", sz, 1, 0)
-    SYZ = S("syz", syz, 0, 0) + c * S("sz", sz, 0, 1)
-    ok = N >= p.fit_min_weight
-    a = np.full(shape, np.nan)
-    b = np.full(shape, np.nan)
-    cc = np.full(shape, np.nan)
-    A = np.stack(
-        [
-            np.stack([SXX[ok], SXY[ok], SX[ok]], -1),
-            np.stack([SXY[ok], SYY[ok], SY[ok]], -1),
-            np.stack([SX[ok], SY[ok], N[ok]], -1),
-        ],
-        -2,
-    )
-    rhs = np.stack([SXZ[ok], SYZ[ok], SZ[ok]], -1)
-    det = np.linalg.det(A)
-    scale = N[ok] ** 3 * c**4
-    good = np.abs(det) > 1e-6 * scale
-    sol = np.full(rhs.shape, np.nan)
-    if good.any():
-        sol[good] = np.linalg.solve(A[good], rhs[good][..., None])[..., 0]
-    a[ok], b[ok], cc[ok] = sol[:, 0], sol[:, 1], sol[:, 2]
-    return a, b, cc, N
+    m = {
+        "n": cells(w),
+        "sx": cells(wdx),
+        "sy": cells(wdy),
+        "sxx": cells(wdx * dx),
+        "sxy": cells(wdx * dy),
+        "syy": cells(wdy * dy),
+        "sz": cells(wz),
+        "sxz": cells(wz * dx),
+        "syz": cells(wz * dy),
+    }
+    S = _window_sums(m, p.fit_sigma_cells, p.cell_m)
+    on = np.flatnonzero(bands.core & (S["N"].ravel() >= p.fit_min_weight))
+    g = {key: v.ravel()[on] for key, v in S.items()}
+    n, sx, sy, sxx, sxy, syy = (g[key] for key in ("N", "SX", "SY", "SXX", "SXY", "SYY"))
+    # Cofactors of [[sxx, sxy, sx], [sxy, syy, sy], [sx, sy, n]] (symmetric).
+    c11 = syy * n - sy * sy
+    c12 = sx * sy - sxy * n
+    c13 = sxy * sy - sx * syy
+    c22 = sxx * n - sx * sx
+    c23 = sxy * sx - sxx * sy
+    c33 = sxx * syy - sxy * sxy
+    det = sxx * c11 + sxy * c12 + sx * c13
+    good = np.abs(det) > 1e-6 * n**3 * p.cell_m**4
+    inv = np.where(good, 1.0 / np.where(good, det, 1.0), np.nan)
+    rz, rxz, ryz = g["SZ"], g["SXZ"], g["SYZ"]
+    size = bands.core.size
+    a, b, c = (np.full(size, np.nan) for _ in range(3))
+    a[on] = (c11 * rxz + c12 * ryz + c13 * rz) * inv
+    b[on] = (c12 * rxz + c22 * ryz + c23 * rz) * inv
+    c[on] = (c13 * rxz + c23 * ryz + c33 * rz) * inv
+    return a, b, c
 
 
 def _band(r: np.ndarray, p: GroundParams) -> float:
@@ -293,15 +460,17 @@ def _band(r: np.ndarray, p: GroundParams) -> float:
     return max(p.fit_band_min_m, p.fit_band_sigma * sigma)
 
 
-def _level_lines(ix, iy, dx, dy, z, line, shape, p: GroundParams) -> np.ndarray:
+def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams) -> np.ndarray:
     """z with every scan line moved by its mean residual against wider local planes
     (``level_sigma_cells``), iterated; a line's own share of the planes is small there."""
     _, lid = np.unique(line, return_inverse=True)
     wide = replace(p, fit_sigma_cells=p.level_sigma_cells)
+    bands = _Bands(cid, shape, _half(wide.fit_sigma_cells))
+    pidx = bands.of_cells(cid)
     w = np.ones(z.size)
     for _ in range(p.level_iterations):
-        a, b, c, _ = _local_planes(ix, iy, dx, dy, z, w, shape, wide)
-        r = z - (c[iy, ix] + a[iy, ix] * dx + b[iy, ix] * dy)
+        a, b, c = _local_planes(bands, pidx, dx, dy, z, w, wide)
+        r = z - (c[pidx] + a[pidx] * dx + b[pidx] * dy)
         fin = np.isfinite(r)
         band = _band(r[fin & (w > 0)], wide)
         w = (fin & (np.abs(r) <= band)).astype(float)
@@ -347,22 +516,25 @@ def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams
     iy = np.clip(np.floor(fy + 0.5).astype(np.int64), 0, ny - 1)
     dx = (fx - ix) * p.cell_m
     dy = (fy - iy) * p.cell_m
+    cid = iy * nx + ix
     if line is not None and p.level_lines:
-        zs = _level_lines(ix, iy, dx, dy, zs, np.asarray(line)[cand], shape, p)
+        zs = _level_lines(cid, dx, dy, zs, np.asarray(line)[cand], shape, p)
+    bands = _Bands(cid, shape, _half(p.fit_sigma_cells))
+    pidx = bands.of_cells(cid)
     w = np.ones(xs.size)
     for _ in range(max(1, p.fit_iterations)):
-        a, b, c, _ = _local_planes(ix, iy, dx, dy, zs, w, shape, p)
-        r = zs - (c[iy, ix] + a[iy, ix] * dx + b[iy, ix] * dy)
+        a, b, c = _local_planes(bands, pidx, dx, dy, zs, w, p)
+        r = zs - (c[pidx] + a[pidx] * dx + b[pidx] * dy)
         fin = np.isfinite(r)
         if not fin.any():
             return first
         band = _band(r[fin & (w > 0)], p) if p.reject else np.inf
         w = (fin & (r <= band)).astype(float)
-    out = c
     if p.fit_twicing:  # the residuals' own local planes, added back
         r0 = np.where(np.isfinite(r), r, 0.0)
-        _, _, cr, _ = _local_planes(ix, iy, dx, dy, r0, w, shape, p)
-        out = c + np.nan_to_num(cr)
+        _, _, cr = _local_planes(bands, pidx, dx, dy, r0, w, p)
+        c = c + np.nan_to_num(cr)
+    out = bands.to_grid(c)
     return np.where(np.isfinite(out) & np.isfinite(first), out, first)
 
 
