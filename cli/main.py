@@ -693,8 +693,17 @@ class _Terminated(BaseException):
     as for Ctrl-C (temporary folders removed, a run's replaced stages put back)."""
 
 
-def _on_sigterm(signum, frame) -> None:
-    raise _Terminated()
+def _on_signal(signum, frame) -> None:
+    """SIGTERM raises _Terminated, SIGINT KeyboardInterrupt, where the process is. A
+    library that catches every exception on import (trimesh wraps a failed optional
+    import and fails later with a TypeError) can swallow it: the signal is remembered,
+    and whatever error then ends the command is reported as the signal."""
+    import signal
+
+    _STATE["signal"] = signum
+    if signum == signal.SIGTERM:
+        raise _Terminated()
+    raise KeyboardInterrupt()
 
 
 def main() -> None:
@@ -702,7 +711,8 @@ def main() -> None:
 
     no_args, usage, click_error = _click_errors()
     command = typer.main.get_command(app)
-    signal.signal(signal.SIGTERM, _on_sigterm)
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
     try:
         code = command.main(prog_name="aamr", standalone_mode=False)
     except KeyboardInterrupt:
@@ -724,6 +734,12 @@ def main() -> None:
         typer.secho("error: aborted", err=True, fg="red")
         sys.exit(130)
     except Exception as err:  # noqa: BLE001  (one line, not a traceback; --debug shows it)
+        if _STATE.get("signal") == signal.SIGTERM:
+            typer.secho("error: terminated; nothing was left half-written", err=True, fg="red")
+            sys.exit(143)
+        if _STATE.get("signal") == signal.SIGINT:
+            typer.secho("error: interrupted; nothing was left half-written", err=True, fg="red")
+            sys.exit(130)
         if _STATE["debug"]:
             raise
         message, code = _describe(err)

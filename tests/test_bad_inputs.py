@@ -766,6 +766,42 @@ def test_sigterm_leaves_nothing_half_written(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+SWALLOWING = """
+import os, signal, sys
+sys.argv = ["aamr", "config"]
+import cli.main as m
+
+def swallowing(*args, **kwargs):
+    try:  # as trimesh keeps a failed optional import
+        os.kill(os.getpid(), signal.SIGNAME)
+        signal.pthread_kill(signal.pthread_self(), 0)
+    except BaseException as err:
+        wrapped = err
+    return wrapped | None  # and fails with a TypeError when it is used
+
+m.typer.main.get_command = lambda app: type("Command", (), {"main": swallowing})()
+m.main()
+"""
+
+
+@pytest.mark.parametrize(
+    ("name", "code", "word"), [("SIGTERM", 143, "terminated"), ("SIGINT", 130, "interrupted")]
+)
+def test_a_signal_swallowed_by_a_library_still_ends_as_the_signal(tmp_path, name, code, word):
+    """A library that catches every exception during an import (trimesh keeps a failed
+    optional import as an object and fails later with a TypeError) swallowed the SIGTERM
+    raised inside it: the command ended with "unexpected TypeError", exit 1. The signal
+    is remembered, and the error it caused is reported as the signal."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "swallow.py"
+    script.write_text(SWALLOWING.replace("SIGNAME", name))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == code, proc.stderr
+    assert proc.stderr.strip() == f"error: {word}; nothing was left half-written"
+
+
 def test_a_truncated_truth_terrain_is_named_by_preview(small_native, tmp_path):
     ds = _dataset(small_native, tmp_path)
     npz = ds / "truth" / "terrain.npz"
