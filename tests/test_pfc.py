@@ -358,3 +358,103 @@ def test_constrained_gauss_newton_step_meets_the_kkt_conditions(solver):
         worst_kkt = max(worst_kkt, res / np.linalg.norm(2 * J.T @ r))
     assert worst_viol <= 1e-10
     assert worst_kkt <= 1e-6
+
+
+@pytest.mark.parametrize(
+    ("name", "prediction"),
+    [("pfc-orientation", "dynamic"), ("pfc-stability", "dynamic"), ("pfc-stability", "static")],
+)
+def test_compiled_solve_equals_the_numpy_reference(monkeypatch, name, prediction):
+    """The compiled kernels (control.pfc_kernels) against the NumPy path (PFC.reference)
+    in the closed loop over a 25 degree roll step (the speed bound binding, the stroke
+    nearly): the same coincident points, and the legs to rounding."""
+    from aamr_pipeline.control.pfc import PFC
+
+    ccfg = CCFG.model_copy(
+        update={"pfc": CCFG.pfc.model_copy(update={"stability_prediction": prediction})}
+    )
+    ctx, plant = step_terrain(roll_deg=25.0)
+    fast = simulate_one(name, ctx, plant, CFG.robot, ccfg)
+    monkeypatch.setattr(PFC, "reference", True)
+    ref = simulate_one(name, ctx, plant, CFG.robot, ccfg)
+    assert fast["coincident"] == ref["coincident"]
+    for key in ("d1", "d2", "u1", "u2"):
+        assert np.abs(fast[key] - ref[key]).max() <= 1e-9
+    # The speed bound binds, and a leg comes within 1 cm of its stroke's end.
+    assert max(np.abs(ref["u1"]).max(), np.abs(ref["u2"]).max()) >= CFG.robot.u_max_m_s - 1e-12
+    assert max(ref["d1"].max(), ref["d2"].max()) >= CFG.robot.stroke_max_m - 0.01
+
+
+def test_compiled_kernels_equal_the_numpy_functions():
+    """Each kernel against the NumPy code it replaces on random problems of the PFC's
+    sizes: residuals and their finite-difference Jacobian (every output), the band rows,
+    the projection (with the stroke binding) and the free response."""
+    from aamr_pipeline.control import pfc_kernels as K
+    from aamr_pipeline.control.pfc import PFC, segment_map
+
+    ctx, _ = step_terrain()
+    rng = np.random.default_rng(11)
+    r = CFG.robot
+    L = r.width_m
+    for objective, prediction in (
+        ("orientation", "dynamic"),
+        ("stability", "dynamic"),
+        ("stability", "static"),
+    ):
+        ccfg = CCFG.model_copy(
+            update={"pfc": CCFG.pfc.model_copy(update={"stability_prediction": prediction})}
+        )
+        pfc = PFC(objective, ccfg)
+        pfc.reset(ctx, np.array([0.6, 0.6]))
+        for trial in range(40):
+            m = int(rng.integers(1, 17))
+            lengths = rng.integers(1, 20, m)
+            A = segment_map(lengths, ctx.T)
+            d = rng.uniform(r.stroke_min_m + 0.05, r.stroke_max_m - 0.05, 2)
+            u = rng.uniform(-r.u_max_m_s, r.u_max_m_s, (m, 2))
+            terr = {"roll": rng.uniform(-0.3, 0.3, m)}
+            if pfc.dynamic:
+                terr |= {
+                    "gy": rng.normal(0.0, 2.0, m),
+                    "gz": rng.normal(-9.81, 1.0, m),
+                    "ny": rng.normal(0.0, 1.0, m),
+                    "nz": rng.normal(0.0, 1.0, m),
+                    "eta0": rng.normal(0.0, 5.0, m),
+                    "spin": rng.normal(0.0, 1.0, m),
+                    "spin2": rng.normal(0.0, 1.0, m),
+                }
+            mode, keys = pfc._kernel_mode(terr)
+            rows = np.array([terr[k] for k in keys])
+            w = rng.uniform(-0.2, 0.2, m)
+            lam = [0.0, 0.3][trial % 2]
+            # The stacked evaluation of the reference, as PFC.solve_reference calls it.
+            terr3 = ({k: np.tile(v, 3) for k, v in terr.items()}, np.tile(w, 3))
+            res_ref, J_ref = pfc._residuals(u, d, A, terr, w, lam, 1e-6, terr3)
+            res, J = np.empty(4 * m), np.empty((4 * m, 2 * m))
+            model = (mode, L, pfc._mass, r.h_star_m, ccfg.pfc.height_scale_m)
+            K.residuals(u, d, A, rows, w, lam, *model, 1e-6, res, J)
+            assert np.allclose(res, res_ref, rtol=1e-12, atol=1e-12)
+            assert np.allclose(J, J_ref, rtol=1e-6, atol=1e-6 * np.abs(J_ref).max())
+            K.residuals(u, d, A, rows, w, lam, *model, 0.0, res, J)
+            assert np.allclose(res, res_ref, rtol=1e-12, atol=1e-12)
+            for band_only in (False, True):
+                G_ref, b_ref = pfc._band_rows(u, d, A, band_only=band_only)
+                G, b = np.empty_like(G_ref), np.empty_like(b_ref)
+                K.band_rows(
+                    u, d, A, ctx.T, L, r.h_star_m, ccfg.pfc.clearance_band_m, band_only, G, b
+                )
+                assert np.allclose(G, G_ref, rtol=1e-13, atol=1e-15)
+                assert np.allclose(b, b_ref, rtol=1e-12, atol=1e-14)
+            wild = u * rng.uniform(0.5, 3.0, (m, 2))  # beyond the bounds and the stroke
+            for v in (u, wild, -wild):
+                out = np.empty((m, 2))
+                span = ctx.T * lengths.astype(float)
+                K.project(v, d, span, r.u_max_m_s, r.stroke_min_m, r.stroke_max_m, out)
+                assert np.allclose(out, pfc._project(v, d, lengths), rtol=1e-13, atol=1e-15)
+            n = int(rng.integers(2, 60))
+            full = {k: rng.choice(v, n) for k, v in terr.items()}
+            _, y_ref, _ = pfc._outputs(np.full(n, d[0]), np.full(n, d[1]), full)
+            y = np.empty(n)
+            rows = np.array([full[k] for k in keys])
+            K.free_response(mode, d[0], d[1], rows, L, pfc._mass, y)
+            assert np.allclose(y, y_ref, rtol=1e-13, atol=1e-15)

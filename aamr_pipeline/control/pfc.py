@@ -31,6 +31,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 
 from ..config import ControllersConfig
@@ -43,7 +44,15 @@ from ..robot.model import (
     terrain_tipover,
 )
 from .controllers import Context, Controller
-from .qp import Constraints, SolverError, Status, lsq_step, lsq_step_daqp
+from .qp import (
+    DAQP_PRIMAL_TOL,
+    FEASIBILITY_TOL,
+    Constraints,
+    SolverError,
+    Status,
+    lsq_step,
+    lsq_step_daqp,
+)
 
 STEP_TOL = 1e-6  # m/s: over a 3 s horizon, 3 micrometres of leg travel
 COST_RTOL = 1e-3
@@ -146,6 +155,9 @@ class StepProblem:
 
 
 class PFC(Controller):
+    # Solve with the NumPy code (solve_reference) instead of the compiled kernels.
+    reference = False
+
     def __init__(self, objective: str, cfg: ControllersConfig, preview: str = "oracle"):
         self.objective = objective
         self.name = f"pfc-{objective}"
@@ -260,7 +272,16 @@ class PFC(Controller):
         T, N = ctx.T, self.N
         terr = self._terrain(k)
         # Free response: the legs stop now.
-        _, y_free, _ = self._outputs(np.full(N + 1, d[0]), np.full(N + 1, d[1]), terr)
+        if self.reference:
+            _, y_free, _ = self._outputs(np.full(N + 1, d[0]), np.full(N + 1, d[1]), terr)
+        else:
+            from . import pfc_kernels as K
+
+            mode, keys = self._kernel_mode(terr)
+            y_free = np.empty(N + 1)
+            rows = np.array([terr[key] for key in keys], dtype=float)
+            L, mass = ctx.robot.width_m, self._mass
+            K.free_response(mode, float(d[0]), float(d[1]), rows, L, mass, y_free)
         pts = coincident_points(
             y_free,
             c.coincident_policy,
@@ -294,7 +315,15 @@ class PFC(Controller):
     def solve(self, prob: StepProblem, u0: np.ndarray | None = None) -> np.ndarray:
         """Gauss-Newton from ``u0`` (segments x 2), each step the constrained least-squares
         step of :func:`constrained_step` (speed bounds, stroke, clearance band); returns the
-        segment controls."""
+        segment controls. By the compiled kernels (control.pfc_kernels), or with
+        ``reference`` set by the NumPy code (:meth:`solve_reference`): the same iterations
+        and results, to rounding."""
+        if self.reference:
+            return self.solve_reference(prob, u0)
+        return self._solve_compiled(prob, u0)
+
+    def solve_reference(self, prob: StepProblem, u0: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`solve` in NumPy (the reference of the compiled kernels)."""
         d, A, lengths = prob.d, prob.A, prob.lengths
         args = (d, A, prob.terrain, prob.w_ref, prob.sqrt_lambda_u)
         # The terrain and reference three times over, for the stacked Jacobian evaluation.
@@ -329,6 +358,104 @@ class PFC(Controller):
                 break
             # Converged: the legs' speeds move by less than STEP_TOL, or the cost by less
             # than COST_RTOL of itself.
+            done = np.abs(cand - u).max() < STEP_TOL or cost0 - cost1 < COST_RTOL * cost0
+            u = cand
+            if done:
+                break
+        return u
+
+    def _kernel_mode(self, terrain: dict) -> tuple[int, tuple[str, ...]]:
+        """control.pfc_kernels' output (the objective and the stability prediction) and
+        the terrain rows it reads."""
+        from . import pfc_kernels as K
+
+        if self.objective == "orientation":
+            return K.ORIENTATION, ("roll",)
+        if "gy" in terrain:
+            return K.DYNAMIC, K.DYNAMIC_TERMS
+        return K.STATIC, ("roll",)
+
+    def _solve_compiled(self, prob: StepProblem, u0: np.ndarray | None) -> np.ndarray:
+        """:meth:`solve_reference` step for step, its residuals, Jacobian, band rows,
+        projections and the QP's standard form by control.pfc_kernels, in arrays made once
+        per step; daqp solves the QP as in control.qp.lsq_step_daqp (the problem handed to
+        :func:`constrained_step` itself where daqp does not return an optimum, or the start
+        is not feasible)."""
+        from . import pfc_kernels as K
+
+        r, c, T = self.ctx.robot, self.cfg, self.ctx.T
+        d, lengths = prob.d, prob.lengths
+        A = np.ascontiguousarray(prob.A, dtype=float)
+        m = lengths.size
+        n = 2 * m
+        mode, keys = self._kernel_mode(prob.terrain)
+        terr = np.array([prob.terrain[key] for key in keys], dtype=float)
+        w_ref = np.ascontiguousarray(prob.w_ref, dtype=float)
+        lam = prob.sqrt_lambda_u
+        L, h_star, hs = r.width_m, r.h_star_m, c.height_scale_m
+        umax, lo, hi = r.u_max_m_s, r.stroke_min_m, r.stroke_max_m
+        band = c.clearance_band_m
+        span = T * np.asarray(lengths, dtype=float)
+        model = (mode, L, self._mass, h_star, hs)
+
+        cons0 = self.constraints(prob)
+        k0 = cons0.b.size
+        nb = 0 if band is None else 2 * (m + 1)
+        G = np.empty((k0 + nb, n))
+        G[:k0] = cons0.G
+        b = np.empty(k0 + nb)
+        b[:k0] = cons0.b
+        Gb, bb = G[k0:], b[k0:]
+        upper, lower = np.empty(n + G.shape[0]), np.empty(n + G.shape[0])
+        res, res2, J = np.empty(4 * m), np.empty(4 * m), np.empty((4 * m, n))
+
+        def project(v):
+            out = np.empty((m, 2))
+            K.project(np.ascontiguousarray(v), d, span, umax, lo, hi, out)
+            return out
+
+        u = project(np.zeros((m, 2)) if u0 is None else np.ascontiguousarray(u0, dtype=float))
+        if band is not None:
+            # _into_band
+            for _ in range(3):
+                K.band_rows(u, d, A, T, L, h_star, band, True, Gb, bb)
+                x = u.T.ravel()
+                over = Gb @ x - bb
+                viol = over > 1e-9
+                if not viol.any():
+                    break
+                step = constrained_step(Gb[viol], over[viol], x, cons0)
+                u = project(u + step.reshape(2, m).T)
+        for _ in range(10):
+            K.residuals(u, d, A, terr, w_ref, lam, *model, 1e-6, res, J)
+            g = J.T @ res
+            if band is not None:
+                K.band_rows(u, d, A, T, L, h_star, band, False, Gb, bb)
+            x = u.T.ravel()
+            step_flat = None
+            if K.standard_form(x, G, b, umax, FEASIBILITY_TOL, upper, lower):
+                H = J.T @ J
+                H.flat[:: n + 1] += 1e-9  # lsq_step_daqp's regularisation
+                s, _, flag, _ = daqp.solve(H, g, G, upper, lower, primal_tol=DAQP_PRIMAL_TOL)
+                if flag == 1 and np.isfinite(s).all():
+                    step_flat = s
+            if step_flat is None:  # what constrained_step does then (or raises)
+                cons = Constraints(cons0.lower, cons0.upper, G.copy(), b.copy())
+                step_flat = constrained_step(J, res, x, cons)
+            step = np.ascontiguousarray(step_flat.reshape(2, m).T)
+            cost0 = float(res @ res)
+            js = J @ step_flat
+            predicted = -(2.0 * float(g @ step_flat) + float(js @ js))
+            if np.abs(step).max() < STEP_TOL or predicted < COST_RTOL * cost0:
+                break
+            for scale in (1.0, 0.5, 0.25, 0.1):
+                cand = project(u + scale * step)
+                K.residuals(cand, d, A, terr, w_ref, lam, *model, 0.0, res2, J)
+                cost1 = float(res2 @ res2)
+                if cost1 < cost0:
+                    break
+            else:
+                break
             done = np.abs(cand - u).max() < STEP_TOL or cost0 - cost1 < COST_RTOL * cost0
             u = cand
             if done:
