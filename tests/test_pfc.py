@@ -458,3 +458,49 @@ def test_compiled_kernels_equal_the_numpy_functions():
             rows = np.array([full[k] for k in keys])
             K.free_response(mode, d[0], d[1], rows, L, pfc._mass, y)
             assert np.allclose(y, y_ref, rtol=1e-13, atol=1e-15)
+
+
+def test_compiled_coincident_points_and_warm_start_equal_the_numpy_ones():
+    """coincident_points_compiled against coincident_points on random free responses
+    (plateaus, equal extrema and every policy included), and the compiled warm start
+    against PFC.warm_start's NumPy code."""
+    from aamr_pipeline.control.pfc import PFC, StepProblem, coincident_points_compiled
+
+    rng = np.random.default_rng(7)
+    for trial in range(400):
+        n = int(rng.integers(2, 160))
+        free = np.cumsum(rng.normal(size=n + 1))
+        if trial % 3 == 1:  # plateaus
+            free = np.round(free * 2.0) / 2.0
+        if trial % 3 == 2:  # equal extrema: a periodic response
+            free = np.sin(np.arange(n + 1) * rng.uniform(0.1, 1.0)).round(3)
+        for policy in ("extrema", "uniform", "extrema+uniform"):
+            args = (policy, int(rng.integers(0, 12)), int(rng.integers(1, 17)))
+            spacing = int(rng.integers(1, 15))
+            want = coincident_points(free, *args, spacing)
+            got = coincident_points_compiled(free, *args, spacing)
+            assert got.tolist() == want.tolist()
+
+    ctx, _ = step_terrain()
+    pfc = PFC("orientation", CCFG)
+    pfc.reset(ctx, np.array([0.6, 0.6]))
+    for _ in range(50):
+        pts = np.unique(rng.integers(1, pfc.N + 1, int(rng.integers(1, 16))))
+        pts[-1] = pfc.N
+        starts = np.concatenate([[0], pts[:-1]])
+        prob = StepProblem(
+            d=np.zeros(2),
+            points=pts,
+            starts=starts,
+            lengths=pts - starts,
+            A=np.zeros((pts.size, pts.size)),
+            terrain={},
+            w_ref=np.zeros(pts.size),
+            sqrt_lambda_u=0.0,
+        )
+        pfc.prev_u = rng.uniform(-0.1, 0.1, (pfc.N, 2))
+        got = pfc.warm_start(prob)
+        pfc.reference = True
+        want = pfc.warm_start(prob)
+        pfc.reference = False
+        assert np.allclose(got, want, rtol=1e-13, atol=1e-16)

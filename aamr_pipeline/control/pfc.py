@@ -29,6 +29,7 @@ form of the paper's static case.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import daqp
@@ -98,12 +99,50 @@ def coincident_points(
     return np.array(sorted(chosen), dtype=int)
 
 
+def coincident_points_compiled(
+    free: np.ndarray, policy: str, n_uniform: int, max_points: int, min_spacing: int
+) -> np.ndarray:
+    """:func:`coincident_points` by control.pfc_kernels (the extrema and the choice; the
+    strongest-first order by the same numpy sort)."""
+    from . import pfc_kernels as K
+
+    free = np.ascontiguousarray(free, dtype=float)
+    n = free.size - 1
+    cands = []
+    if policy in ("extrema", "extrema+uniform"):
+        ext, key = np.empty(max(n, 1), dtype=np.int64), np.empty(max(n, 1))
+        count = K.extrema(free, ext, key)
+        cands.append(ext[:count][np.argsort(key[:count])])
+    if policy in ("uniform", "extrema+uniform") and n_uniform > 0:
+        cands.append(_uniform_array(n, n_uniform))
+    cand = cands[0] if len(cands) == 1 else np.concatenate(cands) if cands else _NO_POINTS
+    out = np.empty(max_points + 1, dtype=np.int64)
+    return out[: K.choose_points(n, cand, max_points, min_spacing, out)].copy()
+
+
+_NO_POINTS = np.zeros(0, dtype=np.int64)
+
+
+@functools.lru_cache(maxsize=64)
+def _uniform_array(n: int, n_uniform: int) -> np.ndarray:
+    out = np.array(_uniform_points(n, n_uniform), dtype=np.int64)
+    out.flags.writeable = False
+    return out
+
+
 def segment_map(lengths: np.ndarray, T: float) -> np.ndarray:
     """A (m, m) in s: the change of a leg's length at coincident point i (the end of
     segment i) per m/s of its speed on segment j, for segments of ``lengths`` steps of T s
     (eq 18 with the control piecewise constant, eq 24): lower-triangular."""
-    m = len(lengths)
-    return np.tril(np.ones((m, m))) * np.asarray(lengths, dtype=float)[None, :] * T
+    return _lower(len(lengths)) * np.asarray(lengths, dtype=float)[None, :] * T
+
+
+@functools.lru_cache(maxsize=64)
+def _lower(m: int) -> np.ndarray:
+    """The (m, m) lower-triangular matrix of ones (read-only)."""
+    out = np.tril(np.ones((m, m)))
+    out.flags.writeable = False
+    return out
 
 
 def leg_constraints(
@@ -173,6 +212,7 @@ class PFC(Controller):
         self.prev_u = None  # previous solution as a per-step profile (N, 2)
         self.coincident = []
         self._mass = ctx.robot.mass_kg
+        self._motion_rows = None  # the terrain rows of ctx.motion (_terrain)
         self._alpha = c.alpha_per_step(ctx.T)
 
     # ------------------------------------------------------------------ prediction
@@ -230,18 +270,32 @@ class PFC(Controller):
         robot.contact): its roll and, for the dynamic stability prediction, its wrench
         terms (robot.model.terrain_terms); the plant's path is known (l(t) given a
         priori, as the paper assumes)."""
+        keys, rows = self._terrain_rows(k)
+        return dict(zip(keys, rows, strict=True))
+
+    def _terrain_rows(self, k: int) -> tuple[tuple[str, ...], np.ndarray]:
+        """:meth:`_terrain` as its keys and one array of rows (keys x N + 1)."""
         ctx = self.ctx
         K = ctx.t.size
         idx = np.minimum(np.arange(k, k + self.N + 1), K - 1)
-        l = self._previewed_l(k, ctx.l[idx])
-        if np.array_equal(l, ctx.l[idx]):  # nothing held: the precomputed motion
-            m, sel = ctx.motion, idx
-        else:  # the sensor preview holds a plane: the body's motion on what was seen
-            m, sel = self._held_motion(k, idx, l), slice(None)
-        out = {"roll": m["body"]["roll"][sel]}
+        if self.preview == "sensor" and ctx.preview_observed_at is not None:
+            l = self._previewed_l(k, ctx.l[idx])
+            if not np.array_equal(l, ctx.l[idx]):
+                # The sensor preview holds a plane: the body's motion on what was seen.
+                return self._rows(self._held_motion(k, idx, l))
+        # Nothing held: the precomputed motion, its rows stacked once per run.
+        if self._motion_rows is None:
+            self._motion_rows = self._rows(ctx.motion)
+        keys, rows = self._motion_rows
+        return keys, rows[:, idx]
+
+    def _rows(self, m: dict) -> tuple[tuple[str, ...], np.ndarray]:
+        """The body's roll and, for the dynamic prediction, the wrench terms of the
+        motion ``m`` (robot.model.terrain_motion) as keys and rows."""
+        rows = {"roll": m["body"]["roll"]}
         if self.dynamic:
-            out.update(terrain_terms(m, sel))
-        return out
+            rows.update(terrain_terms(m))
+        return tuple(rows), np.array(list(rows.values()), dtype=float)
 
     def _outputs(self, d1, d2, terr: dict):
         """(h_R, controlled output, beta) for configurations and previewed terrain (arrays).
@@ -270,35 +324,43 @@ class PFC(Controller):
         segment controls to leg lengths at the points, terrain and reference there."""
         ctx, c = self.ctx, self.cfg
         T, N = ctx.T, self.N
-        terr = self._terrain(k)
+        keys, rows = self._terrain_rows(k)
+        terr = dict(zip(keys, rows, strict=True))
         # Free response: the legs stop now.
         if self.reference:
             _, y_free, _ = self._outputs(np.full(N + 1, d[0]), np.full(N + 1, d[1]), terr)
         else:
             from . import pfc_kernels as K
 
-            mode, keys = self._kernel_mode(terr)
+            mode, used = self._kernel_mode(terr)
             y_free = np.empty(N + 1)
-            rows = np.array([terr[key] for key in keys], dtype=float)
+            sub = rows[1:] if keys[1:] == used else rows[[keys.index(key) for key in used]]
             L, mass = ctx.robot.width_m, self._mass
-            K.free_response(mode, float(d[0]), float(d[1]), rows, L, mass, y_free)
-        pts = coincident_points(
+            K.free_response(mode, float(d[0]), float(d[1]), sub, L, mass, y_free)
+        choose = coincident_points if self.reference else coincident_points_compiled
+        pts = choose(
             y_free,
             c.coincident_policy,
             c.uniform_points,
             c.max_points,
             max(1, int(round(c.min_spacing_s / T))),
         )
-        starts = np.concatenate([[0], pts[:-1]])
+        starts = np.zeros_like(pts)
+        starts[1:] = pts[:-1]
+        lengths = pts - starts
+        if self.reference:
+            terrain = {key: v[pts] for key, v in terr.items()}
+        else:
+            terrain = dict(zip(keys, rows[:, pts], strict=True))
         return StepProblem(
             d=np.asarray(d, dtype=float),
             points=pts,
             starts=starts,
-            lengths=pts - starts,
-            A=segment_map(pts - starts, T),
-            terrain={key: v[pts] for key, v in terr.items()},
+            lengths=lengths,
+            A=segment_map(lengths, T),
+            terrain=terrain,
             w_ref=-(self._alpha**pts) * (0.0 - y_free[0]),  # eq 20 with r = 0
-            sqrt_lambda_u=float(np.sqrt(c.lambda_u)),
+            sqrt_lambda_u=math.sqrt(c.lambda_u),
         )
 
     def constraints(self, prob: StepProblem) -> Constraints:
@@ -376,11 +438,11 @@ class PFC(Controller):
         return K.STATIC, ("roll",)
 
     def _solve_compiled(self, prob: StepProblem, u0: np.ndarray | None) -> np.ndarray:
-        """:meth:`solve_reference` step for step, its residuals, Jacobian, band rows,
-        projections and the QP's standard form by control.pfc_kernels, in arrays made once
-        per step; daqp solves the QP as in control.qp.lsq_step_daqp (the problem handed to
-        :func:`constrained_step` itself where daqp does not return an optimum, or the start
-        is not feasible)."""
+        """:meth:`solve_reference` step for step: the linearisation (residuals, Jacobian,
+        band rows, the QP's standard form) and the line search by control.pfc_kernels in
+        arrays made once per step, daqp on the QP as control.qp.lsq_step_daqp hands it
+        over (:func:`constrained_step` itself where daqp returns no optimum or the start
+        is not feasible, as it would then)."""
         from . import pfc_kernels as K
 
         r, c, T = self.ctx.robot, self.cfg, self.ctx.T
@@ -392,73 +454,109 @@ class PFC(Controller):
         terr = np.array([prob.terrain[key] for key in keys], dtype=float)
         w_ref = np.ascontiguousarray(prob.w_ref, dtype=float)
         lam = prob.sqrt_lambda_u
-        L, h_star, hs = r.width_m, r.h_star_m, c.height_scale_m
         umax, lo, hi = r.u_max_m_s, r.stroke_min_m, r.stroke_max_m
         band = c.clearance_band_m
         span = T * np.asarray(lengths, dtype=float)
-        model = (mode, L, self._mass, h_star, hs)
+        model = (mode, r.width_m, self._mass, r.h_star_m, c.height_scale_m)
 
-        cons0 = self.constraints(prob)
-        k0 = cons0.b.size
+        # The stroke's rows (leg_constraints), then the band's.
+        k0 = 4 * m
         nb = 0 if band is None else 2 * (m + 1)
-        G = np.empty((k0 + nb, n))
-        G[:k0] = cons0.G
-        b = np.empty(k0 + nb)
-        b[:k0] = cons0.b
+        G, b = np.empty((k0 + nb, n)), np.empty(k0 + nb)
+        K.leg_rows(A, d, lo, hi, G, b)
         Gb, bb = G[k0:], b[k0:]
+
+        def cons0() -> Constraints:
+            return Constraints(np.full(n, -umax), np.full(n, umax), G[:k0].copy(), b[:k0].copy())
+
         upper, lower = np.empty(n + G.shape[0]), np.empty(n + G.shape[0])
         res, res2, J = np.empty(4 * m), np.empty(4 * m), np.empty((4 * m, n))
+        g, H, x = np.empty(n), np.empty((n, n)), np.empty(n)
 
-        def project(v):
-            out = np.empty((m, 2))
-            K.project(np.ascontiguousarray(v), d, span, umax, lo, hi, out)
-            return out
-
-        u = project(np.zeros((m, 2)) if u0 is None else np.ascontiguousarray(u0, dtype=float))
-        if band is not None:
-            # _into_band
+        u = np.empty((m, 2))
+        K.project(
+            np.zeros((m, 2)) if u0 is None else np.ascontiguousarray(u0, dtype=float),
+            d,
+            span,
+            umax,
+            lo,
+            hi,
+            u,
+        )
+        if band is not None:  # _into_band
             for _ in range(3):
-                K.band_rows(u, d, A, T, L, h_star, band, True, Gb, bb)
-                x = u.T.ravel()
-                over = Gb @ x - bb
+                K.band_rows(u, d, A, T, r.width_m, r.h_star_m, band, True, Gb, bb)
+                xu = u.T.ravel()
+                over = Gb @ xu - bb
                 viol = over > 1e-9
                 if not viol.any():
                     break
-                step = constrained_step(Gb[viol], over[viol], x, cons0)
-                u = project(u + step.reshape(2, m).T)
+                step = constrained_step(Gb[viol], over[viol], xu, cons0())
+                out = np.empty((m, 2))
+                K.project(
+                    np.ascontiguousarray(u + step.reshape(2, m).T), d, span, umax, lo, hi, out
+                )
+                u = out
+        band_k = 0.0 if band is None else band
         for _ in range(10):
-            K.residuals(u, d, A, terr, w_ref, lam, *model, 1e-6, res, J)
-            g = J.T @ res
-            if band is not None:
-                K.band_rows(u, d, A, T, L, h_star, band, False, Gb, bb)
-            x = u.T.ravel()
-            step_flat = None
-            if K.standard_form(x, G, b, umax, FEASIBILITY_TOL, upper, lower):
-                H = J.T @ J
-                H.flat[:: n + 1] += 1e-9  # lsq_step_daqp's regularisation
+            ok, cost0 = K.linearise(
+                u,
+                d,
+                A,
+                terr,
+                w_ref,
+                lam,
+                *model,
+                1e-6,
+                T,
+                band_k,
+                umax,
+                FEASIBILITY_TOL,
+                res,
+                J,
+                g,
+                H,
+                1e-9,
+                x,
+                G,
+                b,
+                upper,
+                lower,
+            )
+            step = None
+            if ok:
                 s, _, flag, _ = daqp.solve(H, g, G, upper, lower, primal_tol=DAQP_PRIMAL_TOL)
                 if flag == 1 and np.isfinite(s).all():
-                    step_flat = s
-            if step_flat is None:  # what constrained_step does then (or raises)
-                cons = Constraints(cons0.lower, cons0.upper, G.copy(), b.copy())
-                step_flat = constrained_step(J, res, x, cons)
-            step = np.ascontiguousarray(step_flat.reshape(2, m).T)
-            cost0 = float(res @ res)
-            js = J @ step_flat
-            predicted = -(2.0 * float(g @ step_flat) + float(js @ js))
-            if np.abs(step).max() < STEP_TOL or predicted < COST_RTOL * cost0:
+                    step = s
+            if step is None:  # what constrained_step does then (or raises)
+                cons = Constraints(np.full(n, -umax), np.full(n, umax), G.copy(), b.copy())
+                step = constrained_step(J, res, x.copy(), cons)
+            cand = np.empty((m, 2))
+            state = K.line_search(
+                u,
+                step,
+                J,
+                g,
+                cost0,
+                STEP_TOL,
+                COST_RTOL,
+                d,
+                A,
+                terr,
+                w_ref,
+                lam,
+                *model,
+                span,
+                umax,
+                lo,
+                hi,
+                cand,
+                res2,
+            )
+            if state == 0:
                 break
-            for scale in (1.0, 0.5, 0.25, 0.1):
-                cand = project(u + scale * step)
-                K.residuals(cand, d, A, terr, w_ref, lam, *model, 0.0, res2, J)
-                cost1 = float(res2 @ res2)
-                if cost1 < cost0:
-                    break
-            else:
-                break
-            done = np.abs(cand - u).max() < STEP_TOL or cost0 - cost1 < COST_RTOL * cost0
             u = cand
-            if done:
+            if state == 2:
                 break
         return u
 
@@ -467,6 +565,12 @@ class PFC(Controller):
         step and averaged over the new segments (None at the first step)."""
         if self.prev_u is None:
             return None
+        if not self.reference:
+            from . import pfc_kernels as K
+
+            out = np.empty((prob.starts.size, 2))
+            K.warm_start(self.prev_u, prob.starts, prob.lengths, out)
+            return out
         prof = np.vstack([self.prev_u[1:], self.prev_u[-1:]])
         return np.add.reduceat(prof, prob.starts, axis=0) / prob.lengths[:, None]
 
