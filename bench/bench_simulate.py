@@ -3,6 +3,10 @@ controller over the analysed window, and the per-step cost (controller + model
 + metrics) against the 20 ms real-time budget of one step; the PFCs' solve time per
 step (median, 99th percentile) over three repeats, and against p-stability's controller
 time in the same process (this machine's timings drift by up to 2x between runs).
+Each repeat runs the PFCs twice, with the compiled kernels (control.pfc_kernels, the
+default) and with the NumPy reference path (PFC.reference, the implementation before
+them), and prints the two side by side with their ratio; the target (issue 16): median
+<= 0.25 ms, p99 <= 1 ms per step on a quiet machine.
 
 --quick: a 2.5 m window, one repeat.
 
@@ -12,10 +16,12 @@ Usage: python bench/bench_simulate.py [--quick] [--work DIR]
 from __future__ import annotations
 
 import time
+from unittest import mock
 
 from benchkit import QUICK_WINDOW, parser, prepared, work_dir
 
 from aamr_pipeline.config import load_named
+from aamr_pipeline.control.pfc import PFC
 from aamr_pipeline.robot.model import pose, static_wrench, tipover_angles
 from aamr_pipeline.simulate.run import run_simulate
 
@@ -42,19 +48,30 @@ def main() -> None:
                 f"{s['solve_s_median'] * 1e3:.3f} ms, p99 {s['solve_s_p99'] * 1e3:.3f} ms, max "
                 f"{s['solve_s_max'] * 1e3:.3f} ms"
             )
+        pfcs = ("pfc-orientation", "pfc-stability")
         for rep in range(1 if args.quick else 3):
-            c = run_simulate(
-                run, cfg, ccfg, ["p-stability", "pfc-orientation", "pfc-stability"], window=window
-            )
+            c = run_simulate(run, cfg, ccfg, ["p-stability", *pfcs], window=window)
             c = c["controllers"]
+            with mock.patch.object(PFC, "reference", True):
+                ref = run_simulate(run, cfg, ccfg, list(pfcs), window=window)["controllers"]
             base = c["p-stability"]["solve_s_median"]
             print(
                 f"  repeat {rep + 1}: "
                 + "; ".join(
-                    f"{n} median {c[n]['solve_s_median'] * 1e3:.2f} ms "
+                    f"{n} median {c[n]['solve_s_median'] * 1e3:.3f} ms "
                     f"({c[n]['solve_s_median'] / base:.2f} x p-stability), p99 "
-                    f"{c[n]['solve_s_p99'] * 1e3:.2f} ms"
-                    for n in ("pfc-orientation", "pfc-stability")
+                    f"{c[n]['solve_s_p99'] * 1e3:.3f} ms"
+                    for n in pfcs
+                )
+            )
+            print(
+                "    NumPy reference path: "
+                + "; ".join(
+                    f"{n} median {ref[n]['solve_s_median'] * 1e3:.3f} ms (compiled / reference "
+                    f"{c[n]['solve_s_median'] / ref[n]['solve_s_median']:.2f}), p99 "
+                    f"{ref[n]['solve_s_p99'] * 1e3:.3f} ms "
+                    f"({c[n]['solve_s_p99'] / ref[n]['solve_s_p99']:.2f})"
+                    for n in pfcs
                 )
             )
     # One step of the model + metrics on its own (pose, static wrench, tip-over angles).

@@ -214,6 +214,18 @@ class PFC(Controller):
         self._mass = ctx.robot.mass_kg
         self._motion_rows = None  # the terrain rows of ctx.motion (_terrain)
         self._alpha = c.alpha_per_step(ctx.T)
+        if not self.reference:
+            self._warm_up(np.asarray(d0, dtype=float))
+
+    def _warm_up(self, d0: np.ndarray) -> None:
+        """One step's problem, solve and warm start, discarded: the compiled kernels are
+        compiled (or loaded from numba's cache) here, not in the first timed steps, and
+        the terrain rows of the precomputed motion are stacked."""
+        prob = self.problem(0, d0)
+        u = self.solve(prob, None)
+        self.prev_u = np.repeat(u, prob.lengths, axis=0)
+        self.warm_start(prob)
+        self.prev_u = None
 
     # ------------------------------------------------------------------ prediction
     @property
