@@ -3,7 +3,10 @@
 coincident points, same segments) under the same bounds (|u| <= u_max, the leg stroke and
 the clearance band at every segment end, as hard constraints). Problems are taken every
 10th step of the PFC's own closed loop on the bundled sample; cost reached and time per
-solve are printed as ratios (PFC / IPOPT).
+solve are printed as ratios (PFC / IPOPT). Every step is also solved by the PFC's NumPy
+reference path (PFC.reference) on the same state: the whole step's time (problem, warm
+start, solve; median, 99th percentile) of both, their ratio, and how far apart the
+solutions are.
 
 --quick: a 2.5 m window.
 
@@ -113,14 +116,25 @@ def main() -> None:
                 pfc.reset(ctx, np.asarray(r.d0_m))
                 d = np.asarray(r.d0_m, dtype=float)
                 ratios, t_pfc, t_ip, costs = [], [], [], []
+                t_step, t_ref, du = [], [], 0.0
                 for k in range(t_grid.size):
-                    prob = pfc.problem(k, d)
-                    u0 = pfc.warm_start(prob)
-                    if not warm or u0 is None:
-                        u0 = np.zeros((prob.lengths.size, 2))
-                    ts = time.perf_counter()
-                    u = pfc.solve(prob, u0)
-                    t_pfc.append(time.perf_counter() - ts)
+                    # The whole step (problem, warm start, solve) by the NumPy reference
+                    # path, then by the compiled kernels, on the same state.
+                    for reference in (True, False):
+                        pfc.reference = reference
+                        t0 = time.perf_counter()
+                        prob = pfc.problem(k, d)
+                        u0 = pfc.warm_start(prob)
+                        if not warm or u0 is None:
+                            u0 = np.zeros((prob.lengths.size, 2))
+                        ts = time.perf_counter()
+                        u = pfc.solve(prob, u0)
+                        te = time.perf_counter()
+                        (t_ref if reference else t_step).append(te - t0)
+                        if reference:
+                            u_ref = u
+                    t_pfc.append(te - ts)
+                    du = max(du, float(np.abs(u - u_ref).max()))
                     if k % 10 == 0:
                         _, c_ip, dt = ipopt_solve(pfc, prob, u0)
                         t_ip.append(dt)
@@ -144,6 +158,15 @@ def main() -> None:
                     f"; time per solve PFC {np.median(t_pfc) * 1e3:.2f} ms, IPOPT "
                     f"{np.median(t_ip) * 1e3:.2f} ms (PFC / IPOPT "
                     f"{np.median(t_pfc) / np.median(t_ip):.3f})"
+                )
+                ts, tr = np.array(t_step) * 1e3, np.array(t_ref) * 1e3
+                print(
+                    f"  whole step (problem, warm start, solve): median {np.median(ts):.3f} ms, "
+                    f"p99 {np.quantile(ts, 0.99):.3f} ms; NumPy reference path median "
+                    f"{np.median(tr):.3f} ms, p99 {np.quantile(tr, 0.99):.3f} ms (compiled / "
+                    f"reference {np.median(ts) / np.median(tr):.2f}, p99 "
+                    f"{np.quantile(ts, 0.99) / np.quantile(tr, 0.99):.2f}); largest |u - u_ref| "
+                    f"{du:.1e} m/s"
                 )
 
 
