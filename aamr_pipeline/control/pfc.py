@@ -213,6 +213,7 @@ class PFC(Controller):
         self.coincident = []
         self._mass = ctx.robot.mass_kg
         self._motion_rows = None  # the terrain rows of ctx.motion (_terrain)
+        self._arrays: dict = {}  # _solve_compiled's arrays by problem size
         self._alpha = c.alpha_per_step(ctx.T)
         if not self.reference:
             self._warm_up(np.asarray(d0, dtype=float))
@@ -357,20 +358,31 @@ class PFC(Controller):
             c.max_points,
             max(1, int(round(c.min_spacing_s / T))),
         )
+        if not self.reference:
+            m = pts.size
+            starts, lengths = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
+            A, w_ref, at = np.empty((m, m)), np.empty(m), np.empty((len(keys), m))
+            K.segments(pts, T, self._alpha, y_free[0], rows, starts, lengths, A, w_ref, at)
+            return StepProblem(
+                d=np.asarray(d, dtype=float),
+                points=pts,
+                starts=starts,
+                lengths=lengths,
+                A=A,
+                terrain=dict(zip(keys, at, strict=True)),
+                w_ref=w_ref,
+                sqrt_lambda_u=math.sqrt(c.lambda_u),
+            )
         starts = np.zeros_like(pts)
         starts[1:] = pts[:-1]
         lengths = pts - starts
-        if self.reference:
-            terrain = {key: v[pts] for key, v in terr.items()}
-        else:
-            terrain = dict(zip(keys, rows[:, pts], strict=True))
         return StepProblem(
             d=np.asarray(d, dtype=float),
             points=pts,
             starts=starts,
             lengths=lengths,
             A=segment_map(lengths, T),
-            terrain=terrain,
+            terrain={key: v[pts] for key, v in terr.items()},
             w_ref=-(self._alpha**pts) * (0.0 - y_free[0]),  # eq 20 with r = 0
             sqrt_lambda_u=math.sqrt(c.lambda_u),
         )
@@ -449,6 +461,32 @@ class PFC(Controller):
             return K.DYNAMIC, K.DYNAMIC_TERMS
         return K.STATIC, ("roll",)
 
+    def _workspace(self, m: int, band: bool) -> tuple[np.ndarray, ...]:
+        """The arrays :meth:`_solve_compiled` fills for m coincident points, made once per
+        m (and band) and reused: G, b (the stroke's 4m rows, then the band's 2 (m + 1)),
+        the QP's upper and lower bounds, residuals twice, J, g, H, x and the band's
+        excess."""
+        key = (m, band)
+        ws = self._arrays.get(key)
+        if ws is None:
+            n = 2 * m
+            k = 4 * m + (2 * (m + 1) if band else 0)
+            ws = (
+                np.empty((k, n)),
+                np.empty(k),
+                np.empty(n + k),
+                np.empty(n + k),
+                np.empty(4 * m),
+                np.empty(4 * m),
+                np.empty((4 * m, n)),
+                np.empty(n),
+                np.empty((n, n)),
+                np.empty(n),
+                np.empty(max(k - 4 * m, 1)),
+            )
+            self._arrays[key] = ws
+        return ws
+
     def _solve_compiled(self, prob: StepProblem, u0: np.ndarray | None) -> np.ndarray:
         """:meth:`solve_reference` step for step: the linearisation (residuals, Jacobian,
         band rows, the QP's standard form) and the line search by control.pfc_kernels in
@@ -473,17 +511,12 @@ class PFC(Controller):
 
         # The stroke's rows (leg_constraints), then the band's.
         k0 = 4 * m
-        nb = 0 if band is None else 2 * (m + 1)
-        G, b = np.empty((k0 + nb, n)), np.empty(k0 + nb)
+        G, b, upper, lower, res, res2, J, g, H, x, over = self._workspace(m, band is not None)
         K.leg_rows(A, d, lo, hi, G, b)
         Gb, bb = G[k0:], b[k0:]
 
         def cons0() -> Constraints:
             return Constraints(np.full(n, -umax), np.full(n, umax), G[:k0].copy(), b[:k0].copy())
-
-        upper, lower = np.empty(n + G.shape[0]), np.empty(n + G.shape[0])
-        res, res2, J = np.empty(4 * m), np.empty(4 * m), np.empty((4 * m, n))
-        g, H, x = np.empty(n), np.empty((n, n)), np.empty(n)
 
         u = np.empty((m, 2))
         K.project(
@@ -497,13 +530,10 @@ class PFC(Controller):
         )
         if band is not None:  # _into_band
             for _ in range(3):
-                K.band_rows(u, d, A, T, r.width_m, r.h_star_m, band, True, Gb, bb)
-                xu = u.T.ravel()
-                over = Gb @ xu - bb
-                viol = over > 1e-9
-                if not viol.any():
+                if not K.band_violation(u, d, A, T, r.width_m, r.h_star_m, band, Gb, bb, x, over):
                     break
-                step = constrained_step(Gb[viol], over[viol], xu, cons0())
+                viol = over > 1e-9
+                step = constrained_step(Gb[viol], over[viol], x.copy(), cons0())
                 out = np.empty((m, 2))
                 K.project(
                     np.ascontiguousarray(u + step.reshape(2, m).T), d, span, umax, lo, hi, out

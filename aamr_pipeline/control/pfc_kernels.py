@@ -437,3 +437,42 @@ def warm_start(prev, starts, lengths, out):
             for t in range(starts[i], end):
                 s += prev[min(t + 1, N - 1), leg]
             out[i, leg] = s / lengths[i]
+
+
+@_jit
+def segments(pts, T, alpha, y0, rows, starts, lengths, A, w_ref, terr):
+    """PFC.problem's arrays for the coincident points ``pts`` (m,): the segments'
+    ``starts`` and ``lengths``, ``A`` (control.pfc.segment_map), the reference ``w_ref``
+    (eq 20 with r = 0, from the output y0 now) and the terrain ``rows`` (k, N + 1) at the
+    points into ``terr`` (k, m)."""
+    m = pts.size
+    for i in range(m):
+        starts[i] = pts[i - 1] if i > 0 else 0
+        lengths[i] = pts[i] - starts[i]
+        w_ref[i] = -math.pow(alpha, float(pts[i])) * (0.0 - y0)
+        for r in range(rows.shape[0]):
+            terr[r, i] = rows[r, pts[i]]
+    for i in range(m):
+        for j in range(m):
+            A[i, j] = float(lengths[j]) * T if j <= i else 0.0
+
+
+@_jit
+def band_violation(u, d, A, T, L, h_star, band, G, b, x, over):
+    """PFC._into_band's test: the band's rows (band_only) at ``u`` into ``G``, ``b``,
+    x = flat(u), and how far each row is exceeded, G x - b, into ``over``; returns how
+    many exceed it by more than 1e-9."""
+    m = A.shape[0]
+    band_rows(u, d, A, T, L, h_star, band, True, G, b)
+    for j in range(m):
+        x[j] = u[j, 0]
+        x[m + j] = u[j, 1]
+    count = 0
+    for i in range(G.shape[0]):
+        s = 0.0
+        for j in range(2 * m):
+            s += G[i, j] * x[j]
+        over[i] = s - b[i]
+        if over[i] > 1e-9:
+            count += 1
+    return count
