@@ -65,7 +65,12 @@ def collect(quick: bool, work: Path | None = None) -> list[Problem]:
     with benchkit.work_dir(work) as folder:
         run = benchkit.prepared(folder / "run", cfg)
         window = benchkit.QUICK_WINDOW if quick else None
-        with mock.patch.object(pfc_module, "lsq_step_daqp", record):
+        # The NumPy reference path hands every QP to lsq_step_daqp (the compiled one
+        # calls daqp itself, on the same problems).
+        with (
+            mock.patch.object(pfc_module, "lsq_step_daqp", record),
+            mock.patch.object(pfc_module.PFC, "reference", True),
+        ):
             run_simulate(run, cfg, ccfg, ["pfc-orientation", "pfc-stability"], window=window)
     return problems[::4] if quick else problems
 
