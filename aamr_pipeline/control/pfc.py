@@ -24,6 +24,9 @@ motion imposes: the CM rides at h_R on the plane's normal, so a roll onto a bank
 it sideways at h_R times the roll acceleration (robot.model.terrain_motion). The legs are
 quasi-static, as in the simulator. ``"static"`` predicts with gravity alone, the closed
 form of the paper's static case.
+
+A step runs through the compiled kernels of control.pfc_kernels (numba); the NumPy code
+beside them is the reference (``PFC.reference = True`` runs it), equal to rounding.
 """
 
 from __future__ import annotations
@@ -490,7 +493,8 @@ class PFC(Controller):
     def _solve_compiled(self, prob: StepProblem, u0: np.ndarray | None) -> np.ndarray:
         """:meth:`solve_reference` step for step: the linearisation (residuals, Jacobian,
         band rows, the QP's standard form) and the line search by control.pfc_kernels in
-        arrays made once per step, daqp on the QP as control.qp.lsq_step_daqp hands it
+        arrays reused from step to step (:meth:`_workspace`), daqp on the QP as
+        control.qp.lsq_step_daqp hands it
         over (:func:`constrained_step` itself where daqp returns no optimum or the start
         is not feasible, as it would then)."""
         from . import pfc_kernels as K
