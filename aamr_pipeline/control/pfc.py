@@ -24,13 +24,18 @@ motion imposes: the CM rides at h_R on the plane's normal, so a roll onto a bank
 it sideways at h_R times the roll acceleration (robot.model.terrain_motion). The legs are
 quasi-static, as in the simulator. ``"static"`` predicts with gravity alone, the closed
 form of the paper's static case.
+
+A step runs through the compiled kernels of control.pfc_kernels (numba); the NumPy code
+beside them is the reference (``PFC.reference = True`` runs it), equal to rounding.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 
 from ..config import ControllersConfig
@@ -43,7 +48,15 @@ from ..robot.model import (
     terrain_tipover,
 )
 from .controllers import Context, Controller
-from .qp import Constraints, SolverError, Status, lsq_step, lsq_step_daqp
+from .qp import (
+    DAQP_PRIMAL_TOL,
+    FEASIBILITY_TOL,
+    Constraints,
+    SolverError,
+    Status,
+    lsq_step,
+    lsq_step_daqp,
+)
 
 STEP_TOL = 1e-6  # m/s: over a 3 s horizon, 3 micrometres of leg travel
 COST_RTOL = 1e-3
@@ -89,12 +102,50 @@ def coincident_points(
     return np.array(sorted(chosen), dtype=int)
 
 
+def coincident_points_compiled(
+    free: np.ndarray, policy: str, n_uniform: int, max_points: int, min_spacing: int
+) -> np.ndarray:
+    """:func:`coincident_points` by control.pfc_kernels (the extrema and the choice; the
+    strongest-first order by the same numpy sort)."""
+    from . import pfc_kernels as K
+
+    free = np.ascontiguousarray(free, dtype=float)
+    n = free.size - 1
+    cands = []
+    if policy in ("extrema", "extrema+uniform"):
+        ext, key = np.empty(max(n, 1), dtype=np.int64), np.empty(max(n, 1))
+        count = K.extrema(free, ext, key)
+        cands.append(ext[:count][np.argsort(key[:count])])
+    if policy in ("uniform", "extrema+uniform") and n_uniform > 0:
+        cands.append(_uniform_array(n, n_uniform))
+    cand = cands[0] if len(cands) == 1 else np.concatenate(cands) if cands else _NO_POINTS
+    out = np.empty(max_points + 1, dtype=np.int64)
+    return out[: K.choose_points(n, cand, max_points, min_spacing, out)].copy()
+
+
+_NO_POINTS = np.zeros(0, dtype=np.int64)
+
+
+@functools.lru_cache(maxsize=64)
+def _uniform_array(n: int, n_uniform: int) -> np.ndarray:
+    out = np.array(_uniform_points(n, n_uniform), dtype=np.int64)
+    out.flags.writeable = False
+    return out
+
+
 def segment_map(lengths: np.ndarray, T: float) -> np.ndarray:
     """A (m, m) in s: the change of a leg's length at coincident point i (the end of
     segment i) per m/s of its speed on segment j, for segments of ``lengths`` steps of T s
     (eq 18 with the control piecewise constant, eq 24): lower-triangular."""
-    m = len(lengths)
-    return np.tril(np.ones((m, m))) * np.asarray(lengths, dtype=float)[None, :] * T
+    return _lower(len(lengths)) * np.asarray(lengths, dtype=float)[None, :] * T
+
+
+@functools.lru_cache(maxsize=64)
+def _lower(m: int) -> np.ndarray:
+    """The (m, m) lower-triangular matrix of ones (read-only)."""
+    out = np.tril(np.ones((m, m)))
+    out.flags.writeable = False
+    return out
 
 
 def leg_constraints(
@@ -146,6 +197,9 @@ class StepProblem:
 
 
 class PFC(Controller):
+    # Solve with the NumPy code (solve_reference) instead of the compiled kernels.
+    reference = False
+
     def __init__(self, objective: str, cfg: ControllersConfig, preview: str = "oracle"):
         self.objective = objective
         self.name = f"pfc-{objective}"
@@ -161,7 +215,21 @@ class PFC(Controller):
         self.prev_u = None  # previous solution as a per-step profile (N, 2)
         self.coincident = []
         self._mass = ctx.robot.mass_kg
+        self._motion_rows = None  # the terrain rows of ctx.motion (_terrain)
+        self._arrays: dict = {}  # _solve_compiled's arrays by problem size
         self._alpha = c.alpha_per_step(ctx.T)
+        if not self.reference:
+            self._warm_up(np.asarray(d0, dtype=float))
+
+    def _warm_up(self, d0: np.ndarray) -> None:
+        """One step's problem, solve and warm start, discarded: the compiled kernels are
+        compiled (or loaded from numba's cache) here, not in the first timed steps, and
+        the terrain rows of the precomputed motion are stacked."""
+        prob = self.problem(0, d0)
+        u = self.solve(prob, None)
+        self.prev_u = np.repeat(u, prob.lengths, axis=0)
+        self.warm_start(prob)
+        self.prev_u = None
 
     # ------------------------------------------------------------------ prediction
     @property
@@ -218,18 +286,32 @@ class PFC(Controller):
         robot.contact): its roll and, for the dynamic stability prediction, its wrench
         terms (robot.model.terrain_terms); the plant's path is known (l(t) given a
         priori, as the paper assumes)."""
+        keys, rows = self._terrain_rows(k)
+        return dict(zip(keys, rows, strict=True))
+
+    def _terrain_rows(self, k: int) -> tuple[tuple[str, ...], np.ndarray]:
+        """:meth:`_terrain` as its keys and one array of rows (keys x N + 1)."""
         ctx = self.ctx
         K = ctx.t.size
         idx = np.minimum(np.arange(k, k + self.N + 1), K - 1)
-        l = self._previewed_l(k, ctx.l[idx])
-        if np.array_equal(l, ctx.l[idx]):  # nothing held: the precomputed motion
-            m, sel = ctx.motion, idx
-        else:  # the sensor preview holds a plane: the body's motion on what was seen
-            m, sel = self._held_motion(k, idx, l), slice(None)
-        out = {"roll": m["body"]["roll"][sel]}
+        if self.preview == "sensor" and ctx.preview_observed_at is not None:
+            l = self._previewed_l(k, ctx.l[idx])
+            if not np.array_equal(l, ctx.l[idx]):
+                # The sensor preview holds a plane: the body's motion on what was seen.
+                return self._rows(self._held_motion(k, idx, l))
+        # Nothing held: the precomputed motion, its rows stacked once per run.
+        if self._motion_rows is None:
+            self._motion_rows = self._rows(ctx.motion)
+        keys, rows = self._motion_rows
+        return keys, rows[:, idx]
+
+    def _rows(self, m: dict) -> tuple[tuple[str, ...], np.ndarray]:
+        """The body's roll and, for the dynamic prediction, the wrench terms of the
+        motion ``m`` (robot.model.terrain_motion) as keys and rows."""
+        rows = {"roll": m["body"]["roll"]}
         if self.dynamic:
-            out.update(terrain_terms(m, sel))
-        return out
+            rows.update(terrain_terms(m))
+        return tuple(rows), np.array(list(rows.values()), dtype=float)
 
     def _outputs(self, d1, d2, terr: dict):
         """(h_R, controlled output, beta) for configurations and previewed terrain (arrays).
@@ -258,26 +340,54 @@ class PFC(Controller):
         segment controls to leg lengths at the points, terrain and reference there."""
         ctx, c = self.ctx, self.cfg
         T, N = ctx.T, self.N
-        terr = self._terrain(k)
+        keys, rows = self._terrain_rows(k)
+        terr = dict(zip(keys, rows, strict=True))
         # Free response: the legs stop now.
-        _, y_free, _ = self._outputs(np.full(N + 1, d[0]), np.full(N + 1, d[1]), terr)
-        pts = coincident_points(
+        if self.reference:
+            _, y_free, _ = self._outputs(np.full(N + 1, d[0]), np.full(N + 1, d[1]), terr)
+        else:
+            from . import pfc_kernels as K
+
+            mode, used = self._kernel_mode(terr)
+            y_free = np.empty(N + 1)
+            sub = rows[1:] if keys[1:] == used else rows[[keys.index(key) for key in used]]
+            L, mass = ctx.robot.width_m, self._mass
+            K.free_response(mode, float(d[0]), float(d[1]), sub, L, mass, y_free)
+        choose = coincident_points if self.reference else coincident_points_compiled
+        pts = choose(
             y_free,
             c.coincident_policy,
             c.uniform_points,
             c.max_points,
             max(1, int(round(c.min_spacing_s / T))),
         )
-        starts = np.concatenate([[0], pts[:-1]])
+        if not self.reference:
+            m = pts.size
+            starts, lengths = np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64)
+            A, w_ref, at = np.empty((m, m)), np.empty(m), np.empty((len(keys), m))
+            K.segments(pts, T, self._alpha, y_free[0], rows, starts, lengths, A, w_ref, at)
+            return StepProblem(
+                d=np.asarray(d, dtype=float),
+                points=pts,
+                starts=starts,
+                lengths=lengths,
+                A=A,
+                terrain=dict(zip(keys, at, strict=True)),
+                w_ref=w_ref,
+                sqrt_lambda_u=math.sqrt(c.lambda_u),
+            )
+        starts = np.zeros_like(pts)
+        starts[1:] = pts[:-1]
+        lengths = pts - starts
         return StepProblem(
             d=np.asarray(d, dtype=float),
             points=pts,
             starts=starts,
-            lengths=pts - starts,
-            A=segment_map(pts - starts, T),
+            lengths=lengths,
+            A=segment_map(lengths, T),
             terrain={key: v[pts] for key, v in terr.items()},
             w_ref=-(self._alpha**pts) * (0.0 - y_free[0]),  # eq 20 with r = 0
-            sqrt_lambda_u=float(np.sqrt(c.lambda_u)),
+            sqrt_lambda_u=math.sqrt(c.lambda_u),
         )
 
     def constraints(self, prob: StepProblem) -> Constraints:
@@ -294,7 +404,15 @@ class PFC(Controller):
     def solve(self, prob: StepProblem, u0: np.ndarray | None = None) -> np.ndarray:
         """Gauss-Newton from ``u0`` (segments x 2), each step the constrained least-squares
         step of :func:`constrained_step` (speed bounds, stroke, clearance band); returns the
-        segment controls."""
+        segment controls. By the compiled kernels (control.pfc_kernels), or with
+        ``reference`` set by the NumPy code (:meth:`solve_reference`): the same iterations
+        and results, to rounding."""
+        if self.reference:
+            return self.solve_reference(prob, u0)
+        return self._solve_compiled(prob, u0)
+
+    def solve_reference(self, prob: StepProblem, u0: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`solve` in NumPy (the reference of the compiled kernels)."""
         d, A, lengths = prob.d, prob.A, prob.lengths
         args = (d, A, prob.terrain, prob.w_ref, prob.sqrt_lambda_u)
         # The terrain and reference three times over, for the stacked Jacobian evaluation.
@@ -335,11 +453,170 @@ class PFC(Controller):
                 break
         return u
 
+    def _kernel_mode(self, terrain: dict) -> tuple[int, tuple[str, ...]]:
+        """control.pfc_kernels' output (the objective and the stability prediction) and
+        the terrain rows it reads."""
+        from . import pfc_kernels as K
+
+        if self.objective == "orientation":
+            return K.ORIENTATION, ("roll",)
+        if "gy" in terrain:
+            return K.DYNAMIC, K.DYNAMIC_TERMS
+        return K.STATIC, ("roll",)
+
+    def _workspace(self, m: int, band: bool) -> tuple[np.ndarray, ...]:
+        """The arrays :meth:`_solve_compiled` fills for m coincident points, made once per
+        m (and band) and reused: G, b (the stroke's 4m rows, then the band's 2 (m + 1)),
+        the QP's upper and lower bounds, residuals twice, J, g, H, x and the band's
+        excess."""
+        key = (m, band)
+        ws = self._arrays.get(key)
+        if ws is None:
+            n = 2 * m
+            k = 4 * m + (2 * (m + 1) if band else 0)
+            ws = (
+                np.empty((k, n)),
+                np.empty(k),
+                np.empty(n + k),
+                np.empty(n + k),
+                np.empty(4 * m),
+                np.empty(4 * m),
+                np.empty((4 * m, n)),
+                np.empty(n),
+                np.empty((n, n)),
+                np.empty(n),
+                np.empty(max(k - 4 * m, 1)),
+            )
+            self._arrays[key] = ws
+        return ws
+
+    def _solve_compiled(self, prob: StepProblem, u0: np.ndarray | None) -> np.ndarray:
+        """:meth:`solve_reference` step for step: the linearisation (residuals, Jacobian,
+        band rows, the QP's standard form) and the line search by control.pfc_kernels in
+        arrays reused from step to step (:meth:`_workspace`), daqp on the QP as
+        control.qp.lsq_step_daqp hands it
+        over (:func:`constrained_step` itself where daqp returns no optimum or the start
+        is not feasible, as it would then)."""
+        from . import pfc_kernels as K
+
+        r, c, T = self.ctx.robot, self.cfg, self.ctx.T
+        d, lengths = prob.d, prob.lengths
+        A = np.ascontiguousarray(prob.A, dtype=float)
+        m = lengths.size
+        n = 2 * m
+        mode, keys = self._kernel_mode(prob.terrain)
+        terr = np.array([prob.terrain[key] for key in keys], dtype=float)
+        w_ref = np.ascontiguousarray(prob.w_ref, dtype=float)
+        lam = prob.sqrt_lambda_u
+        umax, lo, hi = r.u_max_m_s, r.stroke_min_m, r.stroke_max_m
+        band = c.clearance_band_m
+        span = T * np.asarray(lengths, dtype=float)
+        model = (mode, r.width_m, self._mass, r.h_star_m, c.height_scale_m)
+
+        # The stroke's rows (leg_constraints), then the band's.
+        k0 = 4 * m
+        G, b, upper, lower, res, res2, J, g, H, x, over = self._workspace(m, band is not None)
+        K.leg_rows(A, d, lo, hi, G, b)
+        Gb, bb = G[k0:], b[k0:]
+
+        def cons0() -> Constraints:
+            return Constraints(np.full(n, -umax), np.full(n, umax), G[:k0].copy(), b[:k0].copy())
+
+        u = np.empty((m, 2))
+        K.project(
+            np.zeros((m, 2)) if u0 is None else np.ascontiguousarray(u0, dtype=float),
+            d,
+            span,
+            umax,
+            lo,
+            hi,
+            u,
+        )
+        if band is not None:  # _into_band
+            for _ in range(3):
+                if not K.band_violation(u, d, A, T, r.width_m, r.h_star_m, band, Gb, bb, x, over):
+                    break
+                viol = over > 1e-9
+                step = constrained_step(Gb[viol], over[viol], x.copy(), cons0())
+                out = np.empty((m, 2))
+                K.project(
+                    np.ascontiguousarray(u + step.reshape(2, m).T), d, span, umax, lo, hi, out
+                )
+                u = out
+        band_k = 0.0 if band is None else band
+        for _ in range(10):
+            ok, cost0 = K.linearise(
+                u,
+                d,
+                A,
+                terr,
+                w_ref,
+                lam,
+                *model,
+                1e-6,
+                T,
+                band_k,
+                umax,
+                FEASIBILITY_TOL,
+                res,
+                J,
+                g,
+                H,
+                1e-9,
+                x,
+                G,
+                b,
+                upper,
+                lower,
+            )
+            step = None
+            if ok:
+                s, _, flag, _ = daqp.solve(H, g, G, upper, lower, primal_tol=DAQP_PRIMAL_TOL)
+                if flag == 1 and np.isfinite(s).all():
+                    step = s
+            if step is None:  # what constrained_step does then (or raises)
+                cons = Constraints(np.full(n, -umax), np.full(n, umax), G.copy(), b.copy())
+                step = constrained_step(J, res, x.copy(), cons)
+            cand = np.empty((m, 2))
+            state = K.line_search(
+                u,
+                step,
+                J,
+                g,
+                cost0,
+                STEP_TOL,
+                COST_RTOL,
+                d,
+                A,
+                terr,
+                w_ref,
+                lam,
+                *model,
+                span,
+                umax,
+                lo,
+                hi,
+                cand,
+                res2,
+            )
+            if state == 0:
+                break
+            u = cand
+            if state == 2:
+                break
+        return u
+
     def warm_start(self, prob: StepProblem) -> np.ndarray | None:
         """Algorithm 1's initial guess: the rest of the previous solution, shifted one
         step and averaged over the new segments (None at the first step)."""
         if self.prev_u is None:
             return None
+        if not self.reference:
+            from . import pfc_kernels as K
+
+            out = np.empty((prob.starts.size, 2))
+            K.warm_start(self.prev_u, prob.starts, prob.lengths, out)
+            return out
         prof = np.vstack([self.prev_u[1:], self.prev_u[-1:]])
         return np.add.reduceat(prof, prob.starts, axis=0) / prob.lengths[:, None]
 
