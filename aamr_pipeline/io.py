@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import AamrError
+from .interrupts import honour
 
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
@@ -88,6 +89,7 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
     tmp = tmp_name(path)
     try:
         yield tmp
+        honour()
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -122,6 +124,7 @@ def atomic_dir(
     tmp.mkdir()
     try:
         yield tmp
+        honour()
         if path.exists():
             old = tmp_name(path)
             os.replace(path, old)
@@ -230,6 +233,7 @@ class ChunkedParquetWriter:
 
     def close(self) -> None:
         self._writer.close()
+        honour()
         os.replace(self._tmp, self.path)
 
     def abort(self) -> None:

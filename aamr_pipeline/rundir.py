@@ -47,6 +47,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import DataError
+from .interrupts import honour
 from .io import (
     atomic_dir,
     input_record,
@@ -580,6 +581,8 @@ class RunDir:
                 journal = _JOURNALS.setdefault(key, [])
                 try:
                     yield
+                    if not outer:
+                        honour()  # a signal a library swallowed: nothing lands
                 except BaseException:
                     if not outer:
                         _roll_back(journal)

@@ -16,7 +16,7 @@ from typing import Annotated
 
 import typer
 
-from aamr_pipeline import __version__
+from aamr_pipeline import __version__, interrupts
 from aamr_pipeline.control.registry import CONTROLLERS, Plant, Preview, check_names
 from aamr_pipeline.errors import AamrError
 from aamr_pipeline.ingest.formats import INS_FORMATS, LASER_FORMATS
@@ -688,37 +688,32 @@ def _click_errors():
     return no_args, usage, base
 
 
-class _Terminated(BaseException):
-    """SIGTERM, raised where the process is, so that what it was writing is cleaned up
-    as for Ctrl-C (temporary folders removed, a run's replaced stages put back)."""
-
-
-def _on_signal(signum, frame) -> None:
-    """SIGTERM raises _Terminated, SIGINT KeyboardInterrupt, where the process is. A
-    library that catches every exception on import (trimesh wraps a failed optional
-    import and fails later with a TypeError) can swallow it: the signal is remembered,
-    and whatever error then ends the command is reported as the signal."""
+def _ended_by_signal() -> None:
+    """Exit as the signal received, if any (one line, 143 or 130)."""
     import signal
 
-    _STATE["signal"] = signum
-    if signum == signal.SIGTERM:
-        raise _Terminated()
-    raise KeyboardInterrupt()
+    received = interrupts.pending()
+    if received == signal.SIGTERM:
+        typer.secho("error: terminated; nothing was left half-written", err=True, fg="red")
+        sys.exit(143)
+    if received == signal.SIGINT:
+        typer.secho("error: interrupted; nothing was left half-written", err=True, fg="red")
+        sys.exit(130)
 
 
 def main() -> None:
-    import signal
-
+    """SIGTERM and Ctrl-C end the command where it is (aamr_pipeline.interrupts); a
+    signal that a library swallowed is raised again before any output is committed,
+    and an error it caused later is reported as the signal."""
     no_args, usage, click_error = _click_errors()
     command = typer.main.get_command(app)
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
+    interrupts.install()
     try:
         code = command.main(prog_name="aamr", standalone_mode=False)
     except KeyboardInterrupt:
         typer.secho("error: interrupted; nothing was left half-written", err=True, fg="red")
         sys.exit(130)
-    except _Terminated:
+    except interrupts.Terminated:
         typer.secho("error: terminated; nothing was left half-written", err=True, fg="red")
         sys.exit(143)
     except no_args as err:  # `aamr` or `aamr config` alone: the help
@@ -734,17 +729,13 @@ def main() -> None:
         typer.secho("error: aborted", err=True, fg="red")
         sys.exit(130)
     except Exception as err:  # noqa: BLE001  (one line, not a traceback; --debug shows it)
-        if _STATE.get("signal") == signal.SIGTERM:
-            typer.secho("error: terminated; nothing was left half-written", err=True, fg="red")
-            sys.exit(143)
-        if _STATE.get("signal") == signal.SIGINT:
-            typer.secho("error: interrupted; nothing was left half-written", err=True, fg="red")
-            sys.exit(130)
+        _ended_by_signal()
         if _STATE["debug"]:
             raise
         message, code = _describe(err)
         typer.secho(f"error: {message}", err=True, fg="red")
         sys.exit(code)
+    _ended_by_signal()  # swallowed after the last output was committed
     if code == 130:  # Ctrl-C, which typer turns into an exit status
         typer.secho("error: interrupted; nothing was left half-written", err=True, fg="red")
     sys.exit(code if isinstance(code, int) else 0)

@@ -802,6 +802,51 @@ def test_a_signal_swallowed_by_a_library_still_ends_as_the_signal(tmp_path, name
     assert proc.stderr.strip() == f"error: {word}; nothing was left half-written"
 
 
+CARRYING_ON = """
+import os, signal, sys
+sys.argv = ["aamr", "ingest", DATASET, "--out", RUN]
+import cli.main as m
+import aamr_pipeline.ingest.run as ingest
+
+read_navigation = ingest.read_navigation
+
+def carrying_on(*args, **kwargs):
+    try:  # a library that catches everything and goes on as if nothing happened
+        os.kill(os.getpid(), signal.SIGNAME)
+        signal.pthread_kill(signal.pthread_self(), 0)
+    except BaseException:
+        pass
+    return read_navigation(*args, **kwargs)
+
+ingest.read_navigation = carrying_on
+m.main()
+"""
+
+
+@pytest.mark.parametrize(
+    ("name", "code", "word"), [("SIGTERM", 143, "terminated"), ("SIGINT", 130, "interrupted")]
+)
+def test_a_swallowed_signal_lets_no_stage_land(small_native, tmp_path, name, code, word):
+    """A library that swallows the signal and carries on: the stage would have been
+    written and the command ended 0. The signal is raised again before the stage's
+    folder is committed: nothing lands, the exit is the signal's."""
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    script = tmp_path / "carry_on.py"
+    script.write_text(
+        CARRYING_ON.replace("SIGNAME", name)
+        .replace("DATASET", repr(str(small_native)))
+        .replace("RUN", repr(str(run)))
+    )
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == code, proc.stderr
+    assert proc.stderr.strip() == f"error: {word}; nothing was left half-written"
+    assert not run.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["carry_on.py"]
+
+
 def test_a_truncated_truth_terrain_is_named_by_preview(small_native, tmp_path):
     ds = _dataset(small_native, tmp_path)
     npz = ds / "truth" / "terrain.npz"

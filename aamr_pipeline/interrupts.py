@@ -1,0 +1,48 @@
+"""SIGTERM and Ctrl-C end a command where it is, and nothing is left half-written.
+
+:func:`install` makes SIGTERM raise :class:`Terminated` and SIGINT ``KeyboardInterrupt``
+wherever the process is, so the temporary outputs are removed and a run's replaced
+stages put back as for any failure. A library that catches every exception (trimesh
+keeps a failed optional import as an object and goes on) can swallow that exception: the
+signal is remembered, and :func:`honour` raises it again at the next point where an
+output would be committed (every atomic rename, the end of ``aamr run``'s transaction),
+so a swallowed signal never lets a stage land.
+"""
+
+from __future__ import annotations
+
+import signal
+
+_PENDING: list[int] = []
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised where the process is (a BaseException, as KeyboardInterrupt)."""
+
+
+def _raise(signum: int) -> None:
+    if signum == signal.SIGTERM:
+        raise Terminated()
+    raise KeyboardInterrupt()
+
+
+def _on_signal(signum, frame) -> None:
+    _PENDING.append(signum)
+    _raise(signum)
+
+
+def install() -> None:
+    """Handle SIGTERM and SIGINT as above (from the main thread)."""
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+
+
+def pending() -> int | None:
+    """The first signal received, or None."""
+    return _PENDING[0] if _PENDING else None
+
+
+def honour() -> None:
+    """Raise the signal received, if any: called before an output is committed."""
+    if _PENDING:
+        _raise(_PENDING[0])
