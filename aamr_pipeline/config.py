@@ -227,7 +227,8 @@ class TerrainConfig(_Model):
     contact_along_m: float = Field(0.01, ge=0.001, le=1.0)
     bridge_max_m: float = Field(0.5, ge=0.0, le=10.0)
     simplify_max_rms_m: float = Field(0.01, gt=0.0, le=1.0)
-    simplifier: Literal["meshoptimizer", "fast-simplification", "open3d"] = "meshoptimizer"
+    simplify_tolerance_m: float = Field(0.01, gt=0.0, le=1.0)
+    simplifier: Literal["rtin", "meshoptimizer", "fast-simplification", "open3d"] = "rtin"
     tile_length_m: float = Field(50.0, gt=1.0, le=10000.0)
     max_single_grid_cells: int = Field(8_000_000, ge=1000)
 

@@ -12,7 +12,9 @@ from aamr_pipeline.model.mesh import (
     _decimate,
     grid_mesh,
     repair,
+    rtin_block_size,
     simplify,
+    simplify_rtin,
     surface_at_nodes,
     vertical_error,
 )
@@ -140,3 +142,60 @@ def test_simplify_of_an_empty_mesh():
     verts, tris, nodes = grid_mesh(g)
     v, t, report = simplify(g, verts, tris, nodes)
     assert len(t) == 0 and report.triangles_full == 0
+
+
+def _covered(g: HeightGrid, v, t) -> np.ndarray:
+    """Which nodes of g the mesh (v, t) lies over."""
+    u, w = g.grid_coords(v[:, 0], v[:, 1])
+    return np.isfinite(surface_at_nodes(u, w, v[:, 2], t, g.shape))
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7])
+def test_rtin_of_a_plane_is_its_two_corner_triangles(yaw):
+    """A plane is met exactly by the coarsest triangles of the hierarchy: two for the
+    one block, vertices at the four corner nodes, no vertical error anywhere."""
+    j, i = np.mgrid[0:65, 0:65] * 0.05
+    g = HeightGrid(100.0 + 0.2 * i - 0.1 * j, 1000.0, -2000.0, 0.05, yaw=yaw)
+    verts, tris, nodes = grid_mesh(g)
+    v, t, report = simplify_rtin(g, verts, tris, nodes, z0=100.0, tolerance_m=1e-4)
+    assert len(t) == 2 and len(v) == 4
+    assert report.vertical_rms_m < 1e-9 and report.vertical_max_m < 1e-9
+    assert _covered(g, v, t).all()
+    e1, e2 = v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]
+    assert (np.cross(e1, e2)[:, 2] > 0).all()
+
+
+def test_rtin_keeps_holes_and_covers_every_node_with_a_height():
+    """Vertices are grid nodes with a height (exactly the grid's, float64); every node
+    of the full mesh lies under the simplified one, and no node without a height does:
+    the hole and the ragged edge stay open."""
+    g = bumpy_grid()
+    verts, tris, nodes = grid_mesh(g)
+    v, t, report = simplify_rtin(g, verts, tris, nodes, z0=12.0, tolerance_m=0.005)
+    X, Y = g.node_xy()
+    ok = g.valid_mask()
+    known = np.column_stack([X[ok], Y[ok], g.heights[ok]])
+    assert np.isin(v.view("f8,f8,f8").ravel(), known.view("f8,f8,f8").ravel()).all()
+    err = vertical_error(g, verts, nodes, v, t)
+    assert np.isfinite(err).all()
+    assert report.vertical_max_m == pytest.approx(np.abs(err).max())
+    assert not _covered(g, v, t)[~g.valid_mask()].any()
+    assert report.tolerance_m == 0.005 and report.repaired == {}
+    assert len(t) < 0.25 * len(tris)
+
+
+def test_rtin_blocks_meet_at_shared_nodes():
+    """A grid along a lane (far longer than wide) is cut into square blocks: the mesh of
+    several blocks covers every node as the one of a single block does, and a finer
+    tolerance gives a smaller error."""
+    j, i = np.mgrid[0:40, 0:300] * 0.05
+    z = 0.08 * np.sin(1.3 * i) * np.cos(2.1 * j) + 0.02 * i
+    g = HeightGrid(z, 0.0, 0.0, 0.05)
+    assert rtin_block_size(g.shape) == 65 and rtin_block_size((5, 5)) == 17
+    verts, tris, nodes = grid_mesh(g)
+    errs = []
+    for tol in (0.01, 0.002):
+        v, t, report = simplify_rtin(g, verts, tris, nodes, tolerance_m=tol, max_rms_m=1.0)
+        assert np.isfinite(vertical_error(g, verts, nodes, v, t)).all()
+        errs.append(report.vertical_rms_m)
+    assert errs[1] < 0.5 * errs[0] and errs[0] < 0.01

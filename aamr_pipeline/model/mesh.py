@@ -1,10 +1,12 @@
-"""Terrain meshes: two triangles per grid cell, quadric simplification, repair, and the
+"""Terrain meshes: two triangles per grid cell, simplification (a right-triangulated
+irregular network of the grid, or quadric decimation of its mesh), repair, and the
 vertical error of the simplified mesh against the full one.
 
-World coordinates stay float64; a simplifier that works in float32 (meshoptimizer,
-Open3D) only ever sees coordinates with a local origin subtracted. Repair and the
-vertical error are numpy: the model stage does not need Open3D (whose import alone
-costs seconds).
+World coordinates stay float64; a simplifier that works in float32 (pymartini,
+meshoptimizer, Open3D) only ever sees heights or coordinates with a local origin
+subtracted, and the RTIN's vertices are taken back from the grid in float64. Repair
+and the vertical error are numpy: the model stage does not need Open3D (whose import
+alone costs seconds).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 from .contacts import HeightGrid
 
 # The simplifiers `[terrain] simplifier` names (config.TerrainConfig).
-SIMPLIFIERS = ("meshoptimizer", "fast-simplification", "open3d")
+SIMPLIFIERS = ("rtin", "meshoptimizer", "fast-simplification", "open3d")
 # The shares of the triangles each simplifier tries, smallest first. meshoptimizer keeps
 # its vertices on the grid's nodes, so it needs more triangles for the same error than a
 # simplifier that places them freely: on tiles of a 1 km run, 7.5 % with meshoptimizer
@@ -28,6 +30,13 @@ FRACTIONS = {
     "fast-simplification": (0.05, 0.075, 0.10),
     "open3d": (0.05, 0.075, 0.10),
 }
+# The vertical tolerances (m) the RTIN tries, largest first, until the vertical RMS is
+# within the bound; the first is `[terrain] simplify_tolerance_m`, each next one half
+# the last.
+RTIN_TRIES = 4
+# The largest block the RTIN meshes at once (nodes per side, 2^k + 1): a grid wider than
+# that is cut into blocks that share their edge nodes.
+RTIN_MAX_BLOCK = 1025
 # fast-simplification keeps the mesh in one global state of its extension module.
 _FAST_SIMPLIFICATION = threading.Lock()
 
@@ -72,10 +81,96 @@ def grid_mesh(grid: HeightGrid):
 class MeshReport:
     triangles_full: int
     triangles_simplified: int
-    target_fraction: float
+    target_fraction: float  # the share of the triangles asked for (the share kept: RTIN)
     vertical_rms_m: float
     vertical_max_m: float
     repaired: dict
+    tolerance_m: float | None = None  # the RTIN's vertical tolerance
+
+
+_MARTINI: dict[int, object] = {}
+_MARTINI_LOCK = threading.Lock()
+
+
+def _martini(size: int):
+    """pymartini's triangle hierarchy for blocks of ``size`` nodes a side (made once)."""
+    with _MARTINI_LOCK:
+        if size not in _MARTINI:
+            from pymartini import Martini
+
+            _MARTINI[size] = Martini(size)
+        return _MARTINI[size]
+
+
+def rtin_block_size(shape: tuple[int, int], largest: int = RTIN_MAX_BLOCK) -> int:
+    """Nodes per side of the RTIN's blocks, 2^k + 1: the smallest that spans the grid's
+    shorter side (so that a grid along a lane is cut into few square blocks), at least
+    17, at most ``largest``."""
+    n = 16
+    while n < min(shape) - 1 and 2 * n + 1 <= largest:
+        n *= 2
+    return n + 1
+
+
+def rtin_blocks(grid: HeightGrid, z0: float = 0.0, largest: int = RTIN_MAX_BLOCK):
+    """The grid cut into square blocks of :func:`rtin_block_size` nodes that share their
+    edge nodes, each with its RTIN error hierarchy (pymartini, heights less ``z0`` in
+    float32): a list of (first row, first column, tile). A node without a height (and
+    the padding beyond the grid) is given a height far above the rest, so that every
+    triangle that reaches it is refined down to the grid's own triangles, which are
+    then dropped: the simplified mesh covers the valid nodes only, holes included."""
+    ny, nx = grid.shape
+    size = rtin_block_size(grid.shape, largest)
+    step = size - 1
+    ok = grid.valid_mask()
+    local = np.where(ok, grid.heights - z0, 0.0)
+    far = np.float32(np.max(np.abs(local)) + 1e3)
+    martini = _martini(size)
+    blocks = []
+    for r0 in range(0, max(ny - 1, 1), step):
+        for c0 in range(0, max(nx - 1, 1), step):
+            sub = ok[r0 : r0 + size, c0 : c0 + size]
+            if not sub.any():
+                continue
+            block = np.full((size, size), far, dtype=np.float32)
+            block[: sub.shape[0], : sub.shape[1]] = np.where(
+                sub, local[r0 : r0 + size, c0 : c0 + size], far
+            )
+            blocks.append((r0, c0, martini.create_tile(block.ravel())))
+    return blocks
+
+
+def rtin_mesh(grid: HeightGrid, blocks, tolerance_m: float):
+    """The RTIN's mesh of ``blocks`` (:func:`rtin_blocks`) at a vertical tolerance:
+    vertices at grid nodes (world coordinates, float64 heights from the grid), triangles
+    counter-clockwise seen from above. Blocks meet at their shared edge nodes; where one
+    side is refined further than the other the edge has T-junctions, whose gap is within
+    the tolerance."""
+    ny, nx = grid.shape
+    ok = grid.valid_mask().ravel()
+    parts = []
+    for r0, c0, tile in blocks:
+        v, t = tile.get_mesh(tolerance_m)
+        row = v[:, 1].astype(np.int64) + r0
+        col = v[:, 0].astype(np.int64) + c0
+        node = np.where((row < ny) & (col < nx), row * nx + col, -1)[t.astype(np.int64)]
+        keep = (node >= 0).all(axis=1)
+        keep[keep] = ok[node[keep]].all(axis=1)
+        parts.append(node[keep])
+    nodes = np.concatenate(parts) if parts else np.zeros((0, 3), dtype=np.int64)
+    used = np.zeros(ny * nx, dtype=bool)
+    used[nodes.ravel()] = True
+    index = np.cumsum(used) - 1
+    X, Y = grid.node_xy()
+    kept = np.flatnonzero(used)
+    verts = np.column_stack(
+        [X.ravel()[kept], Y.ravel()[kept], grid.heights.ravel()[kept].astype(float)]
+    )
+    tris = index[nodes]
+    _, nz = _areas2(verts, tris)
+    down = nz < 0
+    tris[down] = tris[down][:, [0, 2, 1]]
+    return verts, tris
 
 
 def _o3d_mesh(verts_local, tris):
@@ -263,6 +358,35 @@ def _decimate(local, tris, fraction: float, method: str):
     return np.asarray(s.vertices), np.asarray(s.triangles)
 
 
+def _errors(grid: HeightGrid, verts, nodes, v, t) -> tuple[float, float]:
+    """Vertical RMS and max of mesh (v, t) against the full mesh (verts at nodes)."""
+    err = vertical_error(grid, verts, nodes, v, t)
+    hit = np.isfinite(err)
+    if not hit.any():
+        return float("inf"), float("inf")
+    return float(np.sqrt(np.mean(err[hit] ** 2))), float(np.max(np.abs(err[hit])))
+
+
+def simplify_rtin(grid: HeightGrid, verts, tris, nodes, z0=0.0, tolerance_m=0.01, max_rms_m=0.01):
+    """The RTIN of ``grid`` (pymartini) at ``tolerance_m``, halved up to
+    :data:`RTIN_TRIES` times until the vertical RMS against the full mesh (verts, tris
+    and nodes from :func:`grid_mesh`) is within ``max_rms_m``. Its vertices are nodes
+    of the grid; it needs no repair (no degenerate, duplicated or non-manifold
+    triangle). Returns (verts, tris) in world coordinates and a :class:`MeshReport`."""
+    if len(tris) == 0:
+        return verts, tris, MeshReport(0, 0, 0.0, 0.0, 0.0, {})
+    blocks = rtin_blocks(grid, z0)
+    tol = tolerance_m
+    for _ in range(RTIN_TRIES):
+        v, t = rtin_mesh(grid, blocks, tol)
+        rms, mx = _errors(grid, verts, nodes, v, t)
+        if rms <= max_rms_m:
+            break
+        tol /= 2
+    report = MeshReport(len(tris), len(t), len(t) / len(tris), rms, mx, {}, tol)
+    return v, t, report
+
+
 def simplify(
     grid: HeightGrid,
     verts,
@@ -271,18 +395,23 @@ def simplify(
     z0: float = 0.0,
     fractions=None,
     max_rms_m: float = 0.01,
-    method: str = "meshoptimizer",
+    method: str = "rtin",
+    tolerance_m: float = 0.01,
 ):
-    """Quadric decimation (``method``, one of :data:`SIMPLIFIERS`) of the full mesh of
-    ``grid`` (verts, tris and nodes from :func:`grid_mesh`) to the smallest of
-    ``fractions`` of the triangles (default :data:`FRACTIONS` of the method) whose
-    vertical RMS error against the full mesh is within ``max_rms_m``; then repair. The
-    simplifier works about the local origin (grid node (0, 0), height ``z0``).
+    """The full mesh of ``grid`` (verts, tris and nodes from :func:`grid_mesh`)
+    simplified by ``method``, one of :data:`SIMPLIFIERS`: "rtin" is
+    :func:`simplify_rtin` at ``tolerance_m``; the others are quadric decimations to the
+    smallest of ``fractions`` of the triangles (default :data:`FRACTIONS` of the
+    method) whose vertical RMS error against the full mesh is within ``max_rms_m``,
+    then repaired. The simplifier works about the local origin (grid node (0, 0),
+    height ``z0``).
 
     Returns (verts, tris) in world coordinates and a :class:`MeshReport`.
     """
     if method not in SIMPLIFIERS:
         raise ValueError(f"unknown simplifier {method!r} ({', '.join(SIMPLIFIERS)})")
+    if method == "rtin":
+        return simplify_rtin(grid, verts, tris, nodes, z0, tolerance_m, max_rms_m)
     fractions = FRACTIONS[method] if fractions is None else fractions
     if len(tris) == 0:
         return verts, tris, MeshReport(0, 0, 0.0, 0.0, 0.0, {})
@@ -292,10 +421,7 @@ def simplify(
     for f in fractions:
         dv, dt = _decimate(local, tris, f, method)
         v, t, fixed = repair(dv, dt)
-        err = vertical_error(grid, verts, nodes, v + origin, t)
-        hit = np.isfinite(err)
-        rms = float(np.sqrt(np.mean(err[hit] ** 2))) if hit.any() else float("inf")
-        mx = float(np.max(np.abs(err[hit]))) if hit.any() else float("inf")
+        rms, mx = _errors(grid, verts, nodes, v + origin, t)
         best = (v, t, MeshReport(len(tris), len(t), f, rms, mx, fixed))
         if rms <= max_rms_m:
             break

@@ -258,6 +258,7 @@ def mesh_summary(parts, tc) -> tuple[dict, list[str]]:
         "kept_fraction": n_simple / max(n_full, 1),
         "vertical_rms_m": float(w_rms),
         "vertical_max_m": float(max(r.vertical_max_m for r in reports)),
+        "tolerance_m": min((r.tolerance_m for r in reports if r.tolerance_m), default=None),
         "repaired": {
             k: sum(r.repaired.get(k, 0) for r in reports)
             for k in ("degenerate", "duplicated", "non_manifold", "flipped")
@@ -419,7 +420,14 @@ def _model_tile(
     t0 = time.perf_counter()
     z0 = float(np.nanmedian(dem.heights)) if verts.size else 0.0
     s_verts, s_tris, report = simplify(
-        grid, verts, tris, nodes, z0, max_rms_m=tc.simplify_max_rms_m, method=tc.simplifier
+        grid,
+        verts,
+        tris,
+        nodes,
+        z0,
+        max_rms_m=tc.simplify_max_rms_m,
+        method=tc.simplifier,
+        tolerance_m=tc.simplify_tolerance_m,
     )
     _add(timings, "simplify_s", t0)
     t0 = time.perf_counter()
