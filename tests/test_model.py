@@ -361,3 +361,31 @@ def test_missing_and_stale_ingest(small_run, tmp_path):
     shutil.copy(small_run / "ingest" / "points.parquet", stale / "ingest" / "points.parquet")
     (stale / "ingest" / "trajectory.parquet").unlink()
     expect_model_failure(stale, "trajectory.parquet", "missing")
+
+
+def test_a_run_modelled_in_tiles_matches_one_grid(soergel_run, tmp_path):
+    """A long run is modelled in tiles along the path, each from the returns near its
+    own stretch: cut into 4 m tiles, the sample's planes are those of its one grid
+    (the tiles level their scan lines and set their ground band from their own
+    returns, so not to the last digit), and the tiles hold each return about once."""
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copytree(soergel_run / "ingest", run / "ingest")
+    terrain = CFG.terrain.model_copy(update={"tile_length_m": 4.0, "max_single_grid_cells": 60_000})
+    manifest = run_model(run, CFG.model_copy(update={"terrain": terrain}))
+    one = json.loads((soergel_run / "model" / "manifest.json").read_text())
+    assert manifest["dem"]["tiles"] >= 4
+    ratio = manifest["dem"]["returns_used"] / one["dem"]["returns_used"]
+    a = pd.read_parquet(soergel_run / "model" / "planes.parquet")
+    b = pd.read_parquet(run / "model" / "planes.parquet")
+    assert np.array_equal(a.l, b.l) and np.array_equal(a.valid, b.valid)
+    d = np.degrees(np.hypot(a.roll - b.roll, a.pitch - b.pitch))[a.valid]
+    dh = (a.h - b.h)[a.valid]
+    # Measured: 0.029 deg RMS, 0.16 max, heights within 0.95 mm.
+    assert np.sqrt(np.mean(d**2)) <= 0.05 and d.max() <= 0.25 and np.abs(dh).max() <= 0.002
+    m = plane_errors(run, BUNDLED)
+    assert np.sqrt(np.mean(np.degrees(m.roll - m.roll_true) ** 2)) <= 0.15
+    assert np.sqrt(np.mean(np.degrees(m.pitch - m.pitch_true) ** 2)) <= 0.5
+    # Each 4 m tile takes the returns nearest to 6 m of path (1.87 times the one grid's
+    # returns in all); the tiles' bounding boxes held 3.3 times.
+    assert ratio <= 2.0

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+from scipy import ndimage
 
 from ..config import AamrConfig, to_plain
 from ..errors import DataError
@@ -124,6 +125,33 @@ def _in_box(cloud: Cloud, boxes, bx0, bx1, by0, by1) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
 
+def _near_stretch(x, y, path, la: float, lb: float, half_width_m: float, cell_m=0.25):
+    """Which of the points (x, y) lie within about ``half_width_m`` of the path and
+    nearest to it at l in [la, lb]: ``path`` is (l, x, y), sampled densely (INS
+    records) and reaching ``half_width_m`` beyond both ends. The path's cells on a grid
+    of ``cell_m``, each point's distance to the nearest one and that one's l (Euclidean
+    distance transform); a point up to two cells farther, or nearest just outside
+    [la, lb], may be kept, none nearer is lost."""
+    pl, px, py = path
+    x0, y0 = min(x.min(), px.min()) - cell_m, min(y.min(), py.min()) - cell_m
+    nx = int((max(x.max(), px.max()) - x0) / cell_m) + 2
+    ny = int((max(y.max(), py.max()) - y0) / cell_m) + 2
+    l_at = np.full((ny, nx), np.nan)
+    l_at[((py - y0) / cell_m).astype(np.int64), ((px - x0) / cell_m).astype(np.int64)] = pl
+    dist, (iy, ix) = ndimage.distance_transform_edt(
+        np.isnan(l_at), sampling=cell_m, return_indices=True
+    )
+    l_at = l_at[iy, ix]
+    jy = ((y - y0) / cell_m).astype(np.int64)
+    jx = ((x - x0) / cell_m).astype(np.int64)
+    l_near = l_at[jy, jx]
+    return (
+        (dist[jy, jx] <= half_width_m + 2 * cell_m)
+        & (l_near >= la - 2 * cell_m)
+        & (l_near <= lb + 2 * cell_m)
+    )
+
+
 def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile, np.ndarray]]:
     """The stretches modelled as one grid each, with the returns each one uses (their
     indices, ascending): one grid over the corridor of a short run; tiles along the path
@@ -158,6 +186,13 @@ def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile
                 "a jump in the INS positions?"
             )
         sel = _in_box(cloud, boxes, bx0, bx1, by0, by1)
+        # The box also holds the ground of the stretches before and after this one (all
+        # of it where the path runs diagonally): a tile's returns are those nearest to
+        # its own stretch, a metre more at either end.
+        if sel.size:
+            ext = (l_traj >= la - 2.0 - w) & (l_traj <= lb + 2.0 + w)
+            path = (l_traj[ext], tx[ext], ty[ext])
+            sel = sel[_near_stretch(cloud.x[sel], cloud.y[sel], path, la - 1.0, lb + 1.0, w)]
         if sel.size == 0:
             raise DataError(
                 f"{cloud.source}: no return near the trajectory for l in "
