@@ -172,7 +172,8 @@ def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell
 ):
     """Gaussian-weighted planes around every cell of a grid whose returns lie on a
     diagonal strip (packed as bands of rows; with a narrow packing, several rows of
-    bands): the same as the weighted least-squares plane written out cell by cell."""
+    bands): the same as the weighted least-squares plane written out cell by cell, to
+    the rounding of the float32 window sums."""
     from aamr_pipeline.model import ground
 
     monkeypatch.setattr(ground, "_PACKED_WIDTH", packed_width)
@@ -196,7 +197,7 @@ def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell
     )
     half = ground._half(p.fit_sigma_cells)
     g = np.exp(-0.5 * (np.arange(-half, half + 1) / p.fit_sigma_cells) ** 2)
-    checked = 0
+    checked, worst = 0, np.zeros(3)
     for j in range(ny):
         for i in range(nx):
             di, dj = ix - i, iy - j
@@ -210,9 +211,12 @@ def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell
             if abs(np.linalg.det(normal)) <= 1e-6 * wk.sum() ** 3 * c**4:
                 continue
             want = np.linalg.solve(normal, (A * wk[:, None]).T @ z[near])
-            np.testing.assert_allclose([a[j, i], b[j, i], c0[j, i]], want, rtol=0, atol=1e-9)
+            worst = np.maximum(worst, np.abs(np.array([a[j, i], b[j, i], c0[j, i]]) - want))
             checked += 1
     assert checked > 500
+    # The window sums are float32 (measured: slopes within 4.1e-6, 2.4e-4 deg, at the
+    # strip's edge where few returns reach the window; heights within 0.7 um).
+    assert worst[0] <= 1e-5 and worst[1] <= 1e-5 and worst[2] <= 2e-6
 
 
 def test_scan_lines_lifted_by_the_ins_are_levelled():

@@ -258,18 +258,22 @@ def _window_sums(m: dict, sigma_cells: float, c: float) -> dict:
     is a sum of separable correlations with the taps g(i) i^p (x along axis 1) times
     g(j) j^q (y along axis 0), zero beyond the array (OpenCV's filter2D, a few times
     faster than scipy.ndimage.correlate1d); the x passes that share a y pass are added
-    first.
+    first. The sums are float32 (three times faster than float64): the moments are of
+    offsets within a window and of heights about a reference near them
+    (:func:`_local_planes`), so the rounding stays below a micrometre.
     """
     cv2 = _cv2()
-    k = [_kernel(sigma_cells, n) for n in range(3)]
+    k = [_kernel(sigma_cells, n).astype(np.float32) for n in range(3)]
     kx = [t[None, :] for t in k]
     ky = [t[:, None] for t in k]
+    m = {key: v.astype(np.float32) for key, v in m.items()}
+    c = np.float32(c)
 
     def X(a, p):
-        return cv2.filter2D(a, cv2.CV_64F, kx[p], borderType=cv2.BORDER_CONSTANT)
+        return cv2.filter2D(a, cv2.CV_32F, kx[p], borderType=cv2.BORDER_CONSTANT)
 
     def Y(a, q):
-        return cv2.filter2D(a, cv2.CV_64F, ky[q], borderType=cv2.BORDER_CONSTANT)
+        return cv2.filter2D(a, cv2.CV_32F, ky[q], borderType=cv2.BORDER_CONSTANT)
 
     n0 = X(m["n"], 0)
     sy0 = X(m["sy"], 0)
@@ -419,6 +423,9 @@ def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
     def cells(v):
         return bands.sums(pidx, v)
 
+    # Heights about a reference within the returns' range: the window sums are float32.
+    z_ref = 0.5 * (float(np.min(z)) + float(np.max(z))) if z.size else 0.0
+    z = z - z_ref
     wz, wdx, wdy = w * z, w * dx, w * dy
     m = {
         "n": cells(w),
@@ -433,7 +440,7 @@ def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
     }
     S = _window_sums(m, p.fit_sigma_cells, p.cell_m)
     on = np.flatnonzero(bands.core & (S["N"].ravel() >= p.fit_min_weight))
-    g = {key: v.ravel()[on] for key, v in S.items()}
+    g = {key: v.ravel()[on].astype(np.float64) for key, v in S.items()}
     n, sx, sy, sxx, sxy, syy = (g[key] for key in ("N", "SX", "SY", "SXX", "SXY", "SYY"))
     # Cofactors of [[sxx, sxy, sx], [sxy, syy, sy], [sx, sy, n]] (symmetric).
     c11 = syy * n - sy * sy
@@ -450,7 +457,7 @@ def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
     a, b, c = (np.full(size, np.nan) for _ in range(3))
     a[on] = (c11 * rxz + c12 * ryz + c13 * rz) * inv
     b[on] = (c12 * rxz + c22 * ryz + c23 * rz) * inv
-    c[on] = (c13 * rxz + c23 * ryz + c33 * rz) * inv
+    c[on] = (c13 * rxz + c23 * ryz + c33 * rz) * inv + z_ref
     return a, b, c
 
 
