@@ -253,6 +253,9 @@ class IngestConfig(_Model):
     max_speed_m_s: float = Field(50.0, gt=0.0, le=1000.0)
     # ... and turning faster than this between two records is an attitude jump, refused.
     max_rate_deg_s: float = Field(360.0, gt=0.0, le=100000.0)
+    # The registration core compiled (numba) instead of NumPy: 3 times faster, but
+    # loading it costs about half a second a command (ingest.register_kernels).
+    compiled_core: bool = False
 
 
 class AamrConfig(_Model):

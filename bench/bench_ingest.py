@@ -2,7 +2,8 @@
 
 1. Core: the stage's registration of a block of scans (ingest.register.register_block:
    beam times, range checks, locate + interpolate + transform, per beam) over blocks
-   read beforehand, on a 1 km synthetic run, one core: points per second.
+   read beforehand, on a 1 km synthetic run, one core: points per second, the NumPy
+   core (the stage's default) beside the compiled one (`[ingest] compiled_core`).
 2. End to end (read -> register -> write points.parquet, cloud.ply, trajectory) on the
    same run, in a fresh subprocess: points per second and peak memory (RSS).
 3. A per-scan Python loop written the way the Oxford RobotCar SDK builds its clouds
@@ -88,9 +89,10 @@ def head(block: ScanBlock, s: int) -> ScanBlock:
     )
 
 
-def core(prep: Prepared, max_scans: int | None = None):
+def core(prep: Prepared, max_scans: int | None = None, compiled: bool = False):
     """Registration of every beam by the stage's own function (ingest.register.
-    register_block); returns (points, seconds, table)."""
+    register_block, the NumPy core or the compiled one); returns (points, seconds,
+    table)."""
     total = 0
     spent = 0.0
     out = []
@@ -103,7 +105,7 @@ def core(prep: Prepared, max_scans: int | None = None):
             if s < len(block):
                 block = head(block, s)
         t0 = time.perf_counter()
-        r = register_block(block, prep.reg)
+        r = register_block(block, prep.reg, compiled=compiled)
         spent += time.perf_counter() - t0
         total += r.n_points
         p = r.points
@@ -205,14 +207,20 @@ def bench(args, work: Path) -> None:
         exact = synth(work / "soergel-exact", scenario="soergel", seed=7, noise=False)
 
     prep = Prepared(big, cfg)
-    runs = [core(prep)[:2] for _ in range(3)]
-    n = runs[0][0]
-    rates = sorted(k / s / 1e6 for k, s in runs)
+    core(prep, 1, compiled=True)  # the compiled core loaded (or compiled) first
     n_beams = sum(b.ranges.size for b, _ in prep.blocks)
-    print(
-        f"core on {big.name}: {n} points of {n_beams} beams; three runs: median "
-        f"{rates[1]:.2f}, slowest {rates[0]:.2f}, fastest {rates[2]:.2f} M points/s (one core)"
-    )
+    median = {}
+    for compiled, name in ((False, "NumPy core"), (True, "compiled core")):
+        runs = [core(prep, compiled=compiled)[:2] for _ in range(3)]
+        n = runs[0][0]
+        rates = sorted(k / s / 1e6 for k, s in runs)
+        median[compiled] = rates[1]
+        print(
+            f"{name} on {big.name}: {n} points of {n_beams} beams; three runs: median "
+            f"{rates[1]:.2f}, slowest {rates[0]:.2f}, fastest {rates[2]:.2f} M points/s "
+            "(one core)"
+        )
+    print(f"compiled / NumPy core: {median[True] / median[False]:.2f}x")
 
     nb, sb, _ = robotcar_baseline(prep, scans)
     nc, sc, _ = core(prep, scans)

@@ -420,3 +420,84 @@ def test_travelled_distance_smoothing_is_scipys_savgol(n, half, seed):
     np.testing.assert_allclose(
         savgol_quadratic(v, window), savgol_filter(v, window, 2, axis=0), rtol=0, atol=1e-9
     )
+
+
+def _block_with_every_case(rng, n_scans=60, n_beams=91):
+    """A block and its registration: poses at 100 Hz with a 0.2 s gap, turning and
+    climbing; scans before, over and after the poses; every invalid range; two mirror
+    faces; the angles change from scan to scan now and then."""
+    from aamr_pipeline.frames import quat_from_matrix
+    from aamr_pipeline.ingest.register import LaserClock, Registration
+    from aamr_pipeline.ingest.types import ScanBlock
+
+    t = np.arange(0.0, 1.0, 0.01)
+    t = np.concatenate([t[t < 0.4], t[t > 0.6]])  # a 0.2 s gap
+    t = np.concatenate([t, [t[-1] + 0.01, t[-1] + 0.01 + 1e-12]])  # a tiny interval
+    pos = np.column_stack([3e5 + 2.0 * t, 4e6 + 0.5 * t**2, 100.0 + 0.1 * np.sin(5 * t)])
+    quat = np.array(
+        [quat_from_matrix(euler_to_matrix(0.1 * np.sin(3 * a), 0.05 * a, 1.0 + 2 * a)) for a in t]
+    )
+    quat[::7] *= -1  # either sign of a quaternion is the same rotation
+    clock = LaserClock("unix", "unix", None, 0.0, 0.0, float(t[0]))
+    reg = Registration.of(
+        t, pos, quat, [0.5, 0.0, 1.2], [0.0, 20.0, 0.0], clock,
+        interlace=2, mirror_period_s=1e-3, max_pose_gap_s=0.05, no_return_value_m=8.191,
+    )  # fmt: skip
+    stamps = np.linspace(-0.05, 1.05, n_scans)
+    gap_start = t[np.argmax(np.diff(t) > 0.1)]
+    stamps[10] = gap_start  # the first beam exactly on the pose where the gap starts
+    ranges = rng.uniform(0.5, 12.0, (n_scans, n_beams))
+    for value, share in ((np.nan, 0.02), (np.inf, 0.01), (0.0, 0.02), (-1.0, 0.01), (8.191, 0.03)):
+        ranges[rng.random(ranges.shape) < share] = value
+    ranges[10, 0] = 5.0  # the beam on the pose is valid
+    angle_min = np.where(np.arange(n_scans) % 17 == 3, -1.5, -np.pi / 2)
+    block = ScanBlock(
+        stamps=stamps,
+        ranges=ranges,
+        intensities=rng.uniform(0, 200, ranges.shape),
+        angle_min=angle_min,
+        angle_increment=np.full(n_scans, np.pi / (n_beams - 1)),
+        time_increment=np.full(n_scans, 1 / 75 / 360),
+        range_min=np.full(n_scans, 0.7),
+        range_max=np.full(n_scans, 11.0),
+        first_scan=123,
+    )
+    return block, reg
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_compiled_core_equals_the_numpy_core_field_by_field(seed):
+    """The compiled registration core (numba) against the NumPy one on a block with
+    every case: the same points (times and coordinates to 1e-9, every other field
+    exactly), the same drop counts by reason, time span and first pose gap."""
+    from aamr_pipeline.ingest.register import register_block
+
+    block, reg = _block_with_every_case(np.random.default_rng(seed))
+    ref = register_block(block, reg, compiled=False)
+    out = register_block(block, reg, compiled=True)
+    assert out.dropped == ref.dropped and out.beams == ref.beams
+    assert all(n > 0 for n in ref.dropped.values())
+    assert out.t_span == ref.t_span and out.first_gap == ref.first_gap is not None
+    assert ref.n_points > 1000 and list(out.points) == list(ref.points)
+    for k, v in ref.points.items():
+        assert out.points[k].dtype == v.dtype, k
+        if k in ("t", "x", "y", "z"):
+            np.testing.assert_allclose(out.points[k], v, rtol=0, atol=1e-9)
+        else:
+            np.testing.assert_array_equal(out.points[k], v)
+
+
+def test_ingest_with_the_compiled_core_writes_the_same_cloud(tmp_path):
+    """`[ingest] compiled_core = true`: the bundled sample's points.parquet holds the
+    same rows as with the NumPy core (coordinates and times to 1e-9, the rest exactly)."""
+    fast = CFG.model_copy(update={"ingest": CFG.ingest.model_copy(update={"compiled_core": True})})
+    run_ingest(BUNDLED, tmp_path / "numpy", CFG, IngestOptions())
+    run_ingest(BUNDLED, tmp_path / "compiled", fast, IngestOptions())
+    a = pd.read_parquet(tmp_path / "numpy" / "ingest" / "points.parquet")
+    b = pd.read_parquet(tmp_path / "compiled" / "ingest" / "points.parquet")
+    assert len(a) > 100_000 and list(a.columns) == list(b.columns)
+    for c in a.columns:
+        if c in ("t", "x", "y", "z"):
+            np.testing.assert_allclose(b[c], a[c], rtol=0, atol=1e-9)
+        else:
+            np.testing.assert_array_equal(b[c], a[c])

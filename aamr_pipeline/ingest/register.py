@@ -147,6 +147,7 @@ class PoseInterpolator:
         self.inv_sin = 1.0 / np.sin(self.omega)
         self.q0 = [np.ascontiguousarray(q[:-1, k]) for k in range(4)]
         self.q1 = [np.ascontiguousarray(q1[:, k]) for k in range(4)]
+        self.kernel_arrays = None  # the same, row-major, for the compiled core
 
     def transform(self, idx, frac, ranges, cos_b, sin_b, t_vl, R_vl, block: int = 32768):
         """ENU points (M, 3) of ranges at bearings (given as cos b, sin b), measured at
@@ -268,11 +269,15 @@ class RegisteredBlock:
         return int(self.points["x"].size)
 
 
-def register_block(block: ScanBlock, reg: Registration) -> RegisteredBlock:
+def register_block(block: ScanBlock, reg: Registration, compiled: bool = True) -> RegisteredBlock:
     """Register every beam of ``block``: its time (stamp in the INS base + sweep), its
     pose (linear position, slerp rotation at the real fraction), its ENU point. Beams
     with an invalid range, outside the pose span or inside a pose gap are dropped and
-    counted; nothing is extrapolated."""
+    counted; nothing is extrapolated. ``compiled``: in one pass over the beams
+    (ingest.register_kernels, numba); else with NumPy over whole arrays, the reference
+    the compiled core is tested against."""
+    if compiled:
+        return _register_compiled(block, reg)
     s, b = block.ranges.shape
     tb = beam_times(
         reg.clock.to_ins(block.stamps),
@@ -311,3 +316,69 @@ def register_block(block: ScanBlock, reg: Registration) -> RegisteredBlock:
         "beam": (sel % b).astype(np.int16),
     }
     return RegisteredBlock(points, dropped, s * b, (float(tb.min()), float(tb.max())), first_gap)
+
+
+def _register_compiled(block: ScanBlock, reg: Registration) -> RegisteredBlock:
+    from .register_kernels import register
+
+    s, b = block.ranges.shape
+    ip = reg.interp
+    if ip.kernel_arrays is None:
+        ip.kernel_arrays = (
+            np.column_stack([ip.px, ip.py, ip.pz]),
+            np.column_stack([ip.dpx, ip.dpy, ip.dpz]),
+            np.column_stack(ip.q0),
+            np.column_stack(ip.q1),
+        )
+    pos, dpos, q0, q1 = ip.kernel_arrays
+
+    def per_scan(a):
+        return np.ascontiguousarray(a, dtype=float)
+
+    counts = np.zeros(len(RANGE_REASONS) + len(TIME_REASONS), dtype=np.int64)
+    gap, span = np.empty(2), np.empty(2)
+    out = {
+        "t": np.empty(s * b),
+        "xyz": np.empty((s * b, 3)),
+        "range": np.empty(s * b, dtype=np.float32),
+        "bearing": np.empty(s * b, dtype=np.float32),
+        "intensity": np.empty(s * b, dtype=np.float32),
+        "scan": np.empty(s * b, dtype=np.int32),
+        "beam": np.empty(s * b, dtype=np.int16),
+    }
+    m = register(
+        per_scan(reg.clock.to_ins(block.stamps)),
+        per_scan(block.time_increment),
+        per_scan(block.angle_min),
+        per_scan(block.angle_increment),
+        np.ascontiguousarray(block.ranges, dtype=float),
+        per_scan(block.range_min),
+        per_scan(block.range_max),
+        np.nan if reg.no_return_value_m is None else float(reg.no_return_value_m),
+        int(reg.interlace),
+        float(reg.mirror_period_s),
+        reg.pose_t,
+        float(reg.max_pose_gap_s),
+        pos,
+        dpos,
+        ip.omega,
+        ip.inv_sin,
+        q0,
+        q1,
+        np.ascontiguousarray(reg.t_vl, dtype=float),
+        np.ascontiguousarray(reg.R_vl, dtype=float),
+        np.ascontiguousarray(block.intensities, dtype=float),
+        int(block.first_scan),
+        *out.values(),
+        counts,
+        gap,
+        span,
+    )
+    xyz = out.pop("xyz")[:m]
+    points = {k: v[:m] for k, v in out.items()}
+    points |= {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
+    points = {k: points[k] for k in POINT_COLUMNS}
+    names = RANGE_REASONS + TIME_REASONS
+    dropped = {name: int(c) for name, c in zip(names, counts, strict=True)}
+    first_gap = None if np.isnan(gap[0]) else (float(gap[0]), float(gap[1]))
+    return RegisteredBlock(points, dropped, s * b, (float(span[0]), float(span[1])), first_gap)

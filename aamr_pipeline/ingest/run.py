@@ -250,7 +250,7 @@ def register_scans(src: Sources, reg: Registration, icfg: IngestConfig, out: Sta
                 src.laser_path, src.spec.laser, src.laser_format, icfg.chunk_scans
             ):
                 t0 = time.perf_counter()
-                r = register_block(block, reg)
+                r = register_block(block, reg, compiled=icfg.compiled_core)
                 tally.core_s += time.perf_counter() - t0
                 tally.add(len(block), r)
                 pending.append(writer.submit(write, pw, r.points))
