@@ -732,9 +732,9 @@ def test_a_run_directory_in_the_dataset_folder(small_native, tmp_path, inside):
 
 def test_sigterm_leaves_nothing_half_written(tmp_path):
     """SIGTERM (a scheduler's kill, `timeout`) ended the process where it was: a hidden
-    temporary folder stayed, and the run directory it had made. Sent while `aamr run`
-    simulates (seconds of work; ingest and model of the sample are over in a fraction of
-    one): every stage it made goes."""
+    temporary folder stayed, and the run directory it had made. Sent once `aamr run`
+    has put its model stage in place (simulate and report are seconds of work ahead):
+    every stage it made goes."""
     import os
     import signal
     import subprocess
@@ -753,9 +753,10 @@ def test_sigterm_leaves_nothing_half_written(tmp_path):
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     t0 = time.time()
-    while not (run.is_dir() and any(p.name.startswith(".simulate.tmp-") for p in run.iterdir())):
+    # Once the model stage is in place, simulate and report are seconds of work ahead.
+    while not (run / "model" / "manifest.json").is_file():
         assert time.time() - t0 < 120 and proc.poll() is None
-        time.sleep(0.05)
+        time.sleep(0.02)
     time.sleep(0.3)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
