@@ -9,7 +9,6 @@ nose, yaw is counter-clockwise from east. Everything is vectorised: angles of sh
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 # ENU <- NED axis swap and FRD -> FLU body flip (both involutions).
 ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -108,6 +107,8 @@ def interpolate_poses(t_src, positions, rotations, t_query):
     pos = np.column_stack(
         [np.interp(t_query, t_src, np.asarray(positions)[:, k]) for k in range(3)]
     )
+    from scipy.spatial.transform import Rotation, Slerp
+
     slerp = Slerp(t_src, Rotation.from_matrix(rotations))
     return pos, slerp(t_query).as_matrix()
 
@@ -117,11 +118,52 @@ def interpolate_poses(t_src, positions, rotations, t_query):
 
 
 def quat_from_matrix(R):
-    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()
+    """Unit quaternions of rotation matrices (..., 3, 3), as scipy's
+    ``Rotation.from_matrix(R).as_quat()``: from the largest of the diagonal and the
+    trace (Shepperd's choice), so no division is by a small number. In numpy:
+    importing scipy.spatial costs a fifth of a second of every command."""
+    R = np.asarray(R, dtype=float)
+    shape = R.shape[:-2]
+    R = R.reshape(-1, 3, 3)
+    diag = np.einsum("nii->ni", R)
+    trace = diag.sum(axis=1)
+    choice = np.argmax(np.column_stack([diag, trace]), axis=1)
+    q = np.empty((len(R), 4))
+    for i in range(3):
+        at = choice == i
+        j, k = (i + 1) % 3, (i + 2) % 3
+        Ra = R[at]
+        q[at, i] = 1.0 - trace[at] + 2.0 * Ra[:, i, i]
+        q[at, j] = Ra[:, j, i] + Ra[:, i, j]
+        q[at, k] = Ra[:, k, i] + Ra[:, i, k]
+        q[at, 3] = Ra[:, k, j] - Ra[:, j, k]
+    at = choice == 3
+    Ra = R[at]
+    q[at, 0] = Ra[:, 2, 1] - Ra[:, 1, 2]
+    q[at, 1] = Ra[:, 0, 2] - Ra[:, 2, 0]
+    q[at, 2] = Ra[:, 1, 0] - Ra[:, 0, 1]
+    q[at, 3] = 1.0 + trace[at]
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    return q.reshape(shape + (4,))
 
 
 def matrix_from_quat(q):
-    return Rotation.from_quat(np.asarray(q, dtype=float)).as_matrix()
+    """Rotation matrices (..., 3, 3) of quaternions (x, y, z, w) (..., 4), normalised
+    first (as scipy's ``Rotation.from_quat(q).as_matrix()``)."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1)[..., None]
+    x, y, z, w = (q[..., k] for k in range(4))
+    xx, yy, zz, ww = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    R = np.stack(
+        [
+            xx - yy - zz + ww, 2.0 * (xy - zw), 2.0 * (xz + yw),
+            2.0 * (xy + zw), -xx + yy - zz + ww, 2.0 * (yz - xw),
+            2.0 * (xz - yw), 2.0 * (yz + xw), -xx - yy + zz + ww,
+        ],
+        axis=-1,
+    )  # fmt: skip
+    return R.reshape(q.shape[:-1] + (3, 3))
 
 
 def quat_continuous(q):

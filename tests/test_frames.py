@@ -73,3 +73,22 @@ def test_interpolate_poses_midpoint_and_span():
     assert np.isclose(matrix_to_euler(rot)[2][0], 0.2)
     with pytest.raises(ValueError):
         interpolate_poses(t, p, R, np.array([1.5]))
+
+
+def test_quaternions_and_matrices_are_scipys():
+    """quat_from_matrix and matrix_from_quat (numpy) give scipy's Rotation results on
+    random rotations and on the half turns where the trace is smallest; unnormalised
+    quaternions are normalised first; any leading shape."""
+    from scipy.spatial.transform import Rotation
+
+    from aamr_pipeline.frames import matrix_from_quat, quat_from_matrix
+
+    r = Rotation.random(5000, random_state=3)
+    axes = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.6, 0.8, 0]])
+    half_turns = Rotation.from_rotvec(np.pi * axes)
+    R = np.concatenate([r.as_matrix(), half_turns.as_matrix(), np.eye(3)[None]])
+    np.testing.assert_allclose(quat_from_matrix(R), Rotation.from_matrix(R).as_quat(), atol=1e-15)
+    q = r.as_quat() * np.linspace(0.5, 3.0, 5000)[:, None]
+    np.testing.assert_allclose(matrix_from_quat(q), Rotation.from_quat(q).as_matrix(), atol=1e-15)
+    assert quat_from_matrix(R[:6].reshape(2, 3, 3, 3)).shape == (2, 3, 4)
+    assert matrix_from_quat(q[:6].reshape(3, 2, 4)).shape == (3, 2, 3, 3)

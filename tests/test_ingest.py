@@ -21,7 +21,7 @@ from aamr_pipeline.config import InsConfig, load_named
 from aamr_pipeline.errors import DataError
 from aamr_pipeline.frames import euler_to_matrix, matrix_from_quat, quat_from_matrix
 from aamr_pipeline.geodesy import EnuOrigin
-from aamr_pipeline.ingest.poses import order_records, savgol_quadratic, vehicle_poses
+from aamr_pipeline.ingest.poses import order_records, vehicle_poses
 from aamr_pipeline.ingest.register import (
     beam_times,
     interpolate,
@@ -404,21 +404,52 @@ def test_a_run_across_a_gps_week_boundary(small, tmp_path):
     assert np.allclose(a.t - b.t, span, atol=1e-6)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(
     n=st.integers(min_value=6, max_value=400),
     half=st.integers(min_value=2, max_value=40),
+    order=st.integers(min_value=2, max_value=3),
+    deriv=st.integers(min_value=0, max_value=2),
+    delta=st.sampled_from([1.0, 0.02, 0.005]),
     seed=st.integers(min_value=0, max_value=2**32 - 1),
 )
-def test_travelled_distance_smoothing_is_scipys_savgol(n, half, seed):
-    """The quadratic Savitzky-Golay smoothing of the positions (numpy) equals
-    scipy.signal.savgol_filter's, edges included, to 1e-9 m on a random walk."""
+def test_savitzky_golay_is_scipys(n, half, order, deriv, delta, seed):
+    """The Savitzky-Golay filter in NumPy (filters.savgol: ingest's travelled distance,
+    a quadratic; the contact model's path derivatives, a cubic's first and second)
+    equals scipy.signal.savgol_filter's, edges included, to 1e-9 of the values on a
+    random walk, for a series and for columns."""
     from scipy.signal import savgol_filter
+
+    from aamr_pipeline.filters import savgol
 
     window = min(2 * half + 1, n - 1 - n % 2)  # odd, at least 5, shorter than the data
     v = np.cumsum(np.random.default_rng(seed).standard_normal((n, 2)), axis=0) + [250.0, -80.0]
+    for x in (v, v[:, 0]):
+        want = savgol_filter(x, window, order, deriv=deriv, delta=delta, axis=0)
+        got = savgol(x, window, order, deriv, delta)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * max(1.0, np.abs(want).max()))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(min_value=0, max_value=300),
+    seed=st.integers(min_value=0, max_value=2**32 - 1),
+)
+def test_the_second_order_recursion_is_scipys_lfilter(n, seed):
+    """The contact model's recursion (robot.recursion.second_order, compiled) equals
+    scipy.signal.lfilter with the same order-2 filter, to 1e-12 of the values."""
+    from scipy.signal import lfilter
+
+    from aamr_pipeline.robot.recursion import second_order
+
+    rng = np.random.default_rng(seed)
+    r, th = rng.uniform(0.5, 0.999), rng.uniform(0.01, 3.0)  # stable poles r e^(+-i th)
+    a = np.array([1.0, -2 * r * np.cos(th), r * r]) * rng.uniform(0.5, 2.0)
+    b = rng.normal(size=3)
+    x = rng.normal(size=n)
+    want = lfilter(b, a, x)
     np.testing.assert_allclose(
-        savgol_quadratic(v, window), savgol_filter(v, window, 2, axis=0), rtol=0, atol=1e-9
+        second_order(b, a, x), want, rtol=0, atol=1e-12 * max(1.0, np.abs(want).max(initial=0))
     )
 
 

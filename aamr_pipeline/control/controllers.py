@@ -21,7 +21,6 @@ import functools
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import brentq
 
 from ..along import terrain_at
 from ..config import ContactConfig, ControllersConfig, RobotConfig
@@ -139,6 +138,8 @@ def stable_configuration(
         return float(tipover_angles(f, eta, d1, d2, L)[2][0])
 
     # dgamma falls monotonically with rho over a wide bracket around the level pose.
+    from scipy.optimize import brentq
+
     lo, hi = -1.2, 1.2
     try:
         rho = brentq(dgamma, lo, hi, xtol=1e-8)
@@ -156,6 +157,8 @@ def balanced_configuration(h_star: float, terms: dict, L: float, mass: float, d_
     def dgamma(rho: float) -> float:
         d1, d2 = configuration_for(h_star, rho, L)
         return float(terrain_tipover(np.float64(d1), np.float64(d2), terms, L, mass)[1])
+
+    from scipy.optimize import brentq
 
     lo, hi = -1.2, 1.2
     try:

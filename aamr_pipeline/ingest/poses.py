@@ -14,6 +14,7 @@ import numpy as np
 
 from ..config import InsConfig
 from ..errors import DataError
+from ..filters import savgol
 from ..frames import (
     euler_to_matrix,
     matrix_from_quat,
@@ -144,27 +145,6 @@ def vehicle_poses(ins: InsRecords, cfg: InsConfig, origin: EnuOrigin | None) -> 
     )
 
 
-def savgol_quadratic(v: np.ndarray, window: int) -> np.ndarray:
-    """Savitzky-Golay smoothing of the columns of ``v`` (n, k) with a quadratic over an
-    odd ``window`` < n, as ``scipy.signal.savgol_filter(v, window, 2, axis=0)`` (its
-    default edges: the first and last ``window // 2`` samples are the quadratic fitted
-    to the first and last window). In numpy: importing scipy.signal costs half a second
-    of every ingest.
-    """
-    half = window // 2
-    u = np.arange(-half, half + 1, dtype=float)
-    # Row j of the pseudo-inverse of the window's Vandermonde matrix: the weights that
-    # give the fitted quadratic's coefficient of u^j.
-    pinv = np.linalg.pinv(np.vander(u, 3, increasing=True))
-    windows = np.lib.stride_tricks.sliding_window_view(v, window, axis=0)  # (n-w+1, k, w)
-    out = np.empty_like(v, dtype=float)
-    out[half : v.shape[0] - half] = windows @ pinv[0]
-    for rows, first, at in ((slice(0, half), 0, u[:half]), (slice(-half, None), -1, u[-half:])):
-        coef = windows[first] @ pinv.T  # (k, 3): the quadratic of the edge window
-        out[rows] = (coef @ np.vander(at, 3, increasing=True).T).T
-    return out
-
-
 def travelled_distance(
     t, position, l_origin_time: float | None, smooth_s: float = 0.5, source: str = "dataset.toml"
 ):
@@ -173,14 +153,14 @@ def travelled_distance(
 
     Summing |dp| over raw 100 Hz positions would add the INS's white noise on every step
     (a bias of sigma^2 / step, metres over a run), so the positions are smoothed first
-    (Savitzky-Golay over ``smooth_s``, :func:`savgol_quadratic`).
+    (Savitzky-Golay, a quadratic over ``smooth_s``: filters.savgol).
     """
     t = np.asarray(t, dtype=float)
     xy = np.asarray(position, dtype=float)[:, :2]
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     win = int(round(smooth_s / dt)) | 1
     if win >= 5 and t.size > win:
-        xy = savgol_quadratic(xy, win)
+        xy = savgol(xy, win, 2)
     step = np.hypot(*np.diff(xy, axis=0).T)
     l = np.concatenate([[0.0], np.cumsum(step)])
     if l_origin_time is not None:

@@ -34,8 +34,8 @@ rho' in omega) are left out (at most 0.1 m/s; docs/control.md measures them).
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter, savgol_filter
 
+from ..filters import savgol
 from ..frames import euler_to_matrix
 
 MODES = ("heave", "roll", "pitch")
@@ -114,14 +114,16 @@ def follow(q, T: float, f_hz: float, zeta: float, state0=(0.0, 0.0), rate_before
     kick = np.diff(rate, prepend=before)  # change of the terrain's rate at each sample
     P = _transition(omega, zeta, T)[0]
     # s(j+1)- = P s(j)- - P e2 kick(j): a second-order recursion per state component,
-    # run by lfilter (den = det(zI - P), num = c adj(zI - P) B), plus the free response.
+    # run as a filter (den = det(zI - P), num = c adj(zI - P) B), plus the free response.
+    from .recursion import second_order  # numba, loaded when first needed
+
     B = -P[:, 1]
     M = np.array([[-P[1, 1], P[0, 1]], [P[1, 0], -P[0, 0]]])
     den = np.array([1.0, -np.trace(P), np.linalg.det(P)])
     forced = np.empty((2, n))
     for c in (0, 1):
         num = np.array([0.0, B[c], (M @ B)[c]])
-        forced[c] = lfilter(num, den, kick)
+        forced[c] = second_order(num, den, kick)
     s0 = np.asarray(state0, dtype=float)
     if s0.any():
         free = _transition(omega, zeta, T * np.arange(n)) @ s0
@@ -156,8 +158,8 @@ def path_derivatives(x, y, yaw, T: float, window_s: float):
         d1 = np.gradient(P, T, axis=0)
         d2 = np.gradient(d1, T, axis=0)
     else:
-        d1 = savgol_filter(P, win, 3, deriv=1, delta=T, axis=0)
-        d2 = savgol_filter(P, win, 3, deriv=2, delta=T, axis=0)
+        d1 = savgol(P, win, 3, deriv=1, delta=T)
+        d2 = savgol(P, win, 3, deriv=2, delta=T)
     return d1[:, 0], d1[:, 1], d1[:, 2], d2[:, 0], d2[:, 1], d2[:, 2]
 
 

@@ -101,9 +101,7 @@ def read_native_ins(path: Path, spec: InsSource) -> InsRecords:
             pitch=_angle(df, path, "pitch"),
             heading=_angle(df, path, "heading"),
         )
-    from scipy.spatial.transform import Rotation
-
-    from ...frames import euler_to_matrix
+    from ...frames import euler_to_matrix, quat_from_matrix
 
     pos = np.column_stack([_column(df, path, (f"{a}_m",), a) for a in "xyz"])
     R = euler_to_matrix(
@@ -114,7 +112,7 @@ def read_native_ins(path: Path, spec: InsSource) -> InsRecords:
         kind="local_enu",
         source=str(path),
         position_enu=pos,
-        quat_xyzw=Rotation.from_matrix(R).as_quat(),
+        quat_xyzw=quat_from_matrix(R),
     )
 
 
