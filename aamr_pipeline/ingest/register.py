@@ -269,7 +269,7 @@ class RegisteredBlock:
         return int(self.points["x"].size)
 
 
-def register_block(block: ScanBlock, reg: Registration, compiled: bool = True) -> RegisteredBlock:
+def register_block(block: ScanBlock, reg: Registration, compiled: bool = False) -> RegisteredBlock:
     """Register every beam of ``block``: its time (stamp in the INS base + sweep), its
     pose (linear position, slerp rotation at the real fraction), its ENU point. Beams
     with an invalid range, outside the pose span or inside a pose gap are dropped and
