@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
 
 from ..config import AamrConfig, IngestConfig, to_plain
@@ -299,7 +298,7 @@ def check_outcome(src: Sources, t_ins, tally: Tally, max_share: float) -> None:
         raise DataError(f"{laser}: no laser return could be registered")
 
 
-def trajectory_table(nav: Navigation, src: Sources, icfg: IngestConfig) -> pd.DataFrame:
+def trajectory_table(nav: Navigation, src: Sources, icfg: IngestConfig) -> pa.Table:
     """The vehicle's poses with ZYX angles and travelled distance l."""
     p = nav.poses
     roll, pitch, yaw = p.euler()
@@ -308,7 +307,7 @@ def trajectory_table(nav: Navigation, src: Sources, icfg: IngestConfig) -> pd.Da
     )
     check_window_in(l, src)
     x, y, z = p.position.T
-    return pd.DataFrame(
+    return pa.table(
         {"t": p.t, "x": x, "y": y, "z": z, "roll": roll, "pitch": pitch, "yaw": yaw, "l": l}
     )
 
