@@ -405,3 +405,32 @@ def test_scans_of_several_layouts_are_read_one_by_one(bags, monkeypatch, version
     np.testing.assert_array_equal(ins_bulk.t, ins_one.t)
     np.testing.assert_array_equal(ins_bulk.quat_xyzw, ins_one.quat_xyzw)
     np.testing.assert_array_equal(ins_bulk.lat_deg, ins_one.lat_deg)
+
+
+@pytest.mark.parametrize(("version", "storage"), KINDS, ids=KIND_IDS)
+def test_a_bag_with_the_ins_and_the_scans_is_opened_once(bags, monkeypatch, version, storage):
+    """Within kept_open, reading the INS and then the scans of one bag opens it (and
+    reads its index) once, and reads what two separate openings read."""
+    from rosbags.highlevel import AnyReader
+
+    from aamr_pipeline.ingest.readers import rosbag
+
+    path, tables = bags[version, storage, "navsat_imu"]
+    alone = rosbag.read_ins_rosbag(path, _spec_ins(tables))
+    scans_alone = list(rosbag.iter_scans_rosbag(path, _spec_laser(tables), 50))
+    opened = []
+    real_open = AnyReader.open
+    monkeypatch.setattr(AnyReader, "open", lambda self: (opened.append(1), real_open(self))[1])
+    with rosbag.kept_open(path):
+        ins = rosbag.read_ins_rosbag(path, _spec_ins(tables))
+        scans = list(rosbag.iter_scans_rosbag(path, _spec_laser(tables), 50))
+        assert len(opened) == 1
+    assert not rosbag._KEPT
+    np.testing.assert_array_equal(ins.t, alone.t)
+    np.testing.assert_array_equal(ins.quat_xyzw, alone.quat_xyzw)
+    assert len(scans) == len(scans_alone) > 1
+    for a, b in zip(scans, scans_alone, strict=True):
+        np.testing.assert_array_equal(a.ranges, b.ranges)
+        np.testing.assert_array_equal(a.stamps, b.stamps)
+    rosbag.read_ins_rosbag(path, _spec_ins(tables))
+    assert len(opened) == 2  # outside the block, each read opens the bag again

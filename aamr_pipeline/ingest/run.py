@@ -40,7 +40,7 @@ from .register import (
     Registration,
     register_block,
 )
-from .sources import guess_format, iter_scans, read_ins
+from .sources import guess_format, iter_scans, read_ins, sharing
 
 
 @dataclass
@@ -384,6 +384,11 @@ def run_ingest(
 def _ingest(dataset_dir, run_dir, cfg: AamrConfig, opts: IngestOptions, progress) -> dict:
     t0 = time.perf_counter()
     src = open_sources(dataset_dir, opts)
+    with sharing(src.ins_path, src.ins_format, src.laser_path, src.laser_format):
+        return _ingest_sources(src, run_dir, cfg, opts, progress, t0)
+
+
+def _ingest_sources(src: Sources, run_dir, cfg: AamrConfig, opts, progress, t0: float) -> dict:
     # The sources' hashes, on the second core while the first registers the scans.
     hashing = ThreadPoolExecutor(max_workers=1)
     records = hashing.submit(src.records)

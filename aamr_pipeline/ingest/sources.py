@@ -3,6 +3,7 @@ dataset.toml, guessed from the file when it says "auto", overridable by the call
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -72,6 +73,16 @@ INS_READERS = {
     "rosbag": _ins_rosbag,
 }
 SCAN_READERS = {"native": _scans_native, "rosbag": _scans_rosbag}
+
+
+def sharing(ins_path: Path, ins_fmt: str, laser_path: Path, laser_fmt: str):
+    """A context in which the INS and the scans of one ROS bag are read through one open
+    reader (readers.rosbag.kept_open); for other formats, nothing."""
+    if ins_fmt == laser_fmt == "rosbag" and Path(ins_path).resolve() == Path(laser_path).resolve():
+        from .readers.rosbag import kept_open
+
+        return kept_open(ins_path)
+    return contextlib.nullcontext()
 
 
 def read_ins(path: Path, spec: InsSource, fmt: str) -> InsRecords:

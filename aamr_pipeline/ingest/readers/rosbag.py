@@ -42,12 +42,29 @@ POSE_TYPES = (ODOMETRY, POSE_STAMPED)
 _BAG_FAILURES = Exception
 
 
+# The bags :func:`kept_open` holds open (path -> reader, None until first used).
+_KEPT: dict[Path, object] = {}
+
+
 @contextmanager
-def _open(path: Path):
-    """An open AnyReader; a bag that cannot be opened is a DataError."""
+def kept_open(*paths: Path):
+    """Within the block, every read of one of ``paths`` shares one open reader (opened
+    on first use, closed at the end): a bag that holds both the INS and the scans is
+    opened, and its index read, once (0.4 s of a 16-minute ROS 1 bag)."""
+    keys = [Path(p).resolve() for p in paths if Path(p).resolve() not in _KEPT]
+    _KEPT.update(dict.fromkeys(keys))
+    try:
+        yield
+    finally:
+        for k in keys:
+            reader = _KEPT.pop(k, None)
+            if reader is not None:
+                reader.close()
+
+
+def _opened(path: Path):
     from rosbags.highlevel import AnyReader
 
-    path = Path(path)
     if not path.exists():
         raise DataError(f"{path}: ROS bag does not exist")
     try:
@@ -55,6 +72,21 @@ def _open(path: Path):
         reader.open()
     except _BAG_FAILURES as err:
         raise DataError(f"{path}: cannot open as a ROS bag: {_one_line(err)}") from err
+    return reader
+
+
+@contextmanager
+def _open(path: Path):
+    """An open AnyReader; a bag that cannot be opened is a DataError. The one reader of
+    :func:`kept_open` for a bag it keeps."""
+    path = Path(path)
+    key = path.resolve()
+    if key in _KEPT:
+        if _KEPT[key] is None:
+            _KEPT[key] = _opened(path)
+        yield _KEPT[key]
+        return
+    reader = _opened(path)
     try:
         yield reader
     finally:
