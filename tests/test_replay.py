@@ -97,3 +97,32 @@ def test_a_short_pose_window_drops_what_it_no_longer_holds(keep):
         assert len(got) < len(full)
     else:  # 40 records, more than a scan's wait: nothing lost
         assert len(got) == len(full)
+
+
+def test_a_late_pose_is_dropped_and_counted():
+    """A pose that arrives after a newer one (out of order, or repeated) is dropped and
+    counted: the scans registered afterwards are those of the log without it."""
+    opts = IngestOptions()
+    src = open_sources(BUNDLED, opts)
+    nav = read_navigation(src, CFG.ingest)
+    reg = registration(src, nav, CFG.ingest, opts)
+    block = next(iter_scans(src.laser_path, src.spec.laser, src.laser_format, 20))
+    scan = next(s for s in scan_rows(block) if scan_span(s, reg)[0][0] > nav.poses.t[0])
+    first, last = (v[0] for v in scan_span(scan, reg))
+    p = nav.poses
+    k = int(np.searchsorted(p.t, first)) + 1  # a pose among the scan's beams
+    stop = max(int(np.searchsorted(p.t, last)) + 2, k + 3)
+    late, clean = OnlineRegistration(reg), OnlineRegistration(reg)
+    for i in range(stop):
+        if i == k:
+            continue  # held back: it arrives after the next one
+        assert late.receive_pose(p.t[i], p.position[i], p.quat[i])
+        clean.receive_pose(p.t[i], p.position[i], p.quat[i])
+        if i == k + 1:
+            assert not late.receive_pose(p.t[k], p.position[k], p.quat[k])
+            assert not late.receive_pose(p.t[i], p.position[i], p.quat[i])  # repeated
+    assert late.late_poses == 2 and clean.late_poses == 0
+    a, b = late.register(scan, first), clean.register(scan, first)
+    assert a.n_points == b.n_points > 0
+    for c in ("x", "y", "z", "t"):
+        np.testing.assert_array_equal(a.points[c], b.points[c])

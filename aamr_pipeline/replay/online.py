@@ -68,7 +68,13 @@ def arrivals(pose_t: np.ndarray, scan_done_t: np.ndarray) -> np.ndarray:
 @dataclass
 class OnlineRegistration:
     """Ingest's registration, fed pose by pose: ``reg`` gives the laser's mount, clock
-    and limits (its own poses are not used), ``keep`` bounds the poses held."""
+    and limits (its own poses are not used), ``keep`` bounds the poses held.
+
+    Faults, by rule: a pose that arrives at or before the newest one held (late, out of
+    order, repeated) is dropped and counted in ``late_poses`` (scans already registered
+    cannot be redone, and the window stays in time order); a scan that arrives after
+    the poses of its first beams have left the window loses those beams as outside the
+    span; beams inside an INS gap are dropped as ingest drops them."""
 
     reg: Registration
     keep: int = 4096
@@ -77,11 +83,17 @@ class OnlineRegistration:
         self._t: deque[float] = deque(maxlen=self.keep)
         self._p: deque[np.ndarray] = deque(maxlen=self.keep)
         self._q: deque[np.ndarray] = deque(maxlen=self.keep)
+        self.late_poses = 0
 
-    def receive_pose(self, t: float, position: np.ndarray, quat: np.ndarray) -> None:
+    def receive_pose(self, t: float, position: np.ndarray, quat: np.ndarray) -> bool:
+        """Hold a pose; False (and counted) when it is not newer than the newest."""
+        if self._t and not t > self._t[-1]:
+            self.late_poses += 1
+            return False
         self._t.append(float(t))
         self._p.append(np.asarray(position, dtype=float))
         self._q.append(np.asarray(quat, dtype=float))
+        return True
 
     def ready(self, last_beam_t: float) -> bool:
         """Whether a pose at or after ``last_beam_t`` has been received."""
