@@ -11,7 +11,6 @@ ingest, so the cloud equals ingest's (tests/test_replay.py).
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -80,37 +79,41 @@ class OnlineRegistration:
     keep: int = 4096
 
     def __post_init__(self) -> None:
-        self._t: deque[float] = deque(maxlen=self.keep)
-        self._p: deque[np.ndarray] = deque(maxlen=self.keep)
-        self._q: deque[np.ndarray] = deque(maxlen=self.keep)
+        # The poses received, in arrays of twice ``keep`` rows: appended in place, the
+        # newest ``keep`` moved to the front when full (amortised, no copy per pose).
+        cap = 2 * max(self.keep, 1)
+        self._t, self._p, self._q = np.empty(cap), np.empty((cap, 3)), np.empty((cap, 4))
+        self._n = 0
         self.late_poses = 0
 
     def receive_pose(self, t: float, position: np.ndarray, quat: np.ndarray) -> bool:
         """Hold a pose; False (and counted) when it is not newer than the newest."""
-        if self._t and not t > self._t[-1]:
+        n = self._n
+        if n and not t > self._t[n - 1]:
             self.late_poses += 1
             return False
-        self._t.append(float(t))
-        self._p.append(np.asarray(position, dtype=float))
-        self._q.append(np.asarray(quat, dtype=float))
+        if n == self._t.size:
+            k = self.keep - 1
+            for a in (self._t, self._p, self._q):
+                a[:k] = a[n - k : n]
+            n = k
+        self._t[n], self._p[n], self._q[n] = t, position, quat
+        self._n = n + 1
         return True
 
     def ready(self, last_beam_t: float) -> bool:
         """Whether a pose at or after ``last_beam_t`` has been received."""
-        return bool(self._t) and self._t[-1] >= last_beam_t
+        return self._n > 0 and self._t[self._n - 1] >= last_beam_t
 
     def register(self, block: ScanBlock, first_beam_t: float) -> RegisteredBlock:
         """Register ``block`` (scans whose beams start at ``first_beam_t``) with the
-        poses received: the two around each beam, as ingest uses them. Beams before
-        the first pose held or after the last one are dropped as outside the span."""
-        t = np.fromiter(self._t, dtype=float, count=len(self._t))
-        lo = max(int(np.searchsorted(t, first_beam_t, side="right")) - 1, 0)
-        window = slice(lo, t.size)
-        p = np.array(list(self._p)[window])
-        q = np.array(list(self._q)[window])
-        if t[window].size == 1:  # one pose: an interval of none (every beam off it)
-            t_w, p, q = np.repeat(t[window], 2), np.repeat(p, 2, axis=0), np.repeat(q, 2, axis=0)
-        else:
-            t_w = t[window]
-        reg = replace(self.reg, pose_t=t_w, interp=PoseInterpolator(p, q))
+        poses held: the two around each beam, as ingest uses them. Beams before the
+        first pose held or after the last one are dropped as outside the span."""
+        base = max(self._n - self.keep, 0)
+        t = self._t[base : self._n]
+        lo = base + max(int(np.searchsorted(t, first_beam_t, side="right")) - 1, 0)
+        t_w, p, q = (a[lo : self._n] for a in (self._t, self._p, self._q))
+        if t_w.size == 1:  # one pose: an interval of none (every beam off it)
+            t_w, p, q = np.repeat(t_w, 2), np.repeat(p, 2, axis=0), np.repeat(q, 2, axis=0)
+        reg = replace(self.reg, pose_t=t_w.copy(), interp=PoseInterpolator(p, q))
         return register_block(block, reg)
