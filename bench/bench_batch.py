@@ -4,7 +4,7 @@ ratio of the two wall times, measured in this one call.
 
 --quick: one copy of the bundled sample, analysed over a 2.5 m window.
 
-Usage: python bench/bench_batch.py [--datasets 4] [--quick] [--work DIR]
+Usage: python bench/bench_batch.py [--datasets 4] [--length 3] [--quick] [--work DIR]
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ def quick_copy(dest: Path) -> None:
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--datasets", type=int, default=4)
+    ap.add_argument("--length", type=float, default=3.0, help="each dataset's length (m)")
     args = ap.parse_args()
     cfg, ccfg = load_named("aamr"), load_named("controllers")
     with work_dir(args.work) as tmp:
@@ -43,7 +44,7 @@ def main() -> None:
             if args.quick:
                 quick_copy(root / f"lane-{k}")
             else:
-                synth(root / f"lane-{k}", scenario="random", seed=k, length_m=3.0)
+                synth(root / f"lane-{k}", scenario="random", seed=k, length_m=args.length)
         walls = {}
         for workers in (1, 2):
             t0 = time.perf_counter()
