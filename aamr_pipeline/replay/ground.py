@@ -1,0 +1,213 @@
+"""The ground model and theta(l) online: returns in as they are registered, the ground
+grid rebuilt where they fell, the planes recomputed where that ground lies under the
+footprint.
+
+The estimator is the model stage's (model.ground.build_dem on the returns held, with
+the same parameters), the planes are model.contacts' (plane_sequence on that grid, the
+wheels' first-seen times and observed_at as the model computes them). What is online
+is which returns exist and which part of the grid is redone:
+
+- the returns held are those within ``corridor_half_width_m`` of the path, in a window
+  of travelled distance around the robot (the ones far enough behind it are dropped:
+  memory does not grow with the run);
+- an update takes the returns that arrived since the last one, the planes whose
+  footprint (wheels and the first-seen margin) can reach their ground or the
+  estimator's reach around it (``reach_m``), and rebuilds the grid over those
+  footprints grown by twice that reach, from every return held there; the planes
+  there are refitted and the rest keep their values.
+
+The path the planes stand on is the robot's plan (the trajectory of the log, as the
+paper's l(t) is known a priori); a return's place along it is its nearest path point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import AamrConfig
+from ..model.contacts import (
+    first_seen_grid,
+    observed_at,
+    plane_sequence,
+    uniform_l_grid,
+    wheel_first_seen,
+)
+from ..model.ground import Dem, build_dem, grid_extent
+from ..model.run import ground_params
+from ..robot.contact import enveloped
+
+FIRST_SEEN_MARGIN_M = 0.10  # model.contacts.wheel_first_seen's footprint margin
+
+
+@dataclass
+class Update:
+    """What one update redid: the grid, the planes' indices, the returns it used."""
+
+    dem: Dem | None
+    planes: np.ndarray  # indices into OnlineGround.l
+    returns: int
+
+
+@dataclass
+class OnlineGround:
+    """The ground and the planes of a run as its returns arrive.
+
+    ``plan``: the trajectory table (t, x, y, yaw, l) the robot follows; ``behind_m``:
+    how far behind the robot returns are still held (beyond the footprint and the
+    estimator's reach)."""
+
+    plan: object  # pandas DataFrame with t, x, y, yaw, l
+    cfg: AamrConfig
+    reach_m: float = 0.5
+    behind_m: float = 1.0
+    held: int = field(init=False, default=0)
+
+    def __post_init__(self) -> None:
+        from scipy.spatial import cKDTree
+
+        tc, fp = self.cfg.terrain, self.cfg.footprint
+        self.p = ground_params(self.cfg)
+        pl = self.plan["l"].to_numpy(float)
+        self._path_l = pl
+        self._tree = cKDTree(np.column_stack([self.plan["x"], self.plan["y"]]))
+        self.l = uniform_l_grid(pl[0], pl[-1], tc.plane_step_m)
+        n = self.l.size
+        self.h, self.roll, self.pitch = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+        self.valid = np.zeros(n, dtype=bool)
+        self.observed_at = np.full(n, np.nan)  # NaN: not yet valid
+        wx = np.asarray(fp.wheels_xy_m, dtype=float)[:, 0]
+        r = fp.wheel_radius_m + FIRST_SEEN_MARGIN_M
+        self.front_m = float(wx.max()) + r  # the footprint reaches this far ahead of l
+        self.back_m = float(-wx.min()) + r  # ... and this far behind
+        self.width_m = tc.corridor_half_width_m
+        self._cols = {k: np.empty(0) for k in ("x", "y", "z", "t", "l")}
+        self._scan = np.empty(0, dtype=np.int64)
+        self._new_lo, self._new_hi = np.inf, -np.inf
+        self.updates = 0
+
+    # ------------------------------------------------------------------ returns in
+    def receive(self, points: dict) -> int:
+        """Hold the registered returns ``points`` (columns x, y, z, t, scan) that lie
+        in the corridor; returns how many were kept."""
+        x, y = np.asarray(points["x"], float), np.asarray(points["y"], float)
+        if x.size == 0:
+            return 0
+        d, i = self._tree.query(np.column_stack([x, y]), distance_upper_bound=self.width_m)
+        keep = np.isfinite(d)
+        if not keep.any():
+            return 0
+        l_near = self._path_l[i[keep]]
+        new = {
+            "x": x[keep],
+            "y": y[keep],
+            "z": np.asarray(points["z"], float)[keep],
+            "t": np.asarray(points["t"], float)[keep],
+            "l": l_near,
+        }
+        for k, v in new.items():
+            self._cols[k] = np.concatenate([self._cols[k], v])
+        self._scan = np.concatenate([self._scan, np.asarray(points["scan"])[keep]])
+        self._new_lo = min(self._new_lo, float(l_near.min()))
+        self._new_hi = max(self._new_hi, float(l_near.max()))
+        self.held = self._scan.size
+        return int(keep.sum())
+
+    def forget_behind(self, l_robot: float) -> None:
+        """Drop the returns too far behind the robot to reach a plane still ahead."""
+        lo = l_robot - self.back_m - self.front_m - 2 * self.reach_m - self.behind_m
+        keep = self._cols["l"] >= lo
+        if keep.all():
+            return
+        for k in self._cols:
+            self._cols[k] = self._cols[k][keep]
+        self._scan = self._scan[keep]
+        self.held = self._scan.size
+
+    @property
+    def pending(self) -> bool:
+        return self._new_hi >= self._new_lo
+
+    # ------------------------------------------------------------------ the updates
+    def update_ground(self) -> Update:
+        """The grid over the footprints the returns since the last update can reach
+        (model.ground.build_dem on every return held there); no planes yet."""
+        if not self.pending:
+            return Update(None, np.zeros(0, dtype=np.int64), 0)
+        a, b = self._new_lo, self._new_hi
+        self._new_lo, self._new_hi = np.inf, -np.inf
+        self.updates += 1
+        # Planes with l - back - reach <= l_return <= l + front + reach.
+        la, lb = a - self.front_m - self.reach_m, b + self.back_m + self.reach_m
+        idx = np.flatnonzero((self.l >= la) & (self.l <= lb))
+        if idx.size == 0:
+            return Update(None, idx, 0)
+        ga = self.l[idx[0]] - self.back_m - 2 * self.reach_m
+        gb = self.l[idx[-1]] + self.front_m + 2 * self.reach_m
+        sel = np.flatnonzero((self._cols["l"] >= ga) & (self._cols["l"] <= gb))
+        if sel.size == 0:
+            return Update(None, idx, 0)
+        x, y, z = (self._cols[k][sel] for k in ("x", "y", "z"))
+        x0, y0, shape = grid_extent(x, y, self.p.cell_m)
+        dem = build_dem(x, y, z, x0, y0, shape, self.p, self._scan[sel])
+        self._last = (dem, sel)
+        return Update(dem, idx, int(sel.size))
+
+    def update_planes(self, up: Update) -> np.ndarray:
+        """theta at the planes ``up`` names, on its grid (model.contacts.plane_sequence),
+        with their observed_at; returns the indices of the planes that changed."""
+        if up.dem is None or up.planes.size == 0:
+            return np.zeros(0, dtype=np.int64)
+        tc, fp = self.cfg.terrain, self.cfg.footprint
+        dem, sel = self._last
+        grid = dem.grid()
+        idx = up.planes
+        planes, c = plane_sequence(
+            self.plan,
+            grid,
+            fp.wheels_xy_m,
+            fp.wheel_radius_m,
+            fp.wheel_width_m,
+            self.l[idx],
+            min_coverage=tc.min_wheel_coverage,
+            along_m=tc.contact_along_m,
+        )
+        x, y, z, t = (self._cols[k][sel] for k in ("x", "y", "z", "t"))
+        h_at, ok_at = grid.sample(x, y)
+        ground = ok_at & (z - h_at < self.p.max_above_m)
+        first = first_seen_grid(x[ground], y[ground], t[ground], dem.x0, dem.y0, dem.cell_m, dem.heights.shape)
+        wf = wheel_first_seen(
+            first,
+            dem.x0,
+            dem.y0,
+            dem.cell_m,
+            c["cx"],
+            c["cy"],
+            planes.yaw.to_numpy(),
+            fp.wheel_radius_m,
+            fp.wheel_width_m,
+        )
+        ok = planes["valid"].to_numpy(bool)
+        obs = observed_at(wf)
+        self.valid[idx] = ok
+        for name in ("h", "roll", "pitch"):
+            getattr(self, name)[idx] = np.where(ok, planes[name].to_numpy(float), np.nan)
+        self.observed_at[idx] = np.where(ok & np.isfinite(obs), obs, np.nan)
+        return idx
+
+    # ------------------------------------------------------------------ theta as known
+    def enveloped_at(self, lo: int, hi: int, patch_m: float) -> dict[str, np.ndarray]:
+        """The valid planes with index in [lo, hi) as the tyres pass them on
+        (along.enveloped_planes on that stretch: l, h, roll, pitch, observed_at)."""
+        ok = np.flatnonzero(self.valid[lo:hi]) + lo
+        l = self.l[ok]
+        vals = np.column_stack([self.h[ok], self.roll[ok], self.pitch[ok]])
+        env = enveloped(l, vals, patch_m) if ok.size else vals
+        return {
+            "l": l,
+            "h": env[:, 0],
+            "roll": env[:, 1],
+            "pitch": env[:, 2],
+            "observed_at": self.observed_at[ok],
+        }
