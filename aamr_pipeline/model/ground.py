@@ -58,6 +58,7 @@ class GroundParams:
     fit_iterations: int = 3
     fit_band_sigma: float = 2.5  # ground: at most this many robust sigmas above the plane
     fit_band_min_m: float = 0.005  # ... and at least this band
+    fit_band_lines: int = 75  # robust sigma per group of this many scan lines; 0: grid-wide
     fit_min_weight: float = 0.5  # Gaussian-weighted returns in a window (1 at its centre)
     fit_twicing: bool = True  # add the residuals' own planes (cancels curvature bias)
     level_lines: bool = True  # level the scan lines (needs each return's scan index)
@@ -462,12 +463,62 @@ def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
 
 
 def _band(r: np.ndarray, p: GroundParams) -> float:
-    """How far above its plane a return may lie and still be ground."""
+    """How far above its plane a return may lie and still be ground (one band for all
+    of ``r``)."""
     sigma = 1.4826 * np.median(np.abs(r - np.median(r))) if r.size else 0.0
     return max(p.fit_band_min_m, p.fit_band_sigma * sigma)
 
 
-def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams) -> np.ndarray:
+def band_blocks(line, p: GroundParams) -> tuple[np.ndarray, int] | None:
+    """Each return's group for the band's robust sigma: its scan line's group of
+    ``fit_band_lines`` consecutive lines (a strip across the whole corridor, mostly
+    ground even where grass grows), numbered 0..n-1; None: one group, the whole grid
+    (no scan indices, or ``fit_band_lines`` 0). A group's sigma depends only on the
+    returns of its lines, so a grid over a part of the run gives its returns the bands
+    a grid over all of it gives them, once their lines are in (replay.ground)."""
+    if line is None or not p.fit_band_lines > 0:
+        return None
+    key = np.asarray(line, dtype=np.int64) // int(p.fit_band_lines)
+    _, gid = np.unique(key, return_inverse=True)
+    return gid.ravel(), (int(gid.max()) + 1 if gid.size else 0)
+
+
+_MEDIAN_BIN_M = 1e-4  # the grouped medians' resolution (a tenth of a millimetre)
+_MEDIAN_SPAN_M = 0.25  # ... over residuals within this of zero (beyond: the end bins)
+
+
+def _group_median(v: np.ndarray, g: np.ndarray, n: int, lo: float = -_MEDIAN_SPAN_M, q: float = 0.5):
+    """The median of ``v`` in each group 0..n-1 of ``g`` (NaN for an empty group), from
+    a histogram of ``_MEDIAN_BIN_M`` bins over [lo, _MEDIAN_SPAN_M], linear within
+    the bin: two bincounts instead of a sort (a tile holds half a million returns)."""
+    nb = int(round((_MEDIAN_SPAN_M - lo) / _MEDIAN_BIN_M))
+    bi = np.clip(((v - lo) / _MEDIAN_BIN_M).astype(np.int64), 0, nb - 1)
+    hist = np.bincount(g * nb + bi, minlength=n * nb).reshape(n, nb)
+    cum = np.cumsum(hist, axis=1)
+    half = q * cum[:, -1]
+    k = np.argmax(cum >= half[:, None], axis=1)
+    rows = np.arange(n)
+    before = np.where(k > 0, cum[rows, np.maximum(k - 1, 0)], 0)
+    inside = hist[rows, k]
+    frac = np.where(inside > 0, (half - before) / np.maximum(inside, 1), 0.5)
+    return np.where(cum[:, -1] > 0, lo + (k + frac) * _MEDIAN_BIN_M, np.nan)
+
+
+def _bands(r: np.ndarray, use: np.ndarray, blocks, p: GroundParams):
+    """The band of every return: :func:`_band` of the residuals ``r[use]`` of its block
+    (``blocks``, :func:`band_blocks`), or of all of them when ``blocks`` is None. A
+    block without a residual in use gets the least band."""
+    if blocks is None:
+        return _band(r[use], p)
+    gid, n = blocks
+    g, v = gid[use], r[use]
+    med = _group_median(v, g, n)
+    mad = _group_median(np.abs(v - med[g]), g, n, lo=0.0)
+    sigma = np.nan_to_num(1.4826 * mad)
+    return np.maximum(p.fit_band_min_m, p.fit_band_sigma * sigma)[gid]
+
+
+def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams, blocks=None) -> np.ndarray:
     """z with every scan line moved by its mean residual against wider local planes
     (``level_sigma_cells``), iterated; a line's own share of the planes is small there."""
     _, lid = np.unique(line, return_inverse=True)
@@ -479,7 +530,7 @@ def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams) -> np.ndarray:
         a, b, c = _local_planes(bands, pidx, dx, dy, z, w, wide)
         r = z - (c[pidx] + a[pidx] * dx + b[pidx] * dy)
         fin = np.isfinite(r)
-        band = _band(r[fin & (w > 0)], wide)
+        band = _bands(r, fin & (w > 0), blocks, wide)
         w = (fin & (np.abs(r) <= band)).astype(float)
         num = np.bincount(lid, weights=np.where(w > 0, r, 0.0))
         den = np.bincount(lid, weights=w) + p.level_prior_returns
@@ -524,8 +575,9 @@ def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams
     dx = (fx - ix) * p.cell_m
     dy = (fy - iy) * p.cell_m
     cid = iy * nx + ix
+    blocks = band_blocks(None if line is None else np.asarray(line)[cand], p)
     if line is not None and p.level_lines:
-        zs = _level_lines(cid, dx, dy, zs, np.asarray(line)[cand], shape, p)
+        zs = _level_lines(cid, dx, dy, zs, np.asarray(line)[cand], shape, p, blocks)
     bands = _Bands(cid, shape, _half(p.fit_sigma_cells))
     pidx = bands.of_cells(cid)
     w = np.ones(xs.size)
@@ -535,7 +587,7 @@ def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams
         fin = np.isfinite(r)
         if not fin.any():
             return first
-        band = _band(r[fin & (w > 0)], p) if p.reject else np.inf
+        band = _bands(r, fin & (w > 0), blocks, p) if p.reject else np.inf
         w = (fin & (r <= band)).astype(float)
     if p.fit_twicing:  # the residuals' own local planes, added back
         r0 = np.where(np.isfinite(r), r, 0.0)

@@ -58,6 +58,7 @@ def ground_params(cfg: AamrConfig, reject: bool = True) -> GroundParams:
         fit_sigma_cells=t.fit_sigma_cells,
         fit_band_sigma=t.fit_band_sigma,
         fit_band_min_m=t.fit_band_min_m,
+        fit_band_lines=t.fit_band_lines,
         level_lines=t.level_scan_lines,
         level_highpass_lines=t.level_highpass_lines,
     )

@@ -82,6 +82,7 @@ class OnlineGround:
         self.front_m = float(wx.max()) + r  # the footprint reaches this far ahead of l
         self.back_m = float(-wx.min()) + r  # ... and this far behind
         self.width_m = tc.corridor_half_width_m
+        self.lines = max(int(tc.fit_band_lines), 0)  # model.ground.band_blocks' groups
         self._cols = {k: np.empty(0) for k in ("x", "y", "z", "t", "l")}
         self._scan = np.empty(0, dtype=np.int64)
         self._new_lo, self._new_hi = np.inf, -np.inf
@@ -111,6 +112,12 @@ class OnlineGround:
         self._scan = np.concatenate([self._scan, np.asarray(points["scan"])[keep]])
         self._new_lo = min(self._new_lo, float(l_near.min()))
         self._new_hi = max(self._new_hi, float(l_near.max()))
+        if self.lines:  # the band's sigma of a line group changes with every return of it
+            g = self._scan // self.lines
+            new_g = np.unique(np.asarray(points["scan"])[keep] // self.lines)
+            same = np.isin(g, new_g)
+            self._new_lo = min(self._new_lo, float(self._cols["l"][same].min()))
+            self._new_hi = max(self._new_hi, float(self._cols["l"][same].max()))
         self.held = self._scan.size
         return int(keep.sum())
 
@@ -145,7 +152,11 @@ class OnlineGround:
             return Update(None, idx, 0)
         ga = self.l[idx[0]] - self.back_m - 2 * self.reach_m
         gb = self.l[idx[-1]] + self.front_m + 2 * self.reach_m
-        sel = np.flatnonzero((self._cols["l"] >= ga) & (self._cols["l"] <= gb))
+        inside = (self._cols["l"] >= ga) & (self._cols["l"] <= gb)
+        if self.lines and inside.any():  # whole line groups: each group's band as in the model
+            g = self._scan // self.lines
+            inside |= np.isin(g, np.unique(g[inside]))
+        sel = np.flatnonzero(inside)
         if sel.size == 0:
             return Update(None, idx, 0)
         x, y, z = (self._cols[k][sel] for k in ("x", "y", "z"))
