@@ -221,7 +221,7 @@ class TerrainConfig(_Model):
     fit_sigma_cells: float = Field(1.0, ge=0.3, le=10.0)
     fit_band_sigma: float = Field(2.5, gt=0.0, le=100.0)
     fit_band_min_m: float = Field(0.005, ge=0.0, le=1.0)
-    fit_band_lines: int = Field(75, ge=0, le=1_000_000)
+    fit_band_lines: int = Field(120, ge=0, le=1_000_000)
     level_scan_lines: bool = True
     level_highpass_lines: float = Field(3.0, gt=0.0, le=1000.0)
     min_wheel_coverage: float = Field(0.8, gt=0.0, le=1.0)

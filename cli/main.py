@@ -548,6 +548,86 @@ def run(
     console.print(f"open with: aamr view {out}")
 
 
+def _replay_rate(rate: str) -> float | None:
+    """--rate: "max" (as fast as it goes) or a positive factor of real time."""
+    if rate.strip().lower() == "max":
+        return None
+    try:
+        value = float(rate)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        _fail(f"--rate: {rate!r} is not a positive number or max")
+    return value
+
+
+@app.command(rich_help_panel="Pipeline")
+def replay(
+    dataset: Annotated[Path, typer.Argument(help="Raw dataset folder.")],
+    out: Annotated[Path, typer.Option(help="Run directory (writes RUN/replay/).")] = Path(
+        "runs/replay"
+    ),
+    rate: Annotated[
+        str, typer.Option(help="Playback speed: 1.0 is real time, max as fast as it goes.")
+    ] = "1.0",
+    controller: Annotated[
+        str, typer.Option(help=f"One of: {', '.join(CONTROLLERS)}.")
+    ] = "pfc-stability",
+    view: Annotated[
+        bool, typer.Option(help="Stream the replay live to a Rerun viewer (spawned).")
+    ] = False,
+    web: Annotated[
+        bool, typer.Option(help="Stream it live to the web viewer on 127.0.0.1 instead.")
+    ] = False,
+    robot_config: RobotConfigOpt = None,
+    controllers_config: ControllersConfigOpt = None,
+) -> None:
+    """The robot's loop as the log plays: registration, ground model, theta(l) and the
+    controller online, with each step's latency (RUN/replay/)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.replay.run import run_replay
+
+    speed = _replay_rate(rate)
+    try:
+        check_names([controller])
+    except ValueError as err:
+        _fail(f"--controller: {err}")
+    live = "web" if web else ("view" if view else None)
+    console = Console(stderr=True)
+    try:
+        cfg = load_named("aamr", robot_config)
+        ccfg = load_named("controllers", controllers_config)
+        with console.status(f"replaying {dataset} ({rate}x)"):
+            s = run_replay(dataset, out, cfg, ccfg, controller, speed, live=live)
+    except AamrError as err:
+        _fail(str(err))
+    lat = s["latency"]
+    table = Table(title=f"latency — {out}/replay ({controller}, rate {s['rate']})")
+    for col in ("step", "cycles", "median ms", "p99 ms", "max ms"):
+        table.add_column(col, justify="left" if col == "step" else "right")
+    for step in ("registration", "ground", "theta", "controller", "controller_cycle", "cycle"):
+        v = lat[step]
+        if v["n"]:
+            table.add_row(
+                step.replace("_", " "),
+                str(v["n"]),
+                f"{v['median_ms']:.2f}",
+                f"{v['p99_ms']:.2f}",
+                f"{v['max_ms']:.2f}",
+            )
+    console.print(table)
+    console.print(
+        f"cycles past the {lat['deadline_ms']:.0f} ms deadline: {lat['cycles_past_deadline']} "
+        f"of {lat['cycles']}; real-time factor {s['real_time_factor']:.1f}; "
+        f"peak memory {s['peak_rss_mb']:.0f} MB"
+    )
+    console.print(_table1(console, s["controllers"], f"Table 1 — replay of {dataset}"))
+    console.print(f"open with: rerun {out / 'replay' / 'recording.rrd'}")
+
+
 def _batch_table(out: Path, rows: list[dict]):
     """One row per dataset: its status, time and three of Table 1's cells."""
     from rich.table import Table

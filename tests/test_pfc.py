@@ -149,7 +149,8 @@ def test_soergel_has_the_shape_of_table_1(bundled, plant):
     assert fs["beta_min_deg"] >= 3.0 * std["beta_min_deg"]
     assert fs["beta_min_deg"] >= 2.0 * ps["beta_min_deg"]
     for f in (fo, fs):
-        assert f["dh_max_m"] <= 0.02
+        # The clearance band (2 cm) is a constraint of the QP: held to its tolerance.
+        assert f["dh_max_m"] <= 0.02 + 1e-9
         assert f["u_max_abs_m_s"] <= 0.10 + 1e-12
     # P is slow: it levels the robot only partly, and keeps less stability than the PFC.
     assert po["roll_max_deg"] < std["roll_max_deg"]

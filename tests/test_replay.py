@@ -126,3 +126,111 @@ def test_a_late_pose_is_dropped_and_counted():
     assert a.n_points == b.n_points > 0
     for c in ("x", "y", "z", "t"):
         np.testing.assert_array_equal(a.points[c], b.points[c])
+
+
+# ---------------------------------------------------------------------- the whole loop
+REPLAY_CONTROLLERS = ("pfc-stability", "pfc-orientation")
+
+
+@pytest.fixture(scope="module")
+def offline_sensor(tmp_path_factory):
+    """The bundled sample through the offline pipeline, simulated with the sensor
+    preview (only the planes the laser had seen)."""
+    from aamr_pipeline.pipeline import run_pipeline
+    from aamr_pipeline.simulate.run import run_simulate
+
+    run = tmp_path_factory.mktemp("offline") / "run"
+    ccfg = load_named("controllers")
+    run_pipeline(BUNDLED, run, CFG, ccfg, force=True)
+    return run_simulate(run, CFG, ccfg, list(REPLAY_CONTROLLERS) + ["std"], preview="sensor")
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory):
+    from aamr_pipeline.replay.run import run_replay
+
+    ccfg = load_named("controllers")
+    out = {}
+    for name in REPLAY_CONTROLLERS:
+        run = tmp_path_factory.mktemp(name) / "run"
+        out[name] = (run, run_replay(BUNDLED, run, CFG, ccfg, name, rate=None))
+    return out
+
+
+@pytest.mark.parametrize("name", REPLAY_CONTROLLERS)
+def test_replay_table1_equals_the_offline_sensor_preview(offline_sensor, replayed, name):
+    """The loop online (scans registered as they arrive, the ground grid and theta(l)
+    rebuilt where new returns fell, the PFC on the planes known at each step, the plant
+    on the plane under the robot as known then) gives the offline run's Table 1 with
+    the sensor preview to 0.1 deg (measured: 0.007 deg for PFC h&s), the clearance to
+    1 mm; std (the plant alone) to 0.02 deg."""
+    _, s = replayed[name]
+    for ctrl, tol in ((name, 0.1), ("std", 0.02)):
+        want, got = offline_sensor["controllers"][ctrl], s["controllers"][ctrl]
+        for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg"):
+            assert abs(got[m] - want[m]) <= tol, (ctrl, m, got[m], want[m])
+        assert abs(got["dh_max_m"] - want["dh_max_m"]) <= 1e-3
+    assert s["counts"]["late_poses"] == 0 and s["counts"]["steps_without_laser"] == 0
+
+
+def test_replay_writes_its_latency_and_recording(replayed):
+    """RUN/replay/: one latency row per cycle of T over the log, each step timed where
+    it ran; the controller timed at every control step; the summary's figures are the
+    file's; the recording and theta(l) as known at the end."""
+    run, s = replayed["pfc-stability"]
+    folder = run / "replay"
+    lat = pd.read_parquet(folder / "latency.parquet")
+    assert np.allclose(np.diff(lat.t), CFG.simulation.step_s)
+    steps = lat[lat.step >= 0]
+    assert steps.step.tolist() == list(range(s["counts"]["steps"]))
+    assert (steps.controller_s > 0).all() and (lat[lat.step < 0].controller_s == 0).all()
+    assert lat.scans.sum() == s["counts"]["scans"] == 1125
+    assert (lat.cycle_s >= lat.registration_s + lat.ground_s + lat.theta_s + lat.controller_s - 1e-12).all()
+    assert s["latency"]["controller"]["median_ms"] == pytest.approx(
+        np.median(steps.controller_s) * 1e3
+    )
+    assert s["latency"]["cycles_past_deadline"] == int((lat.cycle_s > 0.02).sum())
+    assert s["real_time_factor"] > 0 and s["peak_rss_mb"] > 0
+    assert (folder / "recording.rrd").stat().st_size > 100_000
+    planes = pd.read_parquet(folder / "planes.parquet")
+    w = s["window_l_m"]
+    inside = planes[(planes.l >= w[0]) & (planes.l <= w[1])]
+    assert inside.valid.all() and (inside.observed_at <= lat.t.iloc[-1]).all()
+    # The returns held stay bounded: the window around the robot, not the run.
+    assert lat.returns_held.max() < 0.8 * s["counts"]["points"]
+
+
+def _copy_dataset(dst):
+    import shutil
+
+    shutil.copytree(BUNDLED, dst, ignore=shutil.ignore_patterns("truth"))
+    return dst
+
+
+def test_replay_goes_on_when_the_laser_stops_for_a_second(tmp_path):
+    """The laser silent for a second inside the window: the loop goes on with the planes
+    known (the last one held beyond them, the sensor preview's rule), counts the
+    control steps without a scan for a second, and still writes Table 1."""
+    from aamr_pipeline.replay.run import run_replay
+
+    ds = _copy_dataset(tmp_path / "ds")
+    scans = pd.read_parquet(ds / "scans.parquet")
+    t0 = scans.stamp.iloc[len(scans) // 2]
+    keep = (scans.stamp < t0) | (scans.stamp >= t0 + 1.5)
+    scans[keep].reset_index(drop=True).to_parquet(ds / "scans.parquet")
+    s = run_replay(ds, tmp_path / "run", CFG, load_named("controllers"), "pfc-stability")
+    assert s["counts"]["scans"] == int(keep.sum())
+    assert 0 < s["counts"]["steps_without_laser"] <= 0.5 / CFG.simulation.step_s + 1
+    c = s["controllers"]["pfc-stability"]
+    assert np.isfinite([c["roll_max_deg"], c["beta_min_deg"]]).all()
+
+
+def test_replay_of_a_bad_rate_or_controller_is_refused(tmp_path):
+    from aamr_pipeline.errors import DataError
+    from aamr_pipeline.replay.run import run_replay
+
+    with pytest.raises(DataError, match="--rate"):
+        run_replay(BUNDLED, tmp_path / "r", CFG, load_named("controllers"), rate=0.0)
+    with pytest.raises(DataError, match="--controller"):
+        run_replay(BUNDLED, tmp_path / "r", CFG, load_named("controllers"), "pid")
+    assert not (tmp_path / "r" / "replay").exists()

@@ -58,7 +58,7 @@ class GroundParams:
     fit_iterations: int = 3
     fit_band_sigma: float = 2.5  # ground: at most this many robust sigmas above the plane
     fit_band_min_m: float = 0.005  # ... and at least this band
-    fit_band_lines: int = 75  # robust sigma per group of this many scan lines; 0: grid-wide
+    fit_band_lines: int = 120  # robust sigma per group of this many scan lines; 0: grid-wide
     fit_min_weight: float = 0.5  # Gaussian-weighted returns in a window (1 at its centre)
     fit_twicing: bool = True  # add the residuals' own planes (cancels curvature bias)
     level_lines: bool = True  # level the scan lines (needs each return's scan index)
@@ -191,9 +191,28 @@ def _fill_and_smooth(ground: np.ndarray, label: np.ndarray, p: GroundParams) -> 
     return np.where(have, num / np.maximum(den, 1e-12), np.nan)
 
 
+def finish(steps):
+    """Run a generator of steps (:func:`build_dem_steps`) to its end; its result."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
 def build_dem(
     x, y, z, x0: float, y0: float, shape: tuple[int, int], p: GroundParams, line=None
 ) -> Dem:
+    """The ground grid of the returns (x, y, z) over ``shape`` cells from (x0, y0)."""
+    return finish(build_dem_steps(x, y, z, x0, y0, shape, p, line))
+
+
+def build_dem_steps(
+    x, y, z, x0: float, y0: float, shape: tuple[int, int], p: GroundParams, line=None
+):
+    """:func:`build_dem` as a generator: it yields between its steps (the first
+    surface, each iteration of the fit) and returns the Dem, so that a loop with a
+    deadline can spread one grid over several cycles (replay.ground)."""
     counts, lowest, highest, x_low, y_low = cell_statistics(x, y, z, x0, y0, p.cell_m, shape)
     label = np.where(counts > 0, GROUND, EMPTY).astype(np.uint8)
     ground = lowest.copy()
@@ -225,7 +244,8 @@ def build_dem(
     corr = np.nan_to_num(gx * (xc - x_low)) + np.nan_to_num(gy * (yc - y_low))
     heights = _fill_and_smooth(ground + corr, label, p)
     if p.estimator == "fit":
-        heights = fit_ground(x, y, z, x0, y0, heights, p, line)
+        yield
+        heights = yield from fit_ground_steps(x, y, z, x0, y0, heights, p, line)
     return Dem(
         heights=heights,
         counts=counts,
@@ -472,10 +492,10 @@ def _band(r: np.ndarray, p: GroundParams) -> float:
 def band_blocks(line, p: GroundParams) -> tuple[np.ndarray, int] | None:
     """Each return's group for the band's robust sigma: its scan line's group of
     ``fit_band_lines`` consecutive lines (a strip across the whole corridor, mostly
-    ground even where grass grows), numbered 0..n-1; None: one group, the whole grid
-    (no scan indices, or ``fit_band_lines`` 0). A group's sigma depends only on the
-    returns of its lines, so a grid over a part of the run gives its returns the bands
-    a grid over all of it gives them, once their lines are in (replay.ground)."""
+    ground even where grass grows), numbered 0..n-1 in line order; None: one group, the
+    whole grid (no scan indices, or ``fit_band_lines`` 0). A group's sigma depends only
+    on the returns of its lines, so a grid that holds a whole group gives its returns
+    the bands a grid over the whole run gives them."""
     if line is None or not p.fit_band_lines > 0:
         return None
     key = np.asarray(line, dtype=np.int64) // int(p.fit_band_lines)
@@ -505,9 +525,9 @@ def _group_median(v: np.ndarray, g: np.ndarray, n: int, lo: float = -_MEDIAN_SPA
 
 
 def _bands(r: np.ndarray, use: np.ndarray, blocks, p: GroundParams):
-    """The band of every return: :func:`_band` of the residuals ``r[use]`` of its block
-    (``blocks``, :func:`band_blocks`), or of all of them when ``blocks`` is None. A
-    block without a residual in use gets the least band."""
+    """The band of every return: :func:`_band` of the residuals ``r[use]`` of its line
+    group (``blocks``, :func:`band_blocks`), or of all of them when ``blocks`` is None.
+    A group without a residual in use gets the least band."""
     if blocks is None:
         return _band(r[use], p)
     gid, n = blocks
@@ -518,7 +538,7 @@ def _bands(r: np.ndarray, use: np.ndarray, blocks, p: GroundParams):
     return np.maximum(p.fit_band_min_m, p.fit_band_sigma * sigma)[gid]
 
 
-def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams, blocks=None) -> np.ndarray:
+def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams, blocks=None):
     """z with every scan line moved by its mean residual against wider local planes
     (``level_sigma_cells``), iterated; a line's own share of the planes is small there."""
     _, lid = np.unique(line, return_inverse=True)
@@ -539,10 +559,16 @@ def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams, blocks=None) -> n
         # varies slowly along the run, the INS's high-rate noise does not.
         off = off - ndimage.gaussian_filter1d(off, p.level_highpass_lines, mode="nearest")
         z = z - off[lid]
+        yield
     return z
 
 
 def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams, line=None):
+    """:func:`fit_ground_steps` run to its end."""
+    return finish(fit_ground_steps(x, y, z, x0, y0, first, p, line))
+
+
+def fit_ground_steps(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams, line=None):
     """Heights at the cell centres from the ground returns around them.
 
     ``first`` is the surface of the lowest returns (rejected, filled, smoothed); the
@@ -577,7 +603,7 @@ def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams
     cid = iy * nx + ix
     blocks = band_blocks(None if line is None else np.asarray(line)[cand], p)
     if line is not None and p.level_lines:
-        zs = _level_lines(cid, dx, dy, zs, np.asarray(line)[cand], shape, p, blocks)
+        zs = yield from _level_lines(cid, dx, dy, zs, np.asarray(line)[cand], shape, p, blocks)
     bands = _Bands(cid, shape, _half(p.fit_sigma_cells))
     pidx = bands.of_cells(cid)
     w = np.ones(xs.size)
@@ -589,6 +615,7 @@ def fit_ground(x, y, z, x0: float, y0: float, first: np.ndarray, p: GroundParams
             return first
         band = _bands(r, fin & (w > 0), blocks, p) if p.reject else np.inf
         w = (fin & (r <= band)).astype(float)
+        yield
     if p.fit_twicing:  # the residuals' own local planes, added back
         r0 = np.where(np.isfinite(r), r, 0.0)
         _, _, cr = _local_planes(bands, pidx, dx, dy, r0, w, p)

@@ -31,7 +31,7 @@ from .contacts import (
     uniform_l_grid,
     wheel_first_seen,
 )
-from .ground import Dem, GroundParams, build_dem, corridor_mask, grid_extent
+from .ground import Dem, GroundParams, build_dem, grid_extent
 from .mesh import MeshReport, grid_mesh, simplify
 
 
@@ -126,15 +126,18 @@ def _in_box(cloud: Cloud, boxes, bx0, bx1, by0, by1) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
 
-def _near_stretch(x, y, path, la: float, lb: float, half_width_m: float, cell_m=0.25):
+def near_stretch(x, y, path, la: float, lb: float, half_width_m: float, cell_m=0.25):
     """Which of the points (x, y) lie within about ``half_width_m`` of the path and
     nearest to it at l in [la, lb]: ``path`` is (l, x, y), sampled densely (INS
     records) and reaching ``half_width_m`` beyond both ends. The path's cells on a grid
     of ``cell_m``, each point's distance to the nearest one and that one's l (Euclidean
     distance transform); a point up to two cells farther, or nearest just outside
-    [la, lb], may be kept, none nearer is lost."""
+    [la, lb], may be kept, none nearer is lost. Returns that mask and the mask of the
+    distance test alone."""
     pl, px, py = path
-    x0, y0 = min(x.min(), px.min()) - cell_m, min(y.min(), py.min()) - cell_m
+    # On the lattice of cell_m: every tile's grid and the one grid bin the path alike.
+    x0 = np.floor(min(x.min(), px.min()) / cell_m - 1.0) * cell_m
+    y0 = np.floor(min(y.min(), py.min()) / cell_m - 1.0) * cell_m
     nx = int((max(x.max(), px.max()) - x0) / cell_m) + 2
     ny = int((max(y.max(), py.max()) - y0) / cell_m) + 2
     l_at = np.full((ny, nx), np.nan)
@@ -146,11 +149,8 @@ def _near_stretch(x, y, path, la: float, lb: float, half_width_m: float, cell_m=
     jy = ((y - y0) / cell_m).astype(np.int64)
     jx = ((x - x0) / cell_m).astype(np.int64)
     l_near = l_at[jy, jx]
-    return (
-        (dist[jy, jx] <= half_width_m + 2 * cell_m)
-        & (l_near >= la - 2 * cell_m)
-        & (l_near <= lb + 2 * cell_m)
-    )
+    lateral = dist[jy, jx] <= half_width_m + 2 * cell_m
+    return lateral & (l_near >= la - 2 * cell_m) & (l_near <= lb + 2 * cell_m), lateral
 
 
 def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile, np.ndarray]]:
@@ -164,7 +164,8 @@ def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile
     w = tc.corridor_half_width_m
     cells = ((np.ptp(tx) + 2 * w) * (np.ptp(ty) + 2 * w)) / cell_m**2
     if cells <= tc.max_single_grid_cells:
-        keep = corridor_mask(cloud.x, cloud.y, tx, ty, w)
+        # The corridor as the tiles draw it (their line groups hold the same returns).
+        _, keep = near_stretch(cloud.x, cloud.y, (l_traj, tx, ty), -np.inf, np.inf, w)
         if not keep.any():
             raise DataError(f"{cloud.source}: no return lies within {w} m of the trajectory")
         return [(_Tile(l_grid, None), np.flatnonzero(keep))]
@@ -189,11 +190,18 @@ def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile
         sel = _in_box(cloud, boxes, bx0, bx1, by0, by1)
         # The box also holds the ground of the stretches before and after this one (all
         # of it where the path runs diagonally): a tile's returns are those nearest to
-        # its own stretch, a metre more at either end.
+        # its own stretch, a metre more at either end, and the rest of their line groups.
         if sel.size:
             ext = (l_traj >= la - 2.0 - w) & (l_traj <= lb + 2.0 + w)
             path = (l_traj[ext], tx[ext], ty[ext])
-            sel = sel[_near_stretch(cloud.x[sel], cloud.y[sel], path, la - 1.0, lb + 1.0, w)]
+            near, lateral = near_stretch(cloud.x[sel], cloud.y[sel], path, la - 1.0, lb + 1.0, w)
+            lines = tc.fit_band_lines
+            if lines and near.any():
+                # Whole groups of scan lines: a group's ground band is its own returns'
+                # (model.ground._bands), the same in every tile that holds it.
+                g = cloud.scan[sel] // lines
+                near = lateral & np.isin(g, np.unique(g[near]))
+            sel = sel[near]
         if sel.size == 0:
             raise DataError(
                 f"{cloud.source}: no return near the trajectory for l in "

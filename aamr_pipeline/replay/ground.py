@@ -34,20 +34,21 @@ from ..model.contacts import (
     uniform_l_grid,
     wheel_first_seen,
 )
-from ..model.ground import Dem, build_dem, grid_extent
-from ..model.run import ground_params
+from ..model.ground import Dem, build_dem_steps, grid_extent
+from ..model.run import ground_params, near_stretch
 from ..robot.contact import enveloped
 
 FIRST_SEEN_MARGIN_M = 0.10  # model.contacts.wheel_first_seen's footprint margin
 
 
-@dataclass
-class Update:
-    """What one update redid: the grid, the planes' indices, the returns it used."""
-
-    dem: Dem | None
-    planes: np.ndarray  # indices into OnlineGround.l
-    returns: int
+def _steps(gen):
+    """Yield "ground" for every step of a model.ground step generator; its result."""
+    while True:
+        try:
+            next(gen)
+        except StopIteration as done:
+            return done.value
+        yield "ground"
 
 
 @dataclass
@@ -71,6 +72,7 @@ class OnlineGround:
         self.p = ground_params(self.cfg)
         pl = self.plan["l"].to_numpy(float)
         self._path_l = pl
+        self._path_x, self._path_y = self.plan["x"].to_numpy(float), self.plan["y"].to_numpy(float)
         self._tree = cKDTree(np.column_stack([self.plan["x"], self.plan["y"]]))
         self.l = uniform_l_grid(pl[0], pl[-1], tc.plane_step_m)
         n = self.l.size
@@ -87,6 +89,9 @@ class OnlineGround:
         self._scan = np.empty(0, dtype=np.int64)
         self._new_lo, self._new_hi = np.inf, -np.inf
         self.updates = 0
+        self.l_robot = -np.inf  # where the robot is (forget_behind)
+        self.dem: Dem | None = None  # the last grid built
+        self.changed = (n, -1)  # the planes written since the caller last looked (lo, hi)
 
     # ------------------------------------------------------------------ returns in
     def receive(self, points: dict) -> int:
@@ -95,11 +100,22 @@ class OnlineGround:
         x, y = np.asarray(points["x"], float), np.asarray(points["y"], float)
         if x.size == 0:
             return 0
-        d, i = self._tree.query(np.column_stack([x, y]), distance_upper_bound=self.width_m)
-        keep = np.isfinite(d)
-        if not keep.any():
+        w = self.width_m
+        d, i = self._tree.query(np.column_stack([x, y]), distance_upper_bound=w + 1.0)
+        keep = np.flatnonzero(np.isfinite(d))
+        if keep.size == 0:
             return 0
+        # The model's corridor (model.run.near_stretch on the path's lattice): the path
+        # near these returns is all of it that can be nearest to one of them.
         l_near = self._path_l[i[keep]]
+        pl = self._path_l
+        piece = (pl >= l_near.min() - w - 2.0) & (pl <= l_near.max() + w + 2.0)
+        _, lateral = near_stretch(
+            x[keep], y[keep], (pl[piece], self._path_x[piece], self._path_y[piece]), -np.inf, np.inf, w
+        )
+        keep, l_near = keep[lateral], l_near[lateral]
+        if keep.size == 0:
+            return 0
         new = {
             "x": x[keep],
             "y": y[keep],
@@ -119,14 +135,22 @@ class OnlineGround:
             self._new_lo = min(self._new_lo, float(self._cols["l"][same].min()))
             self._new_hi = max(self._new_hi, float(self._cols["l"][same].max()))
         self.held = self._scan.size
-        return int(keep.sum())
+        return int(keep.size)
 
     def forget_behind(self, l_robot: float) -> None:
-        """Drop the returns too far behind the robot to reach a plane still ahead."""
+        """Drop the returns too far behind the robot to reach a plane still ahead (whole
+        line groups: a group's band needs all of its returns); planes more than a metre
+        behind the robot are not refitted any more."""
+        self.l_robot = l_robot
         lo = l_robot - self.back_m - self.front_m - 2 * self.reach_m - self.behind_m
         keep = self._cols["l"] >= lo
         if keep.all():
             return
+        if self.lines:
+            g = self._scan // self.lines
+            keep = np.isin(g, np.unique(g[keep]))
+            if keep.all():
+                return
         for k in self._cols:
             self._cols[k] = self._cols[k][keep]
         self._scan = self._scan[keep]
@@ -137,19 +161,26 @@ class OnlineGround:
         return self._new_hi >= self._new_lo
 
     # ------------------------------------------------------------------ the updates
-    def update_ground(self) -> Update:
-        """The grid over the footprints the returns since the last update can reach
-        (model.ground.build_dem on every return held there); no planes yet."""
-        if not self.pending:
-            return Update(None, np.zeros(0, dtype=np.int64), 0)
+    def start_update(self):
+        """One update as a generator of steps: it yields "ground" after each step of
+        the grid (model.ground.build_dem_steps) and "theta" after the planes' first
+        seen times and after each chunk of ``chunk`` planes, so that a loop with a
+        deadline runs one step per cycle. What it redoes is fixed when it starts: the
+        returns since the last update, the planes they can reach (the estimator's reach
+        and their line groups, whose band they share) and every return held around
+        those planes."""
         a, b = self._new_lo, self._new_hi
         self._new_lo, self._new_hi = np.inf, -np.inf
         self.updates += 1
+        return self._update(a, b)
+
+    def _update(self, a: float, b: float, chunk: int = 25):
+        tc, fp = self.cfg.terrain, self.cfg.footprint
         # Planes with l - back - reach <= l_return <= l + front + reach.
         la, lb = a - self.front_m - self.reach_m, b + self.back_m + self.reach_m
-        idx = np.flatnonzero((self.l >= la) & (self.l <= lb))
+        idx = np.flatnonzero((self.l >= max(la, self.l_robot - 1.0)) & (self.l <= lb))
         if idx.size == 0:
-            return Update(None, idx, 0)
+            return
         ga = self.l[idx[0]] - self.back_m - 2 * self.reach_m
         gb = self.l[idx[-1]] + self.front_m + 2 * self.reach_m
         inside = (self._cols["l"] >= ga) & (self._cols["l"] <= gb)
@@ -158,54 +189,53 @@ class OnlineGround:
             inside |= np.isin(g, np.unique(g[inside]))
         sel = np.flatnonzero(inside)
         if sel.size == 0:
-            return Update(None, idx, 0)
-        x, y, z = (self._cols[k][sel] for k in ("x", "y", "z"))
-        x0, y0, shape = grid_extent(x, y, self.p.cell_m)
-        dem = build_dem(x, y, z, x0, y0, shape, self.p, self._scan[sel])
-        self._last = (dem, sel)
-        return Update(dem, idx, int(sel.size))
-
-    def update_planes(self, up: Update) -> np.ndarray:
-        """theta at the planes ``up`` names, on its grid (model.contacts.plane_sequence),
-        with their observed_at; returns the indices of the planes that changed."""
-        if up.dem is None or up.planes.size == 0:
-            return np.zeros(0, dtype=np.int64)
-        tc, fp = self.cfg.terrain, self.cfg.footprint
-        dem, sel = self._last
-        grid = dem.grid()
-        idx = up.planes
-        planes, c = plane_sequence(
-            self.plan,
-            grid,
-            fp.wheels_xy_m,
-            fp.wheel_radius_m,
-            fp.wheel_width_m,
-            self.l[idx],
-            min_coverage=tc.min_wheel_coverage,
-            along_m=tc.contact_along_m,
-        )
+            return
         x, y, z, t = (self._cols[k][sel] for k in ("x", "y", "z", "t"))
+        x0, y0, shape = grid_extent(x, y, self.p.cell_m)
+        dem = yield from _steps(build_dem_steps(x, y, z, x0, y0, shape, self.p, self._scan[sel]))
+        self.dem = dem
+        yield "ground"
+        grid = dem.grid()
         h_at, ok_at = grid.sample(x, y)
         ground = ok_at & (z - h_at < self.p.max_above_m)
-        first = first_seen_grid(x[ground], y[ground], t[ground], dem.x0, dem.y0, dem.cell_m, dem.heights.shape)
-        wf = wheel_first_seen(
-            first,
-            dem.x0,
-            dem.y0,
-            dem.cell_m,
-            c["cx"],
-            c["cy"],
-            planes.yaw.to_numpy(),
-            fp.wheel_radius_m,
-            fp.wheel_width_m,
-        )
-        ok = planes["valid"].to_numpy(bool)
-        obs = observed_at(wf)
-        self.valid[idx] = ok
-        for name in ("h", "roll", "pitch"):
-            getattr(self, name)[idx] = np.where(ok, planes[name].to_numpy(float), np.nan)
-        self.observed_at[idx] = np.where(ok & np.isfinite(obs), obs, np.nan)
-        return idx
+        first = first_seen_grid(x[ground], y[ground], t[ground], x0, y0, dem.cell_m, shape)
+        yield "theta"
+        for at in range(0, idx.size, chunk):
+            part = idx[at : at + chunk]
+            planes, c = plane_sequence(
+                self.plan,
+                grid,
+                fp.wheels_xy_m,
+                fp.wheel_radius_m,
+                fp.wheel_width_m,
+                self.l[part],
+                min_coverage=tc.min_wheel_coverage,
+                along_m=tc.contact_along_m,
+            )
+            wf = wheel_first_seen(
+                first,
+                x0,
+                y0,
+                dem.cell_m,
+                c["cx"],
+                c["cy"],
+                planes.yaw.to_numpy(),
+                fp.wheel_radius_m,
+                fp.wheel_width_m,
+            )
+            ok = planes["valid"].to_numpy(bool)
+            obs = observed_at(wf)
+            self.valid[part] = ok
+            for name in ("h", "roll", "pitch"):
+                getattr(self, name)[part] = np.where(ok, planes[name].to_numpy(float), np.nan)
+            self.observed_at[part] = np.where(ok & np.isfinite(obs), obs, np.nan)
+            self.changed = (min(self.changed[0], int(part[0])), max(self.changed[1], int(part[-1])))
+            yield "theta"
+
+    def update(self) -> None:
+        """An update of the returns since the last one, run to its end."""
+        for _ in self.start_update():
+            pass
 
     # ------------------------------------------------------------------ theta as known
     def enveloped_at(self, lo: int, hi: int, patch_m: float) -> dict[str, np.ndarray]:

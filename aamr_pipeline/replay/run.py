@@ -1,15 +1,17 @@
 """`aamr replay`: the robot's loop as the log plays.
 
-The dataset's INS records and laser scans arrive in time order (online.arrivals: a
-record at its time, a scan once its last beam is measured). A cycle runs every T
-(``[simulation] step_s``, 0.02 s) of log time:
+The dataset's INS records and laser scans arrive in time order (a record at its time,
+a scan once its last beam is measured, online.arrivals' rule). A cycle runs every T
+(``[simulation] step_s``, 0.02 s) of log time, after every arrival up to its instant:
 
 1. registration: each scan whose last beam the INS has reached is registered
    (online.OnlineRegistration, ingest's core) and its returns go to the ground model;
-2. ground update (every ``ground_update_s``): the grid rebuilt where new returns fell
-   (ground.OnlineGround.update_ground, the model stage's estimator);
-3. theta update: the planes over that ground refitted, and the window of planes ahead
-   of the robot handed to the controller (enveloped by the tyres, as in simulate);
+2. ground update: one step of the update in progress (ground.OnlineGround.start_update:
+   the model stage's estimator over the ground the new returns reach); a new update
+   starts every ``ground_update_s`` when returns have arrived and the last one is done;
+3. theta update: the planes over that ground refitted (the update's last steps, a chunk
+   of planes per cycle), and the window of planes ahead of the robot handed to the
+   controller (enveloped by the tyres, as in simulate);
 4. controller step (inside the analysed window): the controller decides on the planes
    known now (control.OnlinePFC and friends), the legs move d(k+1) = d(k) + T u(k).
 
@@ -18,9 +20,18 @@ ground model holds it when the robot is there; Table 1 comes from simulate.evalu
 ``rate``: 1.0 plays in real time (a cycle waits for its instant), None as fast as it
 goes (the real-time factor is reported).
 
-Writes RUN/replay/: latency.parquet (one row per cycle: what each step took),
-timeseries.parquet (simulate's columns), summary.json (Table 1's row, the latency
-summary, the real-time factor, peak memory, the faults counted).
+Faults, each by a rule (docs/replay.md): an INS record not newer than the last one is
+dropped and counted; a scan waits for the INS to reach its last beam, and a scan still
+waiting when the INS jumps past a gap loses the beams in the gap (ingest's rule); when
+the laser stops, the ground known holds and the controller goes on with the planes
+known, the last one held beyond (the sensor preview's rule), and the steps without a
+new scan for ``laser_silence_s`` are counted.
+
+Writes RUN/replay/ (under a temporary name, renamed when complete): latency.parquet
+(one row per cycle: what each step took), timeseries.parquet (simulate's columns, the
+controller and std), planes.parquet (theta(l) as known at the end), recording.rrd, and
+summary.json (Table 1's rows, the latency summary, the real-time factor, peak memory,
+the faults counted).
 """
 
 from __future__ import annotations
@@ -41,6 +52,17 @@ from .ground import OnlineGround
 from .online import POSE, OnlineRegistration, scan_rows, scan_span
 
 STEPS = ("registration", "ground", "theta", "controller")
+LATENCY_COLUMNS = (
+    "t",
+    "step",
+    "scans",
+    "registration_s",
+    "ground_s",
+    "theta_s",
+    "controller_s",
+    "cycle_s",
+    "returns_held",
+)
 
 
 def _peak_rss_mb() -> float:
@@ -49,9 +71,9 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _arrival_stream(poses_t: np.ndarray, blocks, reg):
+def arrival_stream(poses_t: np.ndarray, blocks, reg):
     """(kind, time, payload) in arrival order: poses at their times, scans at their last
-    beam's time; the laser log is read block by block."""
+    beam's time; the laser log is read block by block (memory does not grow with it)."""
     i, n = 0, poses_t.size
     for block in blocks:
         first, last = scan_span(block, reg)
@@ -65,6 +87,271 @@ def _arrival_stream(poses_t: np.ndarray, blocks, reg):
         i += 1
 
 
+class Replay:
+    """One replay: the sources, the online stages, the controller and what they log."""
+
+    def __init__(self, dataset: Path, cfg: AamrConfig, ccfg: ControllersConfig, controller: str,
+                 ground_update_s: float, reach_m: float, laser_silence_s: float = 1.0):
+        from ..along import pose_at
+        from ..ingest.run import (
+            IngestOptions,
+            open_sources,
+            read_navigation,
+            registration,
+            trajectory_table,
+        )
+        from ..simulate.run import time_grid
+
+        opts = IngestOptions()
+        self.src = src = open_sources(dataset, opts)
+        self.nav = read_navigation(src, cfg.ingest)
+        self.reg = registration(src, self.nav, cfg.ingest, opts)
+        self.plan = trajectory_table(self.nav, src, cfg.ingest).to_pandas()
+        self.window = tuple(src.spec.analysis.window_l_m or cfg.simulation.window_l_m)
+        self.cfg, self.ccfg, self.name = cfg, ccfg, controller
+        self.T = T = cfg.simulation.step_s
+        self.t_steps = time_grid(self.plan, self.window, T)
+        K = self.K = self.t_steps.size
+        path = pose_at(self.t_steps, self.plan)
+        self.ctx = online_context(self.t_steps, path["l"], path["x"], path["y"], path["yaw"], cfg)
+        self.ctrl = online_controller(controller, ccfg)
+        self.d = np.empty((K, 2))
+        self.u = np.zeros((K, 2))
+        self.d[0] = np.asarray(cfg.robot.d0_m, dtype=float)
+        self.plant = {k: np.full(K, np.nan) for k in ("h", "roll", "pitch")}
+        self.coincident: list[list[int]] = [[] for _ in range(K)]
+        self.body = BodyState(T, cfg.contact)
+        self.ground = OnlineGround(self.plan, cfg, reach_m=reach_m)
+        self.online = OnlineRegistration(self.reg)
+        horizon = max(ccfg.pfc.horizon_orientation_s, ccfg.pfc.horizon_stability_s)
+        self.N = int(round(horizon / T))
+        self.due = ground_update_s - 1e-9
+        self.silence = laser_silence_s
+        self.rows: list[tuple] = []
+        self.tally = {
+            "scans": 0,
+            "points": 0,
+            "late_poses": 0,
+            "ground_updates": 0,
+            "steps_without_laser": 0,
+        }
+        self.waiting: deque = deque()
+        self.job = None
+        self.last_update = -np.inf
+        self.last_scan_t = -np.inf
+        self.reg_s, self.scans = 0.0, 0
+        self.view = None
+
+    # ------------------------------------------------------------------ arrivals
+    def receive(self, kind: int, payload) -> None:
+        if kind == POSE:
+            p = self.nav.poses
+            self.online.receive_pose(float(p.t[payload]), p.position[payload], p.quat[payload])
+        else:
+            self.waiting.append(payload)
+        self._register_ready()
+
+    def _register_ready(self, final: bool = False) -> None:
+        while self.waiting and (final or self.online.ready(self.waiting[0][2])):
+            scan, first, last = self.waiting.popleft()
+            a = time.perf_counter()
+            got = self.online.register(scan, first)
+            self.ground.receive(got.points)
+            self.reg_s += time.perf_counter() - a
+            self.scans += 1
+            self.last_scan_t = last
+            self.tally["scans"] += 1
+            self.tally["points"] += int(got.n_points)
+            if self.view is not None:
+                self.view.scans(last, got.points)
+
+    # ------------------------------------------------------------------ one cycle
+    def cycle(self, j: int) -> None:
+        T, K, ctx, ground = self.T, self.K, self.ctx, self.ground
+        t_c = self.t_steps[0] + j * T
+        k = j if 0 <= j < K else -1
+        c0 = time.perf_counter()
+        g_s = th_s = c_s = 0.0
+        if self.job is None and ground.pending and t_c - self.last_update >= self.due:
+            self.job = ground.start_update()
+            self.last_update = t_c
+            self.tally["ground_updates"] += 1
+        if self.job is not None:  # one step of the update in progress
+            a = time.perf_counter()
+            kind = next(self.job, None)
+            took = time.perf_counter() - a
+            if kind == "ground":
+                g_s = took
+            else:
+                th_s = took
+            if kind is None:
+                self.job = None
+                if self.view is not None and ground.dem is not None:
+                    self.view.at(t_c, float(np.interp(t_c, self.plan.t, self.plan.l)))
+                    self.view.ground(ground.dem)
+        if k >= 0:
+            a = time.perf_counter()
+            q_k, pv = self._preview(k, t_c)
+            b = time.perf_counter()
+            th_s += b - a
+            if k == 0:
+                self.ctrl.reset(ctx, self.d[0])
+                if hasattr(self.ctrl, "start"):
+                    self.ctrl.start(self.d[0])  # the compiled kernels loaded, not timed
+                b = time.perf_counter()
+            self._control(k)
+            c_s = time.perf_counter() - b
+            if t_c - self.last_scan_t > self.silence:
+                self.tally["steps_without_laser"] += 1
+            if self.view is not None:
+                self._show(k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s})
+        ground.forget_behind(float(np.interp(t_c, self.plan.t, self.plan.l)))
+        total = time.perf_counter() - c0 + self.reg_s
+        self.rows.append((t_c, k, self.scans, self.reg_s, g_s, th_s, c_s, total, ground.held))
+        self.reg_s, self.scans = 0.0, 0
+
+    def _preview(self, k: int, t_c: float):
+        """The planes known now over the robot's horizon, handed to the controller; the
+        plane under the robot (the plant's, and the body's state advanced on it)."""
+        ctx, ground = self.ctx, self.ground
+        l_k = ctx.l[k]
+        lo = int(np.searchsorted(ground.l, l_k - 1.0))
+        far = ctx.l[min(k + self.N + 2, self.K - 1)] + 1.0
+        hi = int(np.searchsorted(ground.l, far, side="right"))
+        pv = ground.enveloped_at(lo, hi, self.cfg.contact.tyre_patch_m)
+        if pv["l"].size == 0:
+            raise DataError(
+                f"{self.src.laser_path}: no ground is known around the robot at l = "
+                f"{l_k:.2f} m (t = {t_c:.2f} s) when the analysed window needs it"
+            )
+        ctx.set_preview(pv)
+        q_k = np.array([np.interp(l_k, pv["l"], pv[c]) for c in ("h", "roll", "pitch")])
+        ctx.state_back = self.body.advance(k, q_k)
+        self.plant["h"][k], self.plant["roll"][k], self.plant["pitch"][k] = q_k
+        return q_k, pv
+
+    def _control(self, k: int) -> None:
+        r, T, d, u = self.cfg.robot, self.T, self.d, self.u
+        if k > 0:
+            d[k] = d[k - 1] + T * u[k - 1]
+        cmd = np.clip(self.ctrl.step(k, d[k]), -r.u_max_m_s, r.u_max_m_s)
+        u[k] = (np.clip(d[k] + T * cmd, r.stroke_min_m, r.stroke_max_m) - d[k]) / T
+        pts = getattr(self.ctrl, "coincident", None)
+        if pts:
+            self.coincident[k] = [int(v) for v in pts[-1]]
+
+    def _show(self, k: int, t_c: float, q_k, pv, latency: dict) -> None:
+        from ..robot.model import pose, relative_roll
+
+        ctx, d, L = self.ctx, self.d[k], self.cfg.robot.width_m
+        self.view.at(t_c, float(ctx.l[k]))
+        p, R = pose(ctx.x[k], ctx.y[k], ctx.yaw[k], q_k[0], q_k[1], q_k[2], d[0], d[1], L)
+        ahead = pv["l"] >= ctx.l[k]
+        xy = np.interp(pv["l"][ahead], ctx.l, ctx.x), np.interp(pv["l"][ahead], ctx.l, ctx.y)
+        strip = np.column_stack([xy[0], xy[1], pv["h"][ahead]])
+        cp = None
+        if self.coincident[k]:
+            idx = np.minimum(k + np.asarray(self.coincident[k]), self.K - 1)
+            hh = np.interp(ctx.l[idx], pv["l"], pv["h"])
+            cp = np.column_stack([ctx.x[idx], ctx.y[idx], hh])
+        self.view.step(k, (p, R), d, strip, cp, latency | {"registration": self.rows[-1][3] if self.rows else 0.0})
+        self.view.series(float(np.degrees(q_k[1] + relative_roll(d[0], d[1], L))), d)
+
+    # ------------------------------------------------------------------ the whole log
+    def play(self, rate: float | None) -> float:
+        """Every arrival and cycle of the log; returns the wall time it took."""
+        from ..ingest.sources import iter_scans
+
+        src, T = self.src, self.T
+        p = self.nav.poses
+        blocks = iter_scans(src.laser_path, src.spec.laser, src.laser_format, 200)
+        t0 = self.t_steps[0]
+        t_first = float(min(p.t[0], t0))
+        j = int(np.floor((t_first - t0) / T))
+        wall0 = time.perf_counter()
+
+        def run_cycle(j: int) -> None:
+            if rate is not None:
+                wait = wall0 + (t0 + j * T - t_first) / rate - time.perf_counter()
+                if wait > 0:
+                    time.sleep(wait)
+            self.cycle(j)
+
+        for kind, t, payload in arrival_stream(p.t, blocks, self.reg):
+            while t > t0 + j * T:
+                run_cycle(j)
+                j += 1
+            self.receive(kind, payload)
+        self._register_ready(final=True)
+        while j < self.K:
+            run_cycle(j)
+            j += 1
+        if self.job is not None:  # the update in progress, to its end (planes.parquet)
+            for _ in self.job:
+                pass
+        if self.ground.pending:  # and the returns after it
+            self.ground.update()
+        self.tally["late_poses"] = self.online.late_poses
+        return time.perf_counter() - wall0
+
+    # ------------------------------------------------------------------ results
+    def results(self, wall: float, rate) -> tuple[dict, dict[str, pd.DataFrame]]:
+        from ..simulate.run import evaluate, series_table, summarise
+
+        cfg, ccfg, K, T, ctx = self.cfg, self.ccfg, self.K, self.T, self.ctx
+        robot = cfg.robot
+        plant = {"x": ctx.x, "y": ctx.y, "yaw": ctx.yaw, **self.plant}
+        lat = pd.DataFrame(self.rows, columns=list(LATENCY_COLUMNS))
+        steps = lat[lat.step >= 0]
+        series = {}
+        d0 = np.tile(np.asarray(robot.d0_m, float), (K, 1))
+        for name, dd, uu in ((self.name, self.d, self.u), ("std", d0, np.zeros((K, 2)))):
+            ev = evaluate(plant, dd[:, 0], dd[:, 1], robot, cfg.contact, T, ccfg.pfc.height_scale_m)
+            objective = "orientation" if name.endswith("orientation") or name == "std" else "stability"
+            series[name] = {
+                "d1": dd[:, 0],
+                "d2": dd[:, 1],
+                "u1": uu[:, 0],
+                "u2": uu[:, 1],
+                **ev,
+                "cost": ev[f"cost_{objective}"],
+                "solve_s": steps.controller_s.to_numpy() if name == self.name else np.zeros(K),
+                "coincident": self.coincident if name == self.name else [[] for _ in range(K)],
+            }
+        span = (self.rows[-1][0] - self.rows[0][0] + T) if self.rows else 0.0
+        summary = {
+            "dataset": str(self.src.ds.toml.parent),
+            "controller": self.name,
+            "rate": "max" if rate is None else rate,
+            "window_l_m": list(self.window),
+            "controllers": summarise(series, robot),
+            "latency": latency_summary(lat, T),
+            "log_s": span,
+            "wall_s": wall,
+            "real_time_factor": span / wall if wall > 0 else None,
+            "peak_rss_mb": _peak_rss_mb(),
+            "counts": self.tally | {"cycles": len(self.rows), "steps": K},
+        }
+        g = self.ground
+        tables = {
+            "latency.parquet": lat,
+            "timeseries.parquet": pd.concat(
+                [series_table(n, ctx, s) for n, s in series.items()], ignore_index=True
+            ),
+            "planes.parquet": pd.DataFrame(
+                {
+                    "l": g.l,
+                    "h": g.h,
+                    "roll": g.roll,
+                    "pitch": g.pitch,
+                    "valid": g.valid,
+                    "observed_at": g.observed_at,
+                }
+            ),
+        }
+        return summary, tables
+
+
 def run_replay(
     dataset: Path | str,
     run_dir: Path | str,
@@ -74,203 +361,55 @@ def run_replay(
     rate: float | None = None,
     ground_update_s: float = 0.2,
     reach_m: float = 0.5,
-    progress=None,
+    live: str | None = None,
+    record: bool = True,
 ) -> dict:
-    from ..ingest.run import (
-        IngestOptions,
-        open_sources,
-        read_navigation,
-        registration,
-        trajectory_table,
-    )
-    from ..ingest.sources import iter_scans
-    from ..simulate.run import evaluate, series_table, summarise, time_grid
+    """Replay ``dataset`` into ``run_dir``/replay/; returns the summary (summary.json).
+    ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served)."""
+    from ..control.registry import check_names
+    from .view import ReplayView
 
     if rate is not None and not rate > 0:
-        raise DataError(f"--rate {rate}: must be positive (or max)")
+        raise DataError(f"--rate {rate:g}: must be positive (or max)")
+    try:
+        check_names([controller])
+    except ValueError as err:
+        raise DataError(f"--controller: {err}") from None
     dataset, root = Path(dataset), Path(run_dir)
-    opts = IngestOptions()
-    src = open_sources(dataset, opts)
-    nav = read_navigation(src, cfg.ingest)
-    reg = registration(src, nav, cfg.ingest, opts)
-    plan = trajectory_table(nav, src, cfg.ingest).to_pandas()
-    win = tuple(src.spec.analysis.window_l_m or cfg.simulation.window_l_m)
-    T = cfg.simulation.step_s
-    t_steps = time_grid(plan, win, T)
-    K = t_steps.size
-    from ..along import pose_at
-
-    path = pose_at(t_steps, plan)
-    ctx = online_context(t_steps, path["l"], path["x"], path["y"], path["yaw"], cfg)
-    ctrl = online_controller(controller, ccfg)
-    robot = cfg.robot
-    d = np.empty((K, 2))
-    u = np.zeros((K, 2))
-    d[0] = np.asarray(robot.d0_m, dtype=float)
-    plant = {k: np.full(K, np.nan) for k in ("h", "roll", "pitch")}
-    body = BodyState(T, cfg.contact)
-    ground = OnlineGround(plan, cfg, reach_m=reach_m)
-    online = OnlineRegistration(reg)
-    patch = cfg.contact.tyre_patch_m
-    horizon = max(ccfg.pfc.horizon_orientation_s, ccfg.pfc.horizon_stability_s)
-    N = int(round(horizon / T))
-
-    p = nav.poses
-    blocks = iter_scans(src.laser_path, src.spec.laser, src.laser_format, 200)
-    stream = _arrival_stream(p.t, blocks, reg)
-    waiting: deque = deque()
-    rows: list[tuple] = []
-    tally = {"scans": 0, "points": 0, "late_poses": 0, "ground_updates": 0}
-    t_first = float(min(p.t[0], t_steps[0]))
-    j0 = int(np.floor((t_first - t_steps[0]) / T))
-    state = {"j": j0, "last_update": -np.inf, "reg_s": 0.0, "scans": 0}
-    wall0 = time.perf_counter()
-
-    def cycle(j: int) -> None:
-        t_c = t_steps[0] + j * T
-        k = j if 0 <= j < K else -1
-        c0 = time.perf_counter()
-        g_s = th_s = c_s = 0.0
-        if ground.pending and t_c - state["last_update"] >= ground_update_s - 1e-9:
-            a = time.perf_counter()
-            up = ground.update_ground()
-            b = time.perf_counter()
-            ground.update_planes(up)
-            g_s, th_s = b - a, time.perf_counter() - b
-            state["last_update"] = t_c
-            tally["ground_updates"] += 1
-        if k >= 0:
-            a = time.perf_counter()
-            l_k = ctx.l[k]
-            lo = int(np.searchsorted(ground.l, l_k - 1.0))
-            hi = int(np.searchsorted(ground.l, ctx.l[min(k + N, K - 1)] + 1.0, side="right"))
-            pv = ground.enveloped_at(lo, hi, patch)
-            if pv["l"].size == 0:
-                raise DataError(
-                    f"{src.laser_path}: no ground is known around the robot at l = {l_k:.2f} m "
-                    f"(t = {t_c:.2f} s) when the analysed window needs it"
-                )
-            ctx.set_preview(pv)
-            q_k = np.array([np.interp(l_k, pv["l"], pv[c]) for c in ("h", "roll", "pitch")])
-            ctx.state_back = body.advance(k, q_k)
-            plant["h"][k], plant["roll"][k], plant["pitch"][k] = q_k
-            b = time.perf_counter()
-            th_s += b - a
-            if k == 0:
-                ctrl.reset(ctx, d[0])
-                if hasattr(ctrl, "start"):
-                    ctrl.start(d[0])  # the compiled kernels loaded, not timed
-                b = time.perf_counter()
-            if k > 0:
-                d[k] = d[k - 1] + T * u[k - 1]
-            cmd = np.clip(ctrl.step(k, d[k]), -robot.u_max_m_s, robot.u_max_m_s)
-            u[k] = (np.clip(d[k] + T * cmd, robot.stroke_min_m, robot.stroke_max_m) - d[k]) / T
-            c_s = time.perf_counter() - b
-        ground.forget_behind(float(np.interp(t_c, plan.t, plan.l)))
-        total = time.perf_counter() - c0 + state["reg_s"]
-        rows.append((t_c, k, state["scans"], state["reg_s"], g_s, th_s, c_s, total, ground.held))
-        state["reg_s"], state["scans"] = 0.0, 0
-
-    def pace(t: float) -> None:
-        if rate is not None:
-            wait = wall0 + (t - t_first) / rate - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
-
-    def flush() -> None:
-        while waiting and online.ready(waiting[0][2]):
-            scan, first, _ = waiting.popleft()
-            a = time.perf_counter()
-            got = online.register(scan, first)
-            ground.receive(got.points)
-            state["reg_s"] += time.perf_counter() - a
-            state["scans"] += 1
-            tally["scans"] += 1
-            tally["points"] += int(got.n_points)
-
-    for kind, t, payload in stream:
-        while t > t_steps[0] + state["j"] * T:
-            pace(t_steps[0] + state["j"] * T)
-            cycle(state["j"])
-            state["j"] += 1
-        if kind == POSE:
-            online.receive_pose(float(p.t[payload]), p.position[payload], p.quat[payload])
-        else:
-            waiting.append(payload)
-        flush()
-    while state["j"] < K:
-        pace(t_steps[0] + state["j"] * T)
-        cycle(state["j"])
-        state["j"] += 1
-    wall = time.perf_counter() - wall0
-    tally["late_poses"] = online.late_poses
-
-    plant_terrain = {"x": ctx.x, "y": ctx.y, "yaw": ctx.yaw, **plant}
-    series = {}
-    for name, dd in ((controller, d), ("std", np.tile(np.asarray(robot.d0_m, float), (K, 1)))):
-        ev = evaluate(plant_terrain, dd[:, 0], dd[:, 1], robot, cfg.contact, T, ccfg.pfc.height_scale_m)
-        uu = u if name == controller else np.zeros((K, 2))
-        series[name] = {
-            "d1": dd[:, 0],
-            "d2": dd[:, 1],
-            "u1": uu[:, 0],
-            "u2": uu[:, 1],
-            **ev,
-            "cost": ev["cost_orientation"] if "orientation" in name else ev["cost_stability"],
-            "solve_s": np.zeros(K),
-            "coincident": [[] for _ in range(K)],
-        }
-    lat = pd.DataFrame(
-        rows,
-        columns=[
-            "t",
-            "step",
-            "scans",
-            "registration_s",
-            "ground_s",
-            "theta_s",
-            "controller_s",
-            "cycle_s",
-            "returns_held",
-        ],
-    )
-    ctl = lat[lat.step >= 0]
-    series[controller]["solve_s"] = ctl.controller_s.to_numpy()
-    table = summarise(series, robot)
-    summary = {
-        "dataset": str(dataset),
-        "controller": controller,
-        "rate": "max" if rate is None else rate,
-        "window_l_m": list(win),
-        "controllers": table,
-        "latency": latency_summary(lat, T),
-        "real_time_factor": float((rows[-1][0] - rows[0][0] + T) / wall) if rows else None,
-        "wall_s": wall,
-        "peak_rss_mb": _peak_rss_mb(),
-        "counts": tally | {"cycles": len(rows), "steps": K},
-        "ground_update_s": ground_update_s,
-    }
+    rp = Replay(dataset, cfg, ccfg, controller, ground_update_s, reach_m)
     rd = RunDir(root)
     root.mkdir(parents=True, exist_ok=True)
     with rd.lock(), atomic_dir(root / "replay", force=True) as tmp:
-        write_parquet(tmp / "latency.parquet", lat)
-        ts = pd.concat([series_table(n, ctx, s) for n, s in series.items()], ignore_index=True)
-        write_parquet(tmp / "timeseries.parquet", ts)
+        if record or live:
+            rp.view = ReplayView(
+                tmp / "recording.rrd", controller, live, cfg.robot.width_m, float(rp.plan.t.iloc[0])
+            )
+        wall = rp.play(rate)
+        summary, tables = rp.results(wall, rate)
+        for name, df in tables.items():
+            write_parquet(tmp / name, df)
         write_json(tmp / "summary.json", summary)
-        write_parquet(
-            tmp / "planes.parquet",
-            pd.DataFrame(
-                {
-                    "l": ground.l,
-                    "h": ground.h,
-                    "roll": ground.roll,
-                    "pitch": ground.pitch,
-                    "valid": ground.valid,
-                    "observed_at": ground.observed_at,
-                }
-            ),
-        )
+        if rp.view is not None:
+            rp.view.close(summary_markdown(summary))
     return summary
+
+
+def summary_markdown(s: dict) -> str:
+    lat = s["latency"]
+    rows = "\n".join(
+        f"| {k} | {v['median_ms']:.2f} | {v['p99_ms']:.2f} | {v['max_ms']:.2f} |"
+        for k, v in lat.items()
+        if isinstance(v, dict) and v.get("n")
+    )
+    c = s["controllers"][s["controller"]]
+    return (
+        f"# replay of {s['dataset']} ({s['controller']})\n\n"
+        f"dh max {c['dh_max_m'] * 100:.2f} cm, roll max {c['roll_max_deg']:.2f} deg, "
+        f"dgamma max {c['dgamma_max_deg']:.2f} deg, beta min {c['beta_min_deg']:.2f} deg\n\n"
+        f"| step | median ms | p99 ms | max ms |\n|---|---|---|---|\n{rows}\n\n"
+        f"cycles past the {lat['deadline_ms']:.0f} ms deadline: {lat['cycles_past_deadline']} "
+        f"of {lat['cycles']}; real-time factor {s['real_time_factor']:.1f}\n"
+    )
 
 
 def latency_summary(lat: pd.DataFrame, T: float) -> dict:

@@ -1,0 +1,152 @@
+"""The replay as a Rerun recording, written as it plays: RUN/replay/recording.rrd, and
+streamed live to a viewer with ``--view`` (a native viewer spawned) or ``--web`` (the
+web viewer served on 127.0.0.1).
+
+What it holds, on the report's timelines (``time`` from the log's start, ``distance``
+in mm of l) and in the report's layout (report.recording's blueprint): the cloud as it
+grows (a layer per second of scans, every third return), the ground grid of the last update, the planes
+known ahead of the robot, the robot (body, legs, wheels), the PFC's coincident points,
+and the latency of every step (plots/latency).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..control.registry import REGISTRY
+
+
+def _colour(name: str):
+    return REGISTRY[name].colour if name in REGISTRY else (200, 200, 200)
+
+
+class ReplayView:
+    """One replay's recording: ``path`` (the .rrd written), ``live`` None, "view" or
+    "web"."""
+
+    def __init__(self, path: Path, name: str, live: str | None, width_m: float, t_ref: float):
+        import rerun as rr
+        import rerun.blueprint as rrb
+
+        from ..report.recording import height_colours
+
+        self.rr, self._heights = rr, height_colours
+        self.rec = rr.RecordingStream("aamr-pipeline", recording_id=f"replay:{name}")
+        plots = [
+            rrb.TimeSeriesView(origin="plots/latency", name="latency (ms)"),
+            rrb.TimeSeriesView(origin="plots/roll", name="body roll on the plane known (deg)"),
+            rrb.TimeSeriesView(origin="plots/legs", name="legs d (m)"),
+        ]
+        self.blueprint = rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Vertical(
+                    rrb.Spatial3DView(origin="world", name="ground and robot, online"),
+                    rrb.TextDocumentView(origin="summary", name="replay"),
+                    row_shares=[3, 1],
+                ),
+                rrb.Vertical(*plots),
+                column_shares=[3, 2],
+            ),
+            collapse_panels=True,
+        )
+        sinks = [rr.FileSink(str(path))]
+        self.url = None
+        if live == "view":
+            self.rec.spawn(connect=False, default_blueprint=self.blueprint)
+            sinks.append(rr.GrpcSink())
+        elif live == "web":
+            server = rr.GrpcServerSink(bind_ip="127.0.0.1")
+            sinks.append(server)
+            self.url = server.uri
+        self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+        if live == "web":
+            rr.serve_web_viewer(connect_to=self.url, open_browser=False)
+        self.width_m, self.t_ref = width_m, t_ref
+        self._layer, self._layer_pts = -1, []
+        rec = self.rec
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for step, rgb in (
+            ("registration", (31, 119, 180)),
+            ("ground", (140, 86, 75)),
+            ("theta", (44, 160, 44)),
+            ("controller", (214, 39, 40)),
+        ):
+            rec.log(f"plots/latency/{step}", rr.SeriesLines(colors=rgb, names=step), static=True)
+        rgb = _colour(name)
+        rec.log(f"plots/roll/{name}", rr.SeriesLines(colors=rgb, names=f"{name} roll"), static=True)
+        for leg in ("d1", "d2"):
+            rec.log(f"plots/legs/{leg}", rr.SeriesLines(names=leg), static=True)
+        rec.log(
+            "world/robot/body",
+            rr.Boxes3D(half_sizes=[[0.35, width_m / 2, 0.08]], colors=rgb),
+            static=True,
+        )
+        self.name = name
+
+    def at(self, t: float, l: float) -> None:
+        self.rec.set_time("time", duration=t - self.t_ref)
+        self.rec.set_time("distance", sequence=int(round(l * 1000)))
+
+    def scans(self, t: float, points: dict) -> None:
+        """Registered returns: one layer of the cloud per second of log."""
+        layer = int(np.floor(t - self.t_ref))
+        self._layer_pts.append(
+            np.column_stack([points["x"][::3], points["y"][::3], points["z"][::3]])
+        )
+        if layer != self._layer:
+            self._flush_layer()
+            self._layer = layer
+
+    def _flush_layer(self) -> None:
+        if not self._layer_pts:
+            return
+        p = np.concatenate(self._layer_pts)
+        self._layer_pts = []
+        if p.size:
+            self.rec.log(
+                f"world/cloud/{max(self._layer, 0):05d}",
+                self.rr.Points3D(p, colors=self._heights(p[:, 2]), radii=0.01),
+            )
+
+    def ground(self, dem) -> None:
+        """The grid of the last update, its valid cells as points coloured by height."""
+        g = dem.grid()
+        X, Y = g.node_xy()
+        ok = g.valid_mask()
+        if ok.any():
+            z = g.heights[ok]
+            self.rec.log(
+                "world/ground",
+                self.rr.Points3D(np.column_stack([X[ok], Y[ok], z]), colors=self._heights(z), radii=0.02),
+            )
+
+    def step(self, k, pose, d, planes_ahead, coincident, latency: dict) -> None:
+        """One control step: the robot, the planes ahead, the coincident points and the
+        latencies (ms)."""
+        rr, rec = self.rr, self.rec
+        p, R = pose
+        rec.log("world/robot", rr.Transform3D(translation=p, mat3x3=R))
+        L = self.width_m
+        legs = np.array([[0, L / 2, 0], [0, L / 2, -d[0]], [0, -L / 2, -d[1]], [0, -L / 2, 0]])
+        rec.log("world/robot/legs", rr.LineStrips3D([legs], colors=_colour(self.name)))
+        if planes_ahead is not None and len(planes_ahead):
+            rec.log("world/planes_ahead", rr.LineStrips3D([planes_ahead], colors=(255, 200, 0)))
+        if coincident is not None and len(coincident):
+            rec.log("world/coincident", rr.Points3D(coincident, radii=0.05, colors=_colour(self.name)))
+        for s, v in latency.items():
+            rec.log(f"plots/latency/{s}", rr.Scalars(v * 1e3))
+
+    def series(self, roll_deg: float, d) -> None:
+        rec, rr = self.rec, self.rr
+        rec.log(f"plots/roll/{self.name}", rr.Scalars(roll_deg))
+        rec.log("plots/legs/d1", rr.Scalars(float(d[0])))
+        rec.log("plots/legs/d2", rr.Scalars(float(d[1])))
+
+    def close(self, summary_md: str) -> None:
+        self._flush_layer()
+        self.rec.log("summary", self.rr.TextDocument(summary_md, media_type="text/markdown"), static=True)
+        self.rec.flush()
+        self.rec.disconnect()
+
