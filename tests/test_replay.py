@@ -132,44 +132,65 @@ def test_a_late_pose_is_dropped_and_counted():
 REPLAY_CONTROLLERS = ("pfc-stability", "pfc-orientation")
 
 
-@pytest.fixture(scope="module")
-def offline_sensor(tmp_path_factory):
-    """The bundled sample through the offline pipeline, simulated with the sensor
-    preview (only the planes the laser had seen)."""
+def _offline_and_replayed(tmp, cfg, names):
+    """The bundled sample through the offline pipeline simulated with the sensor
+    preview (only the planes the laser had seen), and replayed under each of ``names``."""
     from aamr_pipeline.pipeline import run_pipeline
+    from aamr_pipeline.replay.run import run_replay
     from aamr_pipeline.simulate.run import run_simulate
 
-    run = tmp_path_factory.mktemp("offline") / "run"
     ccfg = load_named("controllers")
-    run_pipeline(BUNDLED, run, CFG, ccfg, force=True)
-    return run_simulate(run, CFG, ccfg, list(REPLAY_CONTROLLERS) + ["std"], preview="sensor")
+    run_pipeline(BUNDLED, tmp / "offline", cfg, ccfg, force=True)
+    offline = run_simulate(tmp / "offline", cfg, ccfg, list(names) + ["std"], preview="sensor")
+    replays = {n: (tmp / n, run_replay(BUNDLED, tmp / n, cfg, ccfg, n)) for n in names}
+    return offline, replays
 
 
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory):
-    from aamr_pipeline.replay.run import run_replay
+    return _offline_and_replayed(tmp_path_factory.mktemp("replay"), CFG, REPLAY_CONTROLLERS)
 
-    ccfg = load_named("controllers")
-    out = {}
-    for name in REPLAY_CONTROLLERS:
-        run = tmp_path_factory.mktemp(name) / "run"
-        out[name] = (run, run_replay(BUNDLED, run, CFG, ccfg, name, rate=None))
+
+def _table1_gap(offline, s, name) -> dict:
+    want, got = offline["controllers"][name], s["controllers"][name]
+    out = {m: abs(got[m] - want[m]) for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")}
+    out["dh_max_m"] = abs(got["dh_max_m"] - want["dh_max_m"])
     return out
 
 
+def test_replay_with_a_band_of_its_own_equals_the_offline_sensor_preview(tmp_path):
+    """With a ground band that does not depend on the data (fit_band_sigma ~ 0: the
+    least band, 5 mm, everywhere) the ground estimator is local, and the whole loop
+    online (scans registered as they arrive, the grid and theta(l) rebuilt where new
+    returns fell, spread over cycles, the PFC on the planes known at each step, the
+    plant on the plane under the robot as known then) gives the offline run's Table 1
+    with the sensor preview: measured 0.001 deg for PFC h&s, 0.000 for std (two steps
+    of the ground update per cycle; with one, the planes come later and PFC h&s moves
+    0.1 deg)."""
+    terrain = CFG.terrain.model_copy(update={"fit_band_sigma": 1e-9})
+    cfg = CFG.model_copy(update={"terrain": terrain})
+    offline, replays = _offline_and_replayed(tmp_path, cfg, ["pfc-stability"])
+    _, s = replays["pfc-stability"]
+    for name in ("pfc-stability", "std"):
+        gap = _table1_gap(offline, s, name)
+        assert max(gap[m] for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")) <= 0.01, gap
+        assert gap["dh_max_m"] <= 1e-4, gap
+
+
 @pytest.mark.parametrize("name", REPLAY_CONTROLLERS)
-def test_replay_table1_equals_the_offline_sensor_preview(offline_sensor, replayed, name):
-    """The loop online (scans registered as they arrive, the ground grid and theta(l)
-    rebuilt where new returns fell, the PFC on the planes known at each step, the plant
-    on the plane under the robot as known then) gives the offline run's Table 1 with
-    the sensor preview to 0.1 deg (measured: 0.007 deg for PFC h&s), the clearance to
-    1 mm; std (the plant alone) to 0.02 deg."""
-    _, s = replayed[name]
-    for ctrl, tol in ((name, 0.1), ("std", 0.02)):
-        want, got = offline_sensor["controllers"][ctrl], s["controllers"][ctrl]
-        for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg"):
-            assert abs(got[m] - want[m]) <= tol, (ctrl, m, got[m], want[m])
-        assert abs(got["dh_max_m"] - want["dh_max_m"]) <= 1e-3
+def test_replay_table1_beside_the_offline_sensor_preview(replayed, name):
+    """With the model's data-driven band (the robust sigma of each group of 120 scan
+    lines, a 2.4 m strip here) a plane near the laser's line is fitted with its group's
+    sigma as far as the group has come, and refitted when the group is complete, so
+    over the far end of its horizon the PFC sees planes that differ a little from the
+    final ones the offline sensor preview shows: Table 1 within 0.1 deg (measured
+    0.065 for PFC h&s), the plant's (std) within 0.05 (measured 0.028)."""
+    offline, replays = replayed
+    _, s = replays[name]
+    for ctrl, tol in ((name, 0.1), ("std", 0.05)):
+        gap = _table1_gap(offline, s, ctrl)
+        assert max(gap[m] for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")) <= tol, gap
+        assert gap["dh_max_m"] <= 1e-3, gap
     assert s["counts"]["late_poses"] == 0 and s["counts"]["steps_without_laser"] == 0
 
 
@@ -177,7 +198,7 @@ def test_replay_writes_its_latency_and_recording(replayed):
     """RUN/replay/: one latency row per cycle of T over the log, each step timed where
     it ran; the controller timed at every control step; the summary's figures are the
     file's; the recording and theta(l) as known at the end."""
-    run, s = replayed["pfc-stability"]
+    run, s = replayed[1]["pfc-stability"]
     folder = run / "replay"
     lat = pd.read_parquet(folder / "latency.parquet")
     assert np.allclose(np.diff(lat.t), CFG.simulation.step_s)

@@ -214,6 +214,7 @@ def build_dem_steps(
     surface, each iteration of the fit) and returns the Dem, so that a loop with a
     deadline can spread one grid over several cycles (replay.ground)."""
     counts, lowest, highest, x_low, y_low = cell_statistics(x, y, z, x0, y0, p.cell_m, shape)
+    yield
     label = np.where(counts > 0, GROUND, EMPTY).astype(np.uint8)
     ground = lowest.copy()
     if p.reject:
@@ -236,7 +237,9 @@ def build_dem_steps(
     # The lowest return lies anywhere in its cell; on a slope that is up to
     # slope * cell / 2 off the cell centre's height. Move it to the centre along the
     # local gradient of a first estimate, then fill and smooth again.
+    yield
     first = _fill_and_smooth(ground, label.copy(), p)
+    yield
     gy, gx = np.gradient(first, p.cell_m)
     ny, nx = shape
     xc = x0 + np.arange(nx)[None, :] * p.cell_m
@@ -545,6 +548,7 @@ def _level_lines(cid, dx, dy, z, line, shape, p: GroundParams, blocks=None):
     wide = replace(p, fit_sigma_cells=p.level_sigma_cells)
     bands = _Bands(cid, shape, _half(wide.fit_sigma_cells))
     pidx = bands.of_cells(cid)
+    yield
     w = np.ones(z.size)
     for _ in range(p.level_iterations):
         a, b, c = _local_planes(bands, pidx, dx, dy, z, w, wide)
@@ -602,6 +606,7 @@ def fit_ground_steps(x, y, z, x0: float, y0: float, first: np.ndarray, p: Ground
     dy = (fy - iy) * p.cell_m
     cid = iy * nx + ix
     blocks = band_blocks(None if line is None else np.asarray(line)[cand], p)
+    yield
     if line is not None and p.level_lines:
         zs = yield from _level_lines(cid, dx, dy, zs, np.asarray(line)[cand], shape, p, blocks)
     bands = _Bands(cid, shape, _half(p.fit_sigma_cells))

@@ -61,7 +61,7 @@ class OnlineGround:
 
     plan: object  # pandas DataFrame with t, x, y, yaw, l
     cfg: AamrConfig
-    reach_m: float = 0.5
+    reach_m: float = 1.0
     behind_m: float = 1.0
     held: int = field(init=False, default=0)
 
@@ -85,6 +85,7 @@ class OnlineGround:
         self.back_m = float(-wx.min()) + r  # ... and this far behind
         self.width_m = tc.corridor_half_width_m
         self.lines = max(int(tc.fit_band_lines), 0)  # model.ground.band_blocks' groups
+        self._open_group = -1  # the newest line group with returns (still filling)
         self._cols = {k: np.empty(0) for k in ("x", "y", "z", "t", "l")}
         self._scan = np.empty(0, dtype=np.int64)
         self._new_lo, self._new_hi = np.inf, -np.inf
@@ -128,12 +129,18 @@ class OnlineGround:
         self._scan = np.concatenate([self._scan, np.asarray(points["scan"])[keep]])
         self._new_lo = min(self._new_lo, float(l_near.min()))
         self._new_hi = max(self._new_hi, float(l_near.max()))
-        if self.lines:  # the band's sigma of a line group changes with every return of it
-            g = self._scan // self.lines
-            new_g = np.unique(np.asarray(points["scan"])[keep] // self.lines)
-            same = np.isin(g, new_g)
-            self._new_lo = min(self._new_lo, float(self._cols["l"][same].min()))
-            self._new_hi = max(self._new_hi, float(self._cols["l"][same].max()))
+        if self.lines:
+            # A line group's band (its robust sigma) is final once the group is complete,
+            # when a later group's lines arrive: then every plane on its ground is
+            # refitted once (those near its new returns were refitted as they came).
+            top = int(np.asarray(points["scan"])[keep].max()) // self.lines
+            if top > self._open_group >= 0:
+                g = self._scan // self.lines
+                done = (g >= self._open_group) & (g < top)
+                if done.any():
+                    self._new_lo = min(self._new_lo, float(self._cols["l"][done].min()))
+                    self._new_hi = max(self._new_hi, float(self._cols["l"][done].max()))
+            self._open_group = max(self._open_group, top)
         self.held = self._scan.size
         return int(keep.size)
 

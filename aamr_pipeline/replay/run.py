@@ -91,7 +91,8 @@ class Replay:
     """One replay: the sources, the online stages, the controller and what they log."""
 
     def __init__(self, dataset: Path, cfg: AamrConfig, ccfg: ControllersConfig, controller: str,
-                 ground_update_s: float, reach_m: float, laser_silence_s: float = 1.0):
+                 ground_update_s: float, reach_m: float, laser_silence_s: float = 1.0,
+                 steps_per_cycle: int = 1):
         from ..along import pose_at
         from ..ingest.run import (
             IngestOptions,
@@ -141,6 +142,7 @@ class Replay:
         self.last_scan_t = -np.inf
         self.reg_s, self.scans = 0.0, 0
         self.view = None
+        self.steps_per_cycle = steps_per_cycle
 
     # ------------------------------------------------------------------ arrivals
     def receive(self, kind: int, payload) -> None:
@@ -176,14 +178,16 @@ class Replay:
             self.job = ground.start_update()
             self.last_update = t_c
             self.tally["ground_updates"] += 1
-        if self.job is not None:  # one step of the update in progress
+        for _ in range(self.steps_per_cycle):  # steps of the update in progress
+            if self.job is None:
+                break
             a = time.perf_counter()
             kind = next(self.job, None)
             took = time.perf_counter() - a
             if kind == "ground":
-                g_s = took
+                g_s += took
             else:
-                th_s = took
+                th_s += took
             if kind is None:
                 self.job = None
                 if self.view is not None and ground.dem is not None:
@@ -331,6 +335,7 @@ class Replay:
             "real_time_factor": span / wall if wall > 0 else None,
             "peak_rss_mb": _peak_rss_mb(),
             "counts": self.tally | {"cycles": len(self.rows), "steps": K},
+        "steps_per_cycle": self.steps_per_cycle,
         }
         g = self.ground
         tables = {
@@ -360,12 +365,15 @@ def run_replay(
     controller: str = "pfc-stability",
     rate: float | None = None,
     ground_update_s: float = 0.2,
-    reach_m: float = 0.5,
+    reach_m: float = 1.0,
     live: str | None = None,
     record: bool = True,
+    steps_per_cycle: int = 2,
 ) -> dict:
     """Replay ``dataset`` into ``run_dir``/replay/; returns the summary (summary.json).
-    ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served)."""
+    ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served);
+    ``steps_per_cycle``: how many steps of the ground update a cycle runs (fewer: less
+    work per cycle, planes known later; docs/replay.md)."""
     from ..control.registry import check_names
     from .view import ReplayView
 
@@ -376,7 +384,9 @@ def run_replay(
     except ValueError as err:
         raise DataError(f"--controller: {err}") from None
     dataset, root = Path(dataset), Path(run_dir)
-    rp = Replay(dataset, cfg, ccfg, controller, ground_update_s, reach_m)
+    rp = Replay(
+        dataset, cfg, ccfg, controller, ground_update_s, reach_m, steps_per_cycle=steps_per_cycle
+    )
     rd = RunDir(root)
     root.mkdir(parents=True, exist_ok=True)
     with rd.lock(), atomic_dir(root / "replay", force=True) as tmp:
