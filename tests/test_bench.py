@@ -23,6 +23,7 @@ BENCHES = [
     ("bench_table1.py", "sensitivity"),
     ("bench_stability_ceiling.py",),
     ("bench_ingest.py",),
+    ("bench_replay.py",),
     ("figure_model_rejection.py",),
     ("bench_pfc_policies.py",),
     ("bench_model.py",),

@@ -369,9 +369,9 @@ def test_missing_and_stale_ingest(small_run, tmp_path):
 
 def test_a_run_modelled_in_tiles_matches_one_grid(soergel_run, tmp_path):
     """A long run is modelled in tiles along the path, each from the returns near its
-    own stretch: cut into 4 m tiles, the sample's planes are those of its one grid
-    (the tiles level their scan lines and set their ground band from their own
-    returns, so not to the last digit), and the tiles hold each return about once."""
+    own stretch and the rest of their line groups: cut into 4 m tiles, the sample's
+    planes are those of its one grid (the tiles level their scan lines from their own
+    returns, so not to the last digit), and the tiles hold each return about twice."""
     run = tmp_path / "run"
     run.mkdir()
     shutil.copytree(soergel_run / "ingest", run / "ingest")
@@ -385,11 +385,12 @@ def test_a_run_modelled_in_tiles_matches_one_grid(soergel_run, tmp_path):
     assert np.array_equal(a.l, b.l) and np.array_equal(a.valid, b.valid)
     d = np.degrees(np.hypot(a.roll - b.roll, a.pitch - b.pitch))[a.valid]
     dh = (a.h - b.h)[a.valid]
-    # Measured: 0.029 deg RMS, 0.16 max, heights within 0.95 mm.
+    # Measured: 0.005 deg RMS, 0.04 max (one band per grid: 0.029, 0.16), heights within 1 mm.
     assert np.sqrt(np.mean(d**2)) <= 0.05 and d.max() <= 0.25 and np.abs(dh).max() <= 0.002
     m = plane_errors(run, BUNDLED)
     assert np.sqrt(np.mean(np.degrees(m.roll - m.roll_true) ** 2)) <= 0.15
     assert np.sqrt(np.mean(np.degrees(m.pitch - m.pitch_true) ** 2)) <= 0.5
-    # Each 4 m tile takes the returns nearest to 6 m of path (1.87 times the one grid's
-    # returns in all); the tiles' bounding boxes held 3.3 times.
-    assert ratio <= 2.0
+    # Each 4 m tile takes the returns nearest to 6 m of path and the rest of their line
+    # groups (2.4 m strips here): 2.81 times the one grid's returns in all (1.87 without
+    # the groups); the tiles' bounding boxes held 3.3 times.
+    assert ratio <= 3.0

@@ -206,7 +206,9 @@ def test_replay_writes_its_latency_and_recording(replayed):
     assert steps.step.tolist() == list(range(s["counts"]["steps"]))
     assert (steps.controller_s > 0).all() and (lat[lat.step < 0].controller_s == 0).all()
     assert lat.scans.sum() == s["counts"]["scans"] == 1125
-    assert (lat.cycle_s >= lat.registration_s + lat.ground_s + lat.theta_s + lat.controller_s - 1e-12).all()
+    assert (
+        lat.cycle_s >= lat.registration_s + lat.ground_s + lat.theta_s + lat.controller_s - 1e-12
+    ).all()
     assert s["latency"]["controller"]["median_ms"] == pytest.approx(
         np.median(steps.controller_s) * 1e3
     )
@@ -255,3 +257,30 @@ def test_replay_of_a_bad_rate_or_controller_is_refused(tmp_path):
     with pytest.raises(DataError, match="--controller"):
         run_replay(BUNDLED, tmp_path / "r", CFG, load_named("controllers"), "pid")
     assert not (tmp_path / "r" / "replay").exists()
+
+
+def test_aamr_replay_from_the_command_line(tmp_path):
+    """`aamr replay` as a user runs it: the latency table, the real-time factor and
+    Table 1 on the console, RUN/replay/ complete; bad options refused with exit 2 and
+    one line, before any work and without a folder."""
+    from tests.conftest import aamr
+
+    out = tmp_path / "run"
+    proc = aamr("replay", str(BUNDLED), "--out", str(out), "--rate", "max")
+    assert "cycles past the 20 ms deadline" in proc.stderr and "Table 1" in proc.stderr
+    files = {p.name for p in (out / "replay").iterdir()}
+    assert files == {
+        "latency.parquet",
+        "timeseries.parquet",
+        "planes.parquet",
+        "summary.json",
+        "recording.rrd",
+    }
+    for args, what in (
+        (("--rate", "fast"), "--rate"),
+        (("--rate", "-1"), "--rate"),
+        (("--controller", "pid"), "--controller"),
+    ):
+        bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "bad"), *args, check=False)
+        assert bad.returncode == 2 and what in bad.stderr and "Traceback" not in bad.stderr
+        assert not (tmp_path / "bad").exists()

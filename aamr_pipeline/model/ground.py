@@ -510,7 +510,9 @@ _MEDIAN_BIN_M = 1e-4  # the grouped medians' resolution (a tenth of a millimetre
 _MEDIAN_SPAN_M = 0.25  # ... over residuals within this of zero (beyond: the end bins)
 
 
-def _group_median(v: np.ndarray, g: np.ndarray, n: int, lo: float = -_MEDIAN_SPAN_M, q: float = 0.5):
+def _group_median(
+    v: np.ndarray, g: np.ndarray, n: int, lo: float = -_MEDIAN_SPAN_M, q: float = 0.5
+):
     """The median of ``v`` in each group 0..n-1 of ``g`` (NaN for an empty group), from
     a histogram of ``_MEDIAN_BIN_M`` bins over [lo, _MEDIAN_SPAN_M], linear within
     the bin: two bincounts instead of a sort (a tile holds half a million returns)."""

@@ -48,7 +48,9 @@ class BodyState:
         # From the state at k - 1 over [k - 1, k]: the kick at k - 1 is the rate change
         # there, the terrain's rate to k.
         pair = np.vstack([q_prev, q_k])
-        modes = effective_plane(pair[:, 0], pair[:, 1], pair[:, 2], self.T, self.contact, self.state)
+        modes = effective_plane(
+            pair[:, 0], pair[:, 1], pair[:, 2], self.T, self.contact, self.state
+        )
         before = (np.asarray(q_k, float) - q_prev) / self.T
         self.state = {
             name: {
@@ -182,7 +184,12 @@ class OnlineProportional(Proportional):
             return level_configuration(r.h_star_m, roll_t, r.width_m)
         if self.wrench == "measured":
             return balanced_configuration(
-                r.h_star_m, terrain_terms(m, 0), r.width_m, r.mass_kg, r.stroke_min_m, r.stroke_max_m
+                r.h_star_m,
+                terrain_terms(m, 0),
+                r.width_m,
+                r.mass_kg,
+                r.stroke_min_m,
+                r.stroke_max_m,
             )
         return stable_configuration(
             r.h_star_m, roll_t, pitch_t, r.width_m, r.mass_kg, r.stroke_min_m, r.stroke_max_m

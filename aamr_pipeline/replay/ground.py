@@ -112,7 +112,12 @@ class OnlineGround:
         pl = self._path_l
         piece = (pl >= l_near.min() - w - 2.0) & (pl <= l_near.max() + w + 2.0)
         _, lateral = near_stretch(
-            x[keep], y[keep], (pl[piece], self._path_x[piece], self._path_y[piece]), -np.inf, np.inf, w
+            x[keep],
+            y[keep],
+            (pl[piece], self._path_x[piece], self._path_y[piece]),
+            -np.inf,
+            np.inf,
+            w,
         )
         keep, l_near = keep[lateral], l_near[lateral]
         if keep.size == 0:

@@ -90,9 +90,17 @@ def arrival_stream(poses_t: np.ndarray, blocks, reg):
 class Replay:
     """One replay: the sources, the online stages, the controller and what they log."""
 
-    def __init__(self, dataset: Path, cfg: AamrConfig, ccfg: ControllersConfig, controller: str,
-                 ground_update_s: float, reach_m: float, laser_silence_s: float = 1.0,
-                 steps_per_cycle: int = 1):
+    def __init__(
+        self,
+        dataset: Path,
+        cfg: AamrConfig,
+        ccfg: ControllersConfig,
+        controller: str,
+        ground_update_s: float,
+        reach_m: float,
+        laser_silence_s: float = 1.0,
+        steps_per_cycle: int = 1,
+    ):
         from ..along import pose_at
         from ..ingest.run import (
             IngestOptions,
@@ -173,7 +181,7 @@ class Replay:
         t_c = self.t_steps[0] + j * T
         k = j if 0 <= j < K else -1
         c0 = time.perf_counter()
-        g_s = th_s = c_s = 0.0
+        g_s = th_s = c_s = warm = 0.0
         if self.job is None and ground.pending and t_c - self.last_update >= self.due:
             self.job = ground.start_update()
             self.last_update = t_c
@@ -202,6 +210,7 @@ class Replay:
                 self.ctrl.reset(ctx, self.d[0])
                 if hasattr(self.ctrl, "start"):
                     self.ctrl.start(self.d[0])  # the compiled kernels loaded, not timed
+                warm = time.perf_counter() - b
                 b = time.perf_counter()
             self._control(k)
             c_s = time.perf_counter() - b
@@ -210,7 +219,7 @@ class Replay:
             if self.view is not None:
                 self._show(k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s})
         ground.forget_behind(float(np.interp(t_c, self.plan.t, self.plan.l)))
-        total = time.perf_counter() - c0 + self.reg_s
+        total = time.perf_counter() - c0 - warm + self.reg_s
         self.rows.append((t_c, k, self.scans, self.reg_s, g_s, th_s, c_s, total, ground.held))
         self.reg_s, self.scans = 0.0, 0
 
@@ -258,7 +267,14 @@ class Replay:
             idx = np.minimum(k + np.asarray(self.coincident[k]), self.K - 1)
             hh = np.interp(ctx.l[idx], pv["l"], pv["h"])
             cp = np.column_stack([ctx.x[idx], ctx.y[idx], hh])
-        self.view.step(k, (p, R), d, strip, cp, latency | {"registration": self.rows[-1][3] if self.rows else 0.0})
+        self.view.step(
+            k,
+            (p, R),
+            d,
+            strip,
+            cp,
+            latency | {"registration": self.rows[-1][3] if self.rows else 0.0},
+        )
         self.view.series(float(np.degrees(q_k[1] + relative_roll(d[0], d[1], L))), d)
 
     # ------------------------------------------------------------------ the whole log
@@ -311,7 +327,9 @@ class Replay:
         d0 = np.tile(np.asarray(robot.d0_m, float), (K, 1))
         for name, dd, uu in ((self.name, self.d, self.u), ("std", d0, np.zeros((K, 2)))):
             ev = evaluate(plant, dd[:, 0], dd[:, 1], robot, cfg.contact, T, ccfg.pfc.height_scale_m)
-            objective = "orientation" if name.endswith("orientation") or name == "std" else "stability"
+            objective = (
+                "orientation" if name.endswith("orientation") or name == "std" else "stability"
+            )
             series[name] = {
                 "d1": dd[:, 0],
                 "d2": dd[:, 1],
@@ -335,7 +353,7 @@ class Replay:
             "real_time_factor": span / wall if wall > 0 else None,
             "peak_rss_mb": _peak_rss_mb(),
             "counts": self.tally | {"cycles": len(self.rows), "steps": K},
-        "steps_per_cycle": self.steps_per_cycle,
+            "steps_per_cycle": self.steps_per_cycle,
         }
         g = self.ground
         tables = {

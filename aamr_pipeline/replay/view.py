@@ -3,10 +3,12 @@ streamed live to a viewer with ``--view`` (a native viewer spawned) or ``--web``
 web viewer served on 127.0.0.1).
 
 What it holds, on the report's timelines (``time`` from the log's start, ``distance``
-in mm of l) and in the report's layout (report.recording's blueprint): the cloud as it
-grows (a layer per second of scans, every third return), the ground grid of the last update, the planes
-known ahead of the robot, the robot (body, legs, wheels), the PFC's coincident points,
-and the latency of every step (plots/latency).
+in mm of l) and in the report's layout (a 3D view beside the time series): the cloud
+as it grows (a layer per second of scans, every third return), the ground grid of the
+last update, the planes known ahead of the robot, the robot on the plane known under it
+(body and legs; the body's motion on its tyres is simulate.evaluate's, in
+timeseries.parquet), the PFC's coincident points, and the latency of every step
+(plots/latency).
 """
 
 from __future__ import annotations
@@ -119,7 +121,9 @@ class ReplayView:
             z = g.heights[ok]
             self.rec.log(
                 "world/ground",
-                self.rr.Points3D(np.column_stack([X[ok], Y[ok], z]), colors=self._heights(z), radii=0.02),
+                self.rr.Points3D(
+                    np.column_stack([X[ok], Y[ok], z]), colors=self._heights(z), radii=0.02
+                ),
             )
 
     def step(self, k, pose, d, planes_ahead, coincident, latency: dict) -> None:
@@ -134,7 +138,9 @@ class ReplayView:
         if planes_ahead is not None and len(planes_ahead):
             rec.log("world/planes_ahead", rr.LineStrips3D([planes_ahead], colors=(255, 200, 0)))
         if coincident is not None and len(coincident):
-            rec.log("world/coincident", rr.Points3D(coincident, radii=0.05, colors=_colour(self.name)))
+            rec.log(
+                "world/coincident", rr.Points3D(coincident, radii=0.05, colors=_colour(self.name))
+            )
         for s, v in latency.items():
             rec.log(f"plots/latency/{s}", rr.Scalars(v * 1e3))
 
@@ -146,7 +152,8 @@ class ReplayView:
 
     def close(self, summary_md: str) -> None:
         self._flush_layer()
-        self.rec.log("summary", self.rr.TextDocument(summary_md, media_type="text/markdown"), static=True)
+        self.rec.log(
+            "summary", self.rr.TextDocument(summary_md, media_type="text/markdown"), static=True
+        )
         self.rec.flush()
         self.rec.disconnect()
-
