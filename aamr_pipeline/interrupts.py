@@ -46,3 +46,9 @@ def honour() -> None:
     """Raise the signal received, if any: called before an output is committed."""
     if _PENDING:
         _raise(_PENDING[0])
+
+
+def forget() -> None:
+    """Forget the signals received: the command took Ctrl-C as its normal end (a viewer
+    served until the user stops it), not as an interruption."""
+    _PENDING.clear()

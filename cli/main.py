@@ -548,6 +548,21 @@ def run(
     console.print(f"open with: aamr view {out}")
 
 
+def _serve_until_interrupted(console, url: str, out: Path) -> None:
+    """Keep the replay's web viewer served until Ctrl-C (its files are written)."""
+    import time
+
+    console.print(
+        f"replay written to {out / 'replay'}; the web viewer stays at {url} (Ctrl-C to stop)"
+    )
+    try:
+        while True:
+            time.sleep(3600)
+    except (KeyboardInterrupt, interrupts.Terminated):
+        interrupts.forget()  # the outputs are in place: stopping the viewer is the end
+        console.print("stopped serving the web viewer")
+
+
 def _replay_rate(rate: str) -> float | None:
     """--rate: "max" (as fast as it goes) or a positive factor of real time."""
     if rate.strip().lower() == "max":
@@ -600,8 +615,22 @@ def replay(
     try:
         cfg = load_named("aamr", robot_config)
         ccfg = load_named("controllers", controllers_config)
+
+        def on_live(url: str) -> None:
+            console.print(f"streaming to the web viewer: {url}")
+
         with console.status(f"replaying {dataset} ({rate}x)"):
-            s = run_replay(dataset, out, cfg, ccfg, controller, speed, live=live)
+            s = run_replay(
+                dataset,
+                out,
+                cfg,
+                ccfg,
+                controller,
+                speed,
+                live=live,
+                on_live=on_live,
+                serve=lambda url: _serve_until_interrupted(console, url, out),
+            )
     except AamrError as err:
         _fail(str(err))
     lat = s["latency"]

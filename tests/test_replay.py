@@ -284,3 +284,63 @@ def test_aamr_replay_from_the_command_line(tmp_path):
         bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "bad"), *args, check=False)
         assert bad.returncode == 2 and what in bad.stderr and "Traceback" not in bad.stderr
         assert not (tmp_path / "bad").exists()
+
+
+def test_aamr_replay_streams_to_the_web_viewer_until_stopped(tmp_path):
+    """`--web` on a headless machine: the web viewer is served while the replay plays
+    and after it, until Ctrl-C, which ends the command normally (exit 0, the outputs in
+    place). `--view` without a display is refused with exit 2 before any work."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    from tests.conftest import ROOT, aamr
+
+    out = tmp_path / "web"
+    env = os.environ | {"PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            "replay",
+            str(BUNDLED),
+            "--out",
+            str(out),
+            "--rate",
+            "max",
+            "--web",
+        ],
+        cwd=ROOT,
+        env=env,
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+    )
+    lines = []
+    deadline = time.monotonic() + 240
+    try:
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            lines.append(line)
+            if "stays at" in line or proc.poll() is not None:
+                break
+        assert "stays at" in lines[-1], "".join(lines)
+        with urllib.request.urlopen("http://127.0.0.1:9090/", timeout=10) as page:
+            assert page.status == 200
+        proc.send_signal(signal.SIGINT)
+        rest = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, rest
+    assert "stopped serving" in rest and "Traceback" not in rest
+    assert (out / "replay" / "summary.json").is_file()
+
+    bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "v"), "--view", check=False)
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        assert bad.returncode == 2 and "--web" in bad.stderr
+        assert not (tmp_path / "v").exists()

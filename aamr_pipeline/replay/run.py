@@ -387,14 +387,20 @@ def run_replay(
     live: str | None = None,
     record: bool = True,
     steps_per_cycle: int = 2,
+    on_live=None,
+    serve=None,
 ) -> dict:
     """Replay ``dataset`` into ``run_dir``/replay/; returns the summary (summary.json).
     ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served);
     ``steps_per_cycle``: how many steps of the ground update a cycle runs (fewer: less
-    work per cycle, planes known later; docs/replay.md)."""
+    work per cycle, planes known later; docs/replay.md). ``on_live(url)`` is told the web
+    viewer's address when it serves; ``serve(url)``, with ``live`` "web", is called once
+    the outputs are in place, while the recording is still served (it returns when the
+    user is done)."""
     from ..control.registry import check_names
-    from .view import ReplayView
+    from .view import ReplayView, check_live
 
+    check_live(live)
     if rate is not None and not rate > 0:
         raise DataError(f"--rate {rate:g}: must be positive (or max)")
     try:
@@ -412,13 +418,21 @@ def run_replay(
             rp.view = ReplayView(
                 tmp / "recording.rrd", controller, live, cfg.robot.width_m, float(rp.plan.t.iloc[0])
             )
+            if live == "web" and on_live is not None:
+                on_live(rp.view.web_url)
         wall = rp.play(rate)
         summary, tables = rp.results(wall, rate)
         for name, df in tables.items():
             write_parquet(tmp / name, df)
         write_json(tmp / "summary.json", summary)
         if rp.view is not None:
-            rp.view.close(summary_markdown(summary))
+            rp.view.close(summary_markdown(summary), disconnect=live != "web")
+    if live == "web":
+        try:
+            if serve is not None:
+                serve(rp.view.web_url)
+        finally:
+            rp.view.disconnect()
     return summary
 
 

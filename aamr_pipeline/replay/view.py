@@ -20,6 +20,22 @@ import numpy as np
 from ..control.registry import REGISTRY
 
 
+WEB_PORT = 9090  # the web viewer's, as `aamr view --web` serves it
+
+
+def check_live(live: str | None) -> None:
+    """A native viewer (``live`` "view") needs a display."""
+    import os
+
+    if live == "view" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        from ..errors import DataError
+
+        raise DataError(
+            "--view: no display to open the Rerun viewer on (DISPLAY and "
+            "WAYLAND_DISPLAY unset); use --web on a headless machine"
+        )
+
+
 def _colour(name: str):
     return REGISTRY[name].colour if name in REGISTRY else (200, 200, 200)
 
@@ -56,6 +72,7 @@ class ReplayView:
         sinks = [rr.FileSink(str(path))]
         self.url = None
         if live == "view":
+            check_live(live)
             self.rec.spawn(connect=False, default_blueprint=self.blueprint)
             sinks.append(rr.GrpcSink())
         elif live == "web":
@@ -64,8 +81,12 @@ class ReplayView:
             self.url = server.uri
         self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
         if live == "web":
-            rr.serve_web_viewer(connect_to=self.url, open_browser=False)
+            from urllib.parse import quote
+
+            rr.serve_web_viewer(web_port=WEB_PORT, connect_to=self.url, open_browser=False)
+            self.web_url = f"http://127.0.0.1:{WEB_PORT}/?url={quote(self.url, safe='')}"
         self.width_m, self.t_ref = width_m, t_ref
+        self.viewer_lost = False
         self._layer, self._layer_pts = -1, []
         rec = self.rec
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -150,10 +171,22 @@ class ReplayView:
         rec.log("plots/legs/d1", rr.Scalars(float(d[0])))
         rec.log("plots/legs/d2", rr.Scalars(float(d[1])))
 
-    def close(self, summary_md: str) -> None:
+    def close(self, summary_md: str, disconnect: bool = True) -> None:
+        """The last layer and the summary; the recording complete (and, with
+        ``disconnect`` False, still served until :meth:`disconnect`)."""
         self._flush_layer()
         self.rec.log(
             "summary", self.rr.TextDocument(summary_md, media_type="text/markdown"), static=True
         )
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            self.rec.flush()
+        except RuntimeError:  # a viewer closed while it played; the file sink is whole
+            self.viewer_lost = True
+        if disconnect:
+            self.disconnect()
+
+    def disconnect(self) -> None:
+        try:
+            self.rec.disconnect()
+        except RuntimeError:
+            self.viewer_lost = True
