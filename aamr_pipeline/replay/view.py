@@ -19,7 +19,6 @@ import numpy as np
 
 from ..control.registry import REGISTRY
 
-
 WEB_PORT = 9090  # the web viewer's, as `aamr view --web` serves it
 
 
