@@ -13,6 +13,8 @@ from aamr_pipeline.model.mesh import (
     grid_mesh,
     repair,
     rtin_block_size,
+    rtin_blocks,
+    rtin_mesh,
     simplify,
     simplify_rtin,
     surface_at_nodes,
@@ -199,3 +201,33 @@ def test_rtin_blocks_meet_at_shared_nodes():
         assert np.isfinite(vertical_error(g, verts, nodes, v, t)).all()
         errs.append(report.vertical_rms_m)
     assert errs[1] < 0.5 * errs[0] and errs[0] < 0.01
+
+
+def test_rtin_blocks_made_in_two_threads_share_no_index_grid():
+    """Tiles are modelled in a thread pool. A pymartini tile's mesh clears and refills
+    an index grid that every tile of one hierarchy shares, clearing it with the GIL
+    released: two tiles meshed in two threads at once with one hierarchy overrun their
+    buffers. Blocks made in one thread share it (one hierarchy per thread and size);
+    blocks made in two threads do not, and their meshes are those made one by one."""
+    import threading
+
+    rng = np.random.default_rng(3)
+    grids = [HeightGrid(rng.normal(12.0, 0.01, (600, 600)), 0.0, 0.0, 0.05) for _ in range(2)]
+    alone = [rtin_mesh(g, rtin_blocks(g, z0=12.0), 0.02) for g in grids]
+    made, meshes = [None, None], [None, None]
+
+    def mesh(k):
+        made[k] = rtin_blocks(grids[k], z0=12.0)
+        meshes[k] = rtin_mesh(grids[k], made[k], 0.02)
+
+    threads = [threading.Thread(target=mesh, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    index = [np.asarray(blocks[0][2].indices_view) for blocks in made]
+    same_thread = np.asarray(rtin_blocks(grids[0], z0=12.0)[0][2].indices_view)
+    assert not np.shares_memory(index[0], index[1])
+    assert np.shares_memory(same_thread, np.asarray(rtin_blocks(grids[1])[0][2].indices_view))
+    for (v0, t0), (v1, t1) in zip(alone, meshes, strict=True):
+        assert np.array_equal(v0, v1) and np.array_equal(t0, t1)

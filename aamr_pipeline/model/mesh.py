@@ -88,18 +88,21 @@ class MeshReport:
     tolerance_m: float | None = None  # the RTIN's vertical tolerance
 
 
-_MARTINI: dict[int, object] = {}
-_MARTINI_LOCK = threading.Lock()
+_MARTINI = threading.local()
 
 
 def _martini(size: int):
-    """pymartini's triangle hierarchy for blocks of ``size`` nodes a side (made once)."""
-    with _MARTINI_LOCK:
-        if size not in _MARTINI:
-            from pymartini import Martini
+    """pymartini's triangle hierarchy for blocks of ``size`` nodes a side, made once per
+    thread: every tile a Martini creates shares its index grid, which ``get_mesh``
+    clears and refills, so tiles meshed in two threads at once must not share one."""
+    made = getattr(_MARTINI, "by_size", None)
+    if made is None:
+        made = _MARTINI.by_size = {}
+    if size not in made:
+        from pymartini import Martini
 
-            _MARTINI[size] = Martini(size)
-        return _MARTINI[size]
+        made[size] = Martini(size)
+    return made[size]
 
 
 def rtin_block_size(shape: tuple[int, int], largest: int = RTIN_MAX_BLOCK) -> int:
