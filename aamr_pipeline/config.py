@@ -259,6 +259,40 @@ class IngestConfig(_Model):
     compiled_core: bool = False
 
 
+class ExportConfig(_Model):
+    """`aamr export`: the projected CRS and the classes of the returns (ASPRS)."""
+
+    # "auto": the UTM zone of the ENU origin (WGS 84); else a projected CRS in metres,
+    # as pyproj reads it ("EPSG:32617").
+    crs: str = "auto"
+    # The LAZ's coordinate resolution (m): 0.1 mm, below any laser's noise.
+    scale_m: float = Field(1e-4, gt=0.0, le=0.01)
+    # The ground grid for the classes spans the returns this far from the path (m);
+    # returns farther away are unclassified (1).
+    classify_half_width_m: float = Field(12.0, gt=0.1, le=200.0)
+    # More than this below the ground: noise (7).
+    noise_below_m: float = Field(0.15, gt=0.0, le=10.0)
+    # Above the ground band: low (3) / medium (4) / high vegetation (5) below / above these.
+    vegetation_heights_m: Vec2 = [0.5, 2.0]
+    # Obstacles (6): a column of obstacle_cell_m whose returns above the band reach from
+    # below obstacle_base_m up to above obstacle_top_m with no vertical gap wider than
+    # obstacle_max_gap_m (a trunk, a post, a wall standing on the ground; grass under a
+    # canopy leaves a gap).
+    obstacle_cell_m: float = Field(0.2, gt=0.01, le=5.0)
+    obstacle_base_m: float = Field(0.25, gt=0.0, le=10.0)
+    obstacle_top_m: float = Field(0.6, gt=0.0, le=50.0)
+    obstacle_max_gap_m: float = Field(0.2, gt=0.0, le=10.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> ExportConfig:
+        lo, hi = self.vegetation_heights_m
+        if not 0 < lo < hi:
+            raise ValueError("vegetation_heights_m must be [low, high] with 0 < low < high")
+        if self.obstacle_top_m <= self.obstacle_base_m:
+            raise ValueError("obstacle_top_m must be above obstacle_base_m")
+        return self
+
+
 class AamrConfig(_Model):
     """`configs/aamr.toml`: the robot and the paper's parameters."""
 
@@ -268,6 +302,7 @@ class AamrConfig(_Model):
     terrain: TerrainConfig = TerrainConfig()
     simulation: SimulationConfig = SimulationConfig()
     ingest: IngestConfig = IngestConfig()
+    export: ExportConfig = ExportConfig()
 
 
 # --------------------------------------------------------------------------- controllers

@@ -77,3 +77,76 @@ def local_level_to_enu(lat_deg, lon_deg, origin: EnuOrigin):
     lon = np.radians(np.atleast_1d(np.asarray(lon_deg, dtype=float)))
     r0 = _enu_from_ecef(np.radians([origin.lat_deg]), np.radians([origin.lon_deg]))[0]
     return r0 @ np.transpose(_enu_from_ecef(lat, lon), (0, 2, 1))
+
+
+def utm_zone(lat_deg: float, lon_deg: float) -> int:
+    """The UTM zone number of a position, with the grid's exceptions: zone 32V widened
+    over south-west Norway (56-64 N, 3-12 E) and Svalbard's zones 31, 33, 35, 37
+    (72-84 N)."""
+    lon = (lon_deg + 180.0) % 360.0 - 180.0
+    zone = int((lon + 180.0) // 6.0) + 1
+    if 56.0 <= lat_deg < 64.0 and 3.0 <= lon < 12.0:
+        return 32
+    if 72.0 <= lat_deg <= 84.0 and 0.0 <= lon < 42.0:
+        return 31 if lon < 9.0 else 33 if lon < 21.0 else 35 if lon < 33.0 else 37
+    return min(zone, 60)
+
+
+def projected_crs(origin: EnuOrigin, spec: str = "auto"):
+    """The projected CRS of a run's exports: ``"auto"``, WGS 84 / UTM in the zone of the
+    ENU origin (:func:`utm_zone`; EPSG 326zz north, 327zz south), between 80 S and 84 N;
+    else ``spec`` as pyproj reads it ("EPSG:32617", a WKT or PROJ string), which must be
+    projected with metre axes. Raises ValueError with the reason."""
+    from pyproj import CRS
+    from pyproj.exceptions import CRSError
+
+    if spec == "auto":
+        lat, lon = origin.lat_deg, origin.lon_deg
+        if not -80.0 <= lat <= 84.0:
+            raise ValueError(f"the ENU origin ({lat}, {lon}) lies beyond UTM; name a CRS")
+        return CRS.from_epsg((32600 if lat >= 0 else 32700) + utm_zone(lat, lon))
+    try:
+        crs = CRS.from_user_input(spec)
+    except CRSError as err:
+        raise ValueError(f"{spec!r} is not a CRS pyproj knows ({err})") from None
+    if not crs.is_projected:
+        raise ValueError(f"{spec!r} ({crs.name}) is not a projected CRS")
+    units = {a.unit_name for a in crs.axis_info[:2]}
+    if units - {"metre", "meter"}:
+        raise ValueError(f"{spec!r} ({crs.name}) is not in metres ({', '.join(sorted(units))})")
+    return crs
+
+
+class ProjectedFrame:
+    """Local ENU <-> a projected CRS, through the geodetic coordinates (pyproj, exact):
+    ENU -> (lat, lon, h) on WGS 84 -> (easting, northing) in ``crs``. Heights are WGS 84
+    ellipsoidal heights (the INS's), whatever the CRS's datum."""
+
+    def __init__(self, origin: EnuOrigin, crs):
+        from pyproj import CRS
+
+        self.origin = origin
+        self.crs = CRS.from_user_input(crs)
+        self._enu = LocalENU(origin)
+        self._tf = Transformer.from_crs("EPSG:4326", self.crs, always_xy=True)
+
+    def from_enu(self, x, y, z):
+        """(easting, northing, h) of ENU points (float64 arrays)."""
+        lat, lon, h = self._enu.to_geodetic(x, y, z)
+        e, n = self._tf.transform(lon, lat)
+        return np.asarray(e, dtype=float), np.asarray(n, dtype=float), np.asarray(h, dtype=float)
+
+    def geodetic(self, e, n):
+        """(lat, lon) in degrees of projected points."""
+        lon, lat = self._tf.transform(
+            np.asarray(e, dtype=float), np.asarray(n, dtype=float), direction="INVERSE"
+        )
+        return np.asarray(lat), np.asarray(lon)
+
+    def enu_of_geodetic(self, lat, lon, h):
+        """ENU (x, y, z) of geodetic points (degrees, ellipsoidal heights)."""
+        return self._enu.to_enu(lat, lon, h)
+
+    def to_enu(self, e, n, h):
+        """ENU (x, y, z) of projected points with ellipsoidal heights ``h``."""
+        return self.enu_of_geodetic(*self.geodetic(e, n), h)

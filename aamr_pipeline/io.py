@@ -413,10 +413,10 @@ def write_ply_mesh(path: Path | str, verts: np.ndarray, tris: np.ndarray) -> Non
     write_ply_meshes(path, [(verts, tris)])
 
 
-def write_ply_meshes(path: Path | str, meshes) -> None:
+def write_ply_meshes(path: Path | str, meshes, comments: list[str] = ()) -> None:
     """The meshes ``meshes`` ((verts, tris) each) as one binary PLY mesh
     (:func:`write_ply_mesh`; each mesh's triangles index its own vertices), written
-    mesh by mesh rather than merged in memory first."""
+    mesh by mesh rather than merged in memory first; ``comments`` go in the header."""
     path = Path(path)
     n_verts = sum(len(v) for v, _ in meshes)
     n_tris = sum(len(t) for _, t in meshes)
@@ -425,6 +425,7 @@ def write_ply_meshes(path: Path | str, meshes) -> None:
             [
                 "ply",
                 "format binary_little_endian 1.0",
+                *(f"comment {c}" for c in comments),
                 f"element vertex {n_verts}",
                 "property double x",
                 "property double y",

@@ -28,9 +28,17 @@ from .io import atomic_path, sweep_stale
 from .rundir import ORDER, RunDir, fingerprint, stage_config
 
 
-def planned(stage: str, dataset: Path, run: RunDir, cfg: AamrConfig, ccfg: ControllersConfig):
+def planned(
+    stage: str,
+    dataset: Path,
+    run: RunDir,
+    cfg: AamrConfig,
+    ccfg: ControllersConfig,
+    crs: str | None = None,
+):
     """The fingerprint ``stage`` would record if it ran now with these configs (its
-    inputs' hashes as the earlier stages hold them, its resolved config)."""
+    inputs' hashes as the earlier stages hold them, its resolved config; ``crs``: the
+    export's)."""
     if stage == "ingest":
         from .ingest.run import IngestOptions, ingest_config, open_sources
 
@@ -43,6 +51,10 @@ def planned(stage: str, dataset: Path, run: RunDir, cfg: AamrConfig, ccfg: Contr
         from .simulate.run import Options, simulate_config
 
         return fingerprint(run.input_records("simulate"), simulate_config(cfg, ccfg, Options()))
+    if stage == "export":
+        from .export.run import export_config
+
+        return fingerprint(run.input_records("export"), export_config(cfg, crs or cfg.export.crs))
     return fingerprint(run.input_records("report", run.truth_records()), stage_config("report", {}))
 
 
@@ -53,8 +65,11 @@ def run_pipeline(
     ccfg: ControllersConfig,
     force: bool = False,
     progress=None,
+    export: bool = False,
+    crs: str | None = None,
 ) -> dict:
     """All stages on one dataset; returns what ran, what was skipped, timings, Table 1.
+    ``export``: the export stage too (RUN/export/, in ``crs`` or ``[export] crs``).
 
     A stage runs when its folder is missing, incomplete or edited, when an earlier
     stage's outputs changed, or when its config did (its fingerprint, rundir); else it
@@ -80,16 +95,23 @@ def run_pipeline(
             "simulate": lambda: run_simulate(root, cfg, ccfg),
             "report": lambda: run_report(root),
         }
-        status = _run_stages(rd, dataset, cfg, ccfg, force, funcs, progress)
+        if export:
+            from .export.run import run_export
+
+            funcs["export"] = lambda: run_export(root, cfg, crs=crs)
+        status = _run_stages(rd, dataset, cfg, ccfg, force, funcs, progress, crs)
         controllers = rd.read_json("simulate/summary.json")["controllers"]
     return {"dataset": str(dataset), "run": str(root), "stages": status, "controllers": controllers}
 
 
-def _run_stages(rd: RunDir, dataset: Path, cfg, ccfg, force: bool, funcs, progress) -> dict:
-    """Each stage that is not current, in order; what ran and what was skipped."""
+def _run_stages(
+    rd: RunDir, dataset: Path, cfg, ccfg, force: bool, funcs, progress, crs=None
+) -> dict:
+    """Each stage of ``funcs`` that is not current, in order; what ran and what was
+    skipped."""
     status: dict[str, dict] = {}
-    for stage in ORDER:
-        if not force and rd.is_current(stage, planned(stage, dataset, rd, cfg, ccfg)):
+    for stage in (s for s in ORDER if s in funcs):
+        if not force and rd.is_current(stage, planned(stage, dataset, rd, cfg, ccfg, crs)):
             sweep_stale(rd.folder(stage))  # what a killed earlier run left half-written
             status[stage] = {"ran": False, "seconds": 0.0}
             if progress:

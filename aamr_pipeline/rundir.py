@@ -12,6 +12,8 @@ the fingerprint that ``aamr run`` compares to decide whether a stage is current.
                   planes.parquet manifest.json
     RUN/simulate/ timeseries.parquet summary.json manifest.json
     RUN/report/   recording.rrd report.md figures/*.png manifest.json
+    RUN/export/   cloud.laz dem.tif terrain_simplified.ply terrain_simplified.json
+                  run.gpkg manifest.json   (optional: `aamr export`, `aamr run --export`)
 
 Every manifest has the keys of :data:`MANIFEST_KEYS`: ``inputs`` (each file read, as
 ``stage/name`` or ``dataset/...``/``truth/...``, with its path and SHA-256; for an
@@ -208,9 +210,34 @@ STAGES: dict[str, Stage] = {
             ),
             (),
         ),
+        # Optional (`aamr export`, `aamr run --export`): the results in a projected CRS.
+        Stage(
+            "export",
+            (
+                "cloud.laz",
+                "dem.tif",
+                "terrain_simplified.ply",
+                "terrain_simplified.json",
+                "run.gpkg",
+            ),
+            (
+                "ingest/points.parquet",
+                "ingest/trajectory.parquet",
+                "ingest/manifest.json",
+                "model/dem.npz",
+                "model/terrain_simplified.ply",
+                "model/planes.parquet",
+                "model/manifest.json",
+                "simulate/summary.json",
+                "simulate/manifest.json",
+            ),
+            ("terrain", "export"),
+        ),
     )
 }
 ORDER = tuple(STAGES)
+# The stages `aamr run` always runs (export only when asked).
+PIPELINE = ORDER[:4]
 MANIFEST = "manifest.json"
 MANIFEST_KEYS = (
     "stage",
@@ -252,6 +279,7 @@ SHAPES: dict[str, dict[tuple[str, ...], tuple[type, ...] | type]] = {
     },
     "simulate/manifest.json": {("config", "sections", "robot", "width_m"): NUMBER},
     "report/manifest.json": {},
+    "export/manifest.json": {("crs", "wkt"): str},
     "simulate/summary.json": {
         ("controllers",): dict,
         **{("controllers", "*", m): NUMBER for m in METRICS},
@@ -604,18 +632,22 @@ class RunDir:
                     p.rmdir()
 
     @contextlib.contextmanager
-    def writer(self, stage: str) -> Iterator[StageWriter]:
+    def writer(self, stage: str, to: Path | None = None) -> Iterator[StageWriter]:
         """Build ``stage``'s folder under a temporary name; it replaces the old one
         only when :meth:`StageWriter.finish` has written the manifest. The run
         directory is locked meanwhile (:meth:`lock`); under a :meth:`transaction` the
-        old folder is kept until the transaction ends."""
-        journal = _JOURNALS.get(str(self.root.resolve())) if self.root.is_dir() else None
-        with atomic_dir(self.folder(stage), force=True, journal=journal) as tmp, self.lock():
+        old folder is kept until the transaction ends. ``to``: the stage's files go
+        to that folder instead (an export elsewhere), built and renamed alike."""
+        here = to is None
+        journal = _JOURNALS.get(str(self.root.resolve())) if here and self.root.is_dir() else None
+        dest = self.folder(stage) if here else Path(to)
+        with atomic_dir(dest, force=True, journal=journal) as tmp, self.lock():
             w = StageWriter(stage, tmp)
             yield w
             if not w.finished:
                 raise RuntimeError(f"{stage}: the stage writer was not finished")
-        self.forget(stage)
+        if here:
+            self.forget(stage)
 
 
 def _roll_back(journal: list[tuple[Path, Path | None]]) -> None:

@@ -35,6 +35,13 @@ app = typer.Typer(
 RobotConfigOpt = Annotated[
     Path | None, typer.Option(help="Robot and pipeline TOML (default: configs/aamr.toml).")
 ]
+CrsOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="Projected CRS of the exports: auto (the UTM zone of the ENU origin) or "
+        "EPSG:NNNN (default: [export] crs)."
+    ),
+]
 ControllersConfigOpt = Annotated[
     Path | None, typer.Option(help="Controllers TOML (default: configs/controllers.toml).")
 ]
@@ -435,6 +442,33 @@ def report(
 
 
 @app.command(rich_help_panel="Pipeline")
+def export(
+    run: Annotated[Path, typer.Argument(help="Run directory (ingest/, model/, simulate/).")],
+    to: Annotated[
+        Path | None, typer.Option(help="Folder of the exported files (default: RUN/export).")
+    ] = None,
+    crs: CrsOpt = None,
+    robot_config: RobotConfigOpt = None,
+) -> None:
+    """The results for GIS and terrain tools, in a projected CRS: cloud.laz (ASPRS
+    classes), dem.tif (Cloud-Optimised GeoTIFF), terrain_simplified.ply and run.gpkg
+    (trajectory, planes, Table 1)."""
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.export.run import run_export
+    from aamr_pipeline.rundir import RunDir
+
+    try:
+        out = run_export(run, load_named("aamr", robot_config), to=to, crs=crs)
+    except AamrError as err:
+        _fail(str(err))
+    folder = to if to is not None else RunDir(run).folder("export")
+    sizes = ", ".join(f"{n} ({b / 1e6:.1f} MB)" for n, b in out["bytes"].items())
+    typer.echo(
+        f"wrote {folder} in {out['crs']['name']}: {sizes} in {out['timings']['export_s']:.1f} s"
+    )
+
+
+@app.command(rich_help_panel="Pipeline")
 def view(
     run: Annotated[Path, typer.Argument(help="Run directory with report/recording.rrd.")],
     web: Annotated[bool, typer.Option(help="Serve the web viewer on localhost instead.")] = False,
@@ -517,8 +551,13 @@ def run(
     force: Annotated[bool, typer.Option(help="Redo every stage, even up-to-date ones.")] = False,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
+    export: Annotated[
+        bool, typer.Option(help="Export too: LAZ, GeoTIFF, PLY and GeoPackage in RUN/export/.")
+    ] = False,
+    crs: CrsOpt = None,
 ) -> None:
-    """All stages: ingest -> model -> simulate -> report (up-to-date stages are skipped)."""
+    """All stages: ingest -> model -> simulate -> report (up-to-date stages are skipped);
+    with --export, the export too."""
     from rich.console import Console
 
     from aamr_pipeline.config import load_named
@@ -536,6 +575,8 @@ def run(
                 ccfg,
                 force,
                 progress=lambda stage, what: st.update(f"{stage}: {what}"),
+                export=export,
+                crs=crs,
             )
     except AamrError as err:
         _fail(str(err))

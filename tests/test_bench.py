@@ -24,6 +24,7 @@ BENCHES = [
     ("bench_stability_ceiling.py",),
     ("bench_ingest.py",),
     ("bench_replay.py",),
+    ("bench_export.py",),
     ("figure_model_rejection.py",),
     ("bench_pfc_policies.py",),
     ("bench_model.py",),

@@ -82,11 +82,11 @@ class Sources:
         return self.ds.spec
 
     def records(self) -> dict[str, dict]:
-        """The ingest stage's inputs: path and SHA-256 of each source."""
+        """The ingest stage's inputs: absolute path and SHA-256 of each source."""
         return {
-            "dataset/dataset.toml": input_record(self.ds.toml),
-            "dataset/ins": input_record(self.ins_path),
-            "dataset/laser": input_record(self.laser_path),
+            "dataset/dataset.toml": input_record(Path(self.ds.toml).resolve()),
+            "dataset/ins": input_record(Path(self.ins_path).resolve()),
+            "dataset/laser": input_record(Path(self.laser_path).resolve()),
         }
 
 

@@ -3,6 +3,7 @@ figures/*.png). The folder is built under a temporary name and renamed when comp
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,18 +124,28 @@ def write_figures(inp: Inputs, folder: Path) -> list[Path]:
     ]
 
 
-def report_markdown(inp: Inputs, title: str, table: str, figs: list[Path]) -> str:
-    """report.md: provenance, Table 1 beside the paper's, the figures."""
+def relative_to_run(path: str | Path, run_root: Path) -> str:
+    """``path`` relative to the run directory (with ``..`` where it lies outside), so
+    that report.md names every file alike and stays right when both move together."""
+    return Path(os.path.relpath(Path(path).resolve(), Path(run_root).resolve())).as_posix()
+
+
+def report_markdown(inp: Inputs, title: str, table: str, figs: list[Path], run_root: Path) -> str:
+    """report.md: provenance (files relative to the run directory), Table 1 beside the
+    paper's, the figures."""
     ing, model, summary = inp.ingest, inp.model, inp.data.summary
     src = ing["inputs"]
+    rel = lambda p: relative_to_run(p, run_root)  # noqa: E731
     md = [
         f"# Report — {title}",
         "",
         "## Dataset and provenance",
         "",
-        f"- dataset: `{src['dataset/dataset.toml']['path']}`",
-        f"- INS: `{src['dataset/ins']['path']}` ({ing['formats']['ins']}), "
-        f"laser: `{src['dataset/laser']['path']}` ({ing['formats']['laser']})",
+        "Files are named relative to the run directory (the links, to this file).",
+        "",
+        f"- dataset: `{rel(src['dataset/dataset.toml']['path'])}`",
+        f"- INS: `{rel(src['dataset/ins']['path'])}` ({ing['formats']['ins']}), "
+        f"laser: `{rel(src['dataset/laser']['path'])}` ({ing['formats']['laser']})",
         f"- {ing['counts']['scans']} scans, {ing['counts']['points']} registered returns; "
         f"clock offset applied {ing['time_base']['laser_time_offset_s_applied']} s",
         f"- ground grid: {model['dem']['cells']}; mesh {model['mesh']['triangles_full']} -> "
@@ -143,7 +154,7 @@ def report_markdown(inp: Inputs, title: str, table: str, figs: list[Path]) -> st
         f"- simulation: window l in {summary['window_l_m']} m, {summary['steps']} steps of "
         f"{summary['step_s'] * 1e3:.0f} ms, plant: {summary['plant']}, preview: "
         f"{summary.get('preview', 'oracle')}",
-        f"- truth: {'`' + str(inp.truth) + '`' if inp.truth else 'none (field data)'}",
+        f"- truth: {'`' + rel(inp.truth) + '`' if inp.truth else 'none (field data)'}",
         "",
         "## Table 1, beside the paper's",
         "",
@@ -160,7 +171,7 @@ def report_markdown(inp: Inputs, title: str, table: str, figs: list[Path]) -> st
         "",
         "## Recording",
         "",
-        "`recording.rrd`: open with `rerun recording.rrd` (or `aamr view RUN`).",
+        "`report/recording.rrd`: open with `rerun report/recording.rrd` (or `aamr view RUN`).",
         "",
     ]
     return "\n".join(md) + "\n"
@@ -188,7 +199,7 @@ def _report(run: RunDir) -> dict:
         )
         timings = {"recording_s": time.perf_counter() - t0}
         figs = write_figures(inp, out.path("figures"))
-        write_text(out.path("report.md"), report_markdown(inp, title, table, figs))
+        write_text(out.path("report.md"), report_markdown(inp, title, table, figs, run.root))
         return out.finish(
             inp.records,
             stage_config("report", {}),

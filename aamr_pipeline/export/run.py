@@ -1,0 +1,166 @@
+"""`aamr export`: RUN/ingest, model, simulate -> RUN/export/ (or another folder), the
+results in a projected CRS for terrain and GIS tools:
+
+- cloud.laz: every registered return, LAS 1.4 point format 6 (GPS time, intensity,
+  scan angle, ASPRS class; extra bytes scan, beam, height_above_ground), the CRS as WKT;
+- dem.tif: the ground grid as a Cloud-Optimised GeoTIFF (height, returns per cell);
+- terrain_simplified.ply (+ .json): the simplified mesh in the projected frame, less
+  an offset written in its header and sidecar;
+- run.gpkg: layers trajectory, trajectory_vertices, planes, table1.
+
+Coordinates go ENU -> geodetic (WGS 84) -> projected through pyproj
+(geodesy.ProjectedFrame); heights are WGS 84 ellipsoidal heights. The folder is built
+under a temporary name and renamed when complete, manifest last.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..config import AamrConfig, to_plain
+from ..errors import ConfigError, DataError
+from ..geodesy import EnuOrigin, ProjectedFrame, projected_crs
+from ..rundir import MANIFEST, RunDir, load_strict_json, stage_config
+from . import files
+from .classify import CLASS_NAMES, classify
+
+
+def export_config(cfg: AamrConfig, crs_spec: str) -> dict:
+    """What the export records as its config (and its fingerprint covers)."""
+    return stage_config("export", to_plain(cfg), crs=crs_spec)
+
+
+def export_crs(run: RunDir, spec: str):
+    """The ENU origin of the run and the projected CRS named by ``spec``."""
+    o = run.verified("ingest")["enu_origin"]
+    origin = EnuOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o["h_m"]))
+    try:
+        return origin, projected_crs(origin, spec)
+    except ValueError as err:
+        raise ConfigError(f"--crs / [export] crs: {err}") from None
+
+
+def check_destination(run: RunDir, to: Path) -> None:
+    """An export elsewhere replaces only an earlier export (or an empty folder), never
+    a run's stage folder or another folder's files."""
+    to = Path(to)
+    for stage in ("ingest", "model", "simulate", "report"):
+        if to.resolve() == run.folder(stage).resolve():
+            raise DataError(f"{to}: the run's {stage} folder; choose another --to")
+    if to.exists() and not to.is_dir():
+        raise DataError(f"{to}: a file stands where the export folder goes (not replaced)")
+    if to.is_dir() and any(to.iterdir()):
+        man = to / MANIFEST
+        ok = man.is_file()
+        if ok:
+            try:
+                ok = load_strict_json(man, "export").get("stage") == "export"
+            except (DataError, AttributeError):
+                ok = False
+        if not ok:
+            raise DataError(
+                f"{to}: a folder that holds other files (not an earlier export); "
+                "choose an empty or new --to"
+            )
+
+
+def run_export(
+    run_dir: Path | str, cfg: AamrConfig, to: Path | str | None = None, crs: str | None = None
+) -> dict:
+    """Export the checked results of ``run_dir``; returns the manifest."""
+    run = RunDir(run_dir)
+    with run.lock():
+        return _export(run, cfg, None if to is None else Path(to), crs or cfg.export.crs)
+
+
+def _export(run: RunDir, cfg: AamrConfig, to: Path | None, spec: str) -> dict:
+    from ..model.run import read_cloud
+    from ..report.recording import read_ply_mesh
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    inputs = run.input_records("export")
+    origin, crs = export_crs(run, spec)
+    frame = ProjectedFrame(origin, crs)
+    if to is not None:
+        check_destination(run, to)
+    ingest = run.verified("ingest")
+    table1 = run.read_json("simulate/summary.json")["controllers"]
+    traj = run.read_table("ingest/trajectory.parquet")
+    planes = run.read_table("model/planes.parquet")
+    run.verified("model")  # every input checked before the first file is written
+    verts, tris = read_ply_mesh(run.file("model/terrain_simplified.ply"))
+    timings["read_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    cloud = read_cloud(run)
+    classes = classify(cloud, cfg)
+    timings["classify_s"] = time.perf_counter() - t1
+    more = run.read_table("ingest/points.parquet", columns=["intensity", "bearing", "beam"])
+    pts = {k: getattr(cloud, k) for k in ("t", "x", "y", "z", "scan")}
+    pts |= {k: more[k].to_numpy() for k in more.columns}
+    del cloud, more
+    with run.writer("export", to=to) as out:
+        t1 = time.perf_counter()
+        laz = files.write_laz(
+            out.path("cloud.laz"),
+            frame,
+            pts,
+            classes.code,
+            classes.above_ground_m,
+            cfg.export.scale_m,
+            ingest.get("time_base", {}),
+        )
+        timings["laz_s"] = time.perf_counter() - t1
+        del pts  # the cloud is written: its memory goes before the grids are read
+        t1 = time.perf_counter()
+        dem = files.write_dem_cog(
+            out.path("dem.tif"), frame, run.read_dem(), out.folder / ".dem-scratch.tif"
+        )
+        (out.folder / ".dem-scratch.tif").unlink(missing_ok=True)
+        timings["dem_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        files.write_mesh(
+            out.path("terrain_simplified.ply"),
+            out.path("terrain_simplified.json"),
+            frame,
+            verts,
+            tris,
+            laz["offsets"],
+        )
+        timings["mesh_s"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
+        stamp = files.log_start_utc(float(traj.t.iloc[0]), ingest.get("time_base", {}))
+        layers = files.write_geopackage(out.path("run.gpkg"), frame, traj, planes, table1, stamp)
+        timings["gpkg_s"] = time.perf_counter() - t1
+        sizes = {
+            n: out.path(n).stat().st_size
+            for n in ("cloud.laz", "dem.tif", "terrain_simplified.ply", "run.gpkg")
+        }
+        code = classes.code
+        timings["export_s"] = time.perf_counter() - t0
+        return out.finish(
+            inputs,
+            export_config(cfg, spec),
+            {
+                "points": int(code.size),
+                "classes": {str(k): int(np.count_nonzero(code == k)) for k in CLASS_NAMES},
+                "class_grids": classes.grids,
+                "dem_valid_pixels": dem["valid_pixels"],
+                **layers,
+            },
+            timings,
+            crs={
+                "name": crs.name,
+                "epsg": crs.to_epsg(),
+                "wkt": crs.to_wkt(),
+                "vertical": "WGS 84 ellipsoidal height (m)",
+            },
+            enu_origin=origin.as_dict(),
+            class_names={str(k): v for k, v in CLASS_NAMES.items()},
+            laz=laz,
+            dem=dem,
+            bytes=sizes,
+        )

@@ -1,0 +1,323 @@
+"""`aamr export`: every exported file read back with its own library (laspy, rasterio,
+pyogrio) and checked against the run's files, an independent geodetic conversion and
+the bundled sample's truth labels."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import BUNDLED, aamr
+from pyproj import CRS, Transformer
+
+from aamr_pipeline.config import load_named
+from aamr_pipeline.geodesy import EnuOrigin, projected_crs
+from aamr_pipeline.rundir import load_dem
+
+laspy = pytest.importorskip("laspy")
+rasterio = pytest.importorskip("rasterio")
+pyogrio = pytest.importorskip("pyogrio")
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    from aamr_pipeline.pipeline import run_pipeline
+
+    run = tmp_path_factory.mktemp("export") / "run"
+    run_pipeline(BUNDLED, run, load_named("aamr"), load_named("controllers"), export=True)
+    return run
+
+
+def _origin(run) -> EnuOrigin:
+    o = json.loads((run / "ingest" / "manifest.json").read_text())["enu_origin"]
+    return EnuOrigin(o["lat_deg"], o["lon_deg"], o["h_m"])
+
+
+class Independent:
+    """ENU <-> projected written out here, not with the code under test: the ENU axes
+    at the origin as rows of a rotation in ECEF (by hand), ECEF <-> geodetic and
+    geodetic -> UTM with pyproj's EPSG transformations."""
+
+    def __init__(self, origin: EnuOrigin, epsg: int):
+        self.to_ecef = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
+        self.to_geo = Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
+        self.to_proj = Transformer.from_crs("EPSG:4326", f"EPSG:{epsg}", always_xy=True)
+        self.x0 = np.array(self.to_ecef.transform(origin.lon_deg, origin.lat_deg, origin.h_m))
+        la, lo = np.radians(origin.lat_deg), np.radians(origin.lon_deg)
+        self.R = np.array(
+            [
+                [-np.sin(lo), np.cos(lo), 0.0],
+                [-np.sin(la) * np.cos(lo), -np.sin(la) * np.sin(lo), np.cos(la)],
+                [np.cos(la) * np.cos(lo), np.cos(la) * np.sin(lo), np.sin(la)],
+            ]
+        )
+
+    def projected(self, x, y, z):
+        ecef = self.x0[:, None] + self.R.T @ np.vstack([x, y, z])
+        lon, lat, h = self.to_geo.transform(*ecef)
+        e, n = self.to_proj.transform(lon, lat)
+        return np.asarray(e), np.asarray(n), np.asarray(h)
+
+    def enu(self, e, n, h):
+        lon, lat = self.to_proj.transform(e, n, direction="INVERSE")
+        ecef = np.array(self.to_ecef.transform(lon, lat, h))
+        return self.R @ (ecef - self.x0[:, None])
+
+
+def test_auto_is_the_utm_zone_of_the_origin_with_the_grids_exceptions():
+    """auto is the UTM zone of the origin, with the Norway (32V) and Svalbard
+    exceptions and the southern hemisphere's codes; the zone's own area of use (PROJ's
+    database) holds the origin elsewhere; a named CRS must be projected and in metres."""
+    from pyproj.aoi import AreaOfInterest
+    from pyproj.database import query_utm_crs_info
+
+    assert projected_crs(EnuOrigin(40.6359, -80.0684, 0)).to_epsg() == 32617
+    assert projected_crs(EnuOrigin(60.0, 4.0, 0)).to_epsg() == 32632  # 31 by longitude
+    assert projected_crs(EnuOrigin(78.0, 10.0, 0)).to_epsg() == 32633  # 32 by longitude
+    assert projected_crs(EnuOrigin(-33.9, 18.4, 0)).to_epsg() == 32734
+    assert projected_crs(EnuOrigin(10.0, 179.9, 0)).to_epsg() == 32660
+    rng = np.random.default_rng(1)
+    for lat, lon in zip(rng.uniform(-79, 55, 20), rng.uniform(-180, 180, 20), strict=True):
+        aoi = AreaOfInterest(lon, lat, lon, lat)
+        codes = {int(z.code) for z in query_utm_crs_info(datum_name="WGS 84", area_of_interest=aoi)}
+        assert projected_crs(EnuOrigin(lat, lon, 0)).to_epsg() in codes
+    assert projected_crs(EnuOrigin(0, 0, 0), "EPSG:3857").to_epsg() == 3857
+    for bad in ("EPSG:4326", "EPSG:2272", "not a crs"):
+        with pytest.raises(ValueError):
+            projected_crs(EnuOrigin(40, -80, 0), bad)
+
+
+def test_the_laz_holds_every_return_with_its_class_and_projected_position(exported):
+    """Point count, order (scan, beam), GPS time, intensity and classes as the run and
+    the export's manifest say; a known return's position against pyproj's conversion
+    of its geodetic position (an independent ENU -> ECEF) to 1 mm; 0.1 mm scale."""
+    pts = pd.read_parquet(exported / "ingest" / "points.parquet")
+    man = json.loads((exported / "export" / "manifest.json").read_text())
+    las = laspy.read(exported / "export" / "cloud.laz")
+    assert las.header.point_count == len(pts)
+    assert las.header.version.minor == 4 and las.header.point_format.id == 6
+    assert np.allclose(las.header.scales, 1e-4)
+    assert np.array_equal(np.asarray(las.scan), pts.scan.to_numpy())
+    assert np.array_equal(np.asarray(las.beam), pts.beam.to_numpy())
+    codes = np.asarray(las.classification)
+    assert {str(k): int(np.count_nonzero(codes == k)) for k in range(1, 8)} == man["counts"][
+        "classes"
+    ]
+    assert set(np.unique(codes)) <= {1, 2, 3, 4, 5, 6, 7}
+    # GPS week 1650 (the sample's INS): adjusted standard GPS time.
+    assert las.header.global_encoding.gps_time_type == 1
+    assert np.allclose(np.asarray(las.gps_time), pts.t + 1650 * 604800 - 1e9, atol=1e-6)
+    assert np.array_equal(np.asarray(las.intensity), np.rint(pts.intensity).astype(int))
+    ind = Independent(_origin(exported), 32617)
+    k = np.array([0, len(pts) // 3, len(pts) - 1])
+    e, n, h = ind.projected(*(pts[c].to_numpy()[k] for c in "xyz"))
+    got = np.column_stack([np.asarray(las.x)[k], np.asarray(las.y)[k], np.asarray(las.z)[k]])
+    assert np.abs(got - np.column_stack([e, n, h])).max() < 1e-3
+
+
+def test_ground_returns_lie_on_the_models_ground_and_classes_follow_their_heights(exported):
+    """Against the model stage's own ground grid (dem.npz, ENU): the returns classed
+    ground lie on it (99 % within 1.5 cm where it has ground), vegetation and
+    obstacles above it, noise below; the classes' heights follow [export]'s bounds."""
+    from aamr_pipeline.model.contacts import HeightGrid
+
+    pts = pd.read_parquet(exported / "ingest" / "points.parquet", columns=["x", "y", "z"])
+    las = laspy.read(exported / "export" / "cloud.laz")
+    code = np.asarray(las.classification)
+    hag = np.asarray(las.height_above_ground, dtype=float)
+    (t,) = load_dem(exported / "model" / "dem.npz")
+    grid = HeightGrid(np.where(t["valid"], t["heights"], np.nan), *t["origin"], t["cell"])
+    zg, ok = grid.sample(pts.x.to_numpy(), pts.y.to_numpy())
+    r = pts.z.to_numpy() - zg
+    g = ok & (code == 2)
+    assert g.sum() > 0.5 * ok.sum()
+    assert np.quantile(np.abs(r[g]), 0.99) < 0.015
+    veg = ok & np.isin(code, [3, 4, 5, 6])
+    assert np.median(r[veg]) > 0.03
+    lo, hi = load_named("aamr").export.vegetation_heights_m
+    assert (hag[code == 3] < lo).all() and (hag[code == 4] >= lo).all()
+    assert (hag[code == 4] < hi).all() and (hag[code == 5] >= hi).all()
+    assert np.isnan(hag[code == 1]).all() and np.isfinite(hag[code != 1]).all()
+
+
+def test_ground_class_recall_and_precision_against_the_truth_labels(exported):
+    """The sample's truth labels (its own generator's): ground recall and precision
+    >= 0.95 each."""
+    pts = pd.read_parquet(exported / "ingest" / "points.parquet", columns=["scan", "beam"])
+    truth = pd.read_parquet(
+        BUNDLED / "truth" / "returns.parquet", columns=["scan", "beam", "label"]
+    )
+    las = laspy.read(exported / "export" / "cloud.laz")
+    m = pts.assign(code=np.asarray(las.classification)).merge(truth, on=["scan", "beam"])
+    assert len(m) == len(pts)
+    true, said = (m.label == "ground").to_numpy(), (m.code == 2).to_numpy()
+    recall = (true & said).sum() / true.sum()
+    precision = (true & said).sum() / said.sum()
+    assert recall >= 0.95 and precision >= 0.95, (recall, precision)
+    obstacle = (m.label == "obstacle").to_numpy()
+    assert (obstacle & (m.code == 6)).sum() > 0.8 * obstacle.sum()
+
+
+def _bilinear(t, x, y):
+    """The grid's bilinear height (written out here): nodes at origin + index * cell."""
+    h = np.where(t["valid"], t["heights"], np.nan)
+    fx = (x - t["origin"][0]) / t["cell"]
+    fy = (y - t["origin"][1]) / t["cell"]
+    i, j = int(np.floor(fx)), int(np.floor(fy))
+    a, b = fx - i, fy - j
+    return (h[j, i] * (1 - a) + h[j, i + 1] * a) * (1 - b) + (
+        h[j + 1, i] * (1 - a) + h[j + 1, i + 1] * a
+    ) * b
+
+
+def test_the_dem_geotiff_holds_the_models_ground_at_its_cells(exported):
+    """Three cells of dem.npz: the GeoTIFF pixel over each holds the grid's ground at
+    the pixel's centre (found here by iterating the independent conversion onto the
+    grid's bilinear surface) as an ellipsoidal height, to 0.1 mm; a COG, tiled, with
+    overviews and no-data."""
+    (t,) = load_dem(exported / "model" / "dem.npz")
+    ind = Independent(_origin(exported), 32617)
+    from scipy import ndimage
+
+    # Nodes whose 8 neighbours have ground too (the pixel's centre is within a cell).
+    inner = ndimage.binary_erosion(t["valid"], np.ones((3, 3), bool))[1:-1, 1:-1]
+    rows, cols = np.nonzero(inner)
+    pick = np.linspace(0, rows.size - 1, 3).astype(int)
+    with rasterio.open(exported / "export" / "dem.tif") as src:
+        assert src.crs.to_epsg() == 32617 and src.nodata == -9999.0
+        assert src.count == 2 and src.overviews(1) and src.profile["tiled"]
+        assert src.tags(ns="IMAGE_STRUCTURE").get("LAYOUT") == "COG"
+        band, counts = src.read(1), src.read(2)
+        for k in pick:
+            j, i = rows[k] + 1, cols[k] + 1
+            x = t["origin"][0] + i * t["cell"]
+            y = t["origin"][1] + j * t["cell"]
+            e, n, _ = ind.projected([x], [y], [t["heights"][j, i]])
+            r, c = src.index(e[0], n[0])
+            ec, nc = src.xy(r, c)
+            h = float(t["heights"][j, i]) + _origin(exported).h_m
+            for _ in range(4):
+                xe, ye, ze = ind.enu([ec], [nc], [h])
+                h += _bilinear(t, xe[0], ye[0]) - ze[0]
+            assert abs(band[r, c] - h) < 1e-4
+            assert counts[r, c] >= 0
+        assert (band == -9999.0).any() and np.isfinite(band).all()
+
+
+def test_the_mesh_and_geopackage_overlay_in_the_same_crs(exported):
+    """One CRS in every file (LAZ, GeoTIFF, GeoPackage layers, the mesh's sidecar); the
+    mesh's vertices plus its offset are the model's vertices projected (independent
+    path, 1 mm); the layers hold the trajectory, the planes and Table 1 as the run's
+    files do."""
+    from aamr_pipeline.report.recording import read_ply_mesh
+
+    out = exported / "export"
+    crs = CRS.from_epsg(32617)
+    assert laspy.read(out / "cloud.laz").header.parse_crs() == crs
+    with rasterio.open(out / "dem.tif") as src:
+        assert CRS.from_wkt(src.crs.to_wkt()) == crs
+    side = json.loads((out / "terrain_simplified.json").read_text())
+    assert CRS.from_wkt(side["crs_wkt"]) == crs
+    layers = dict(pyogrio.list_layers(out / "run.gpkg"))
+    assert layers == {
+        "trajectory": "LineString Z",
+        "trajectory_vertices": "Point Z",
+        "planes": "Point Z",
+        "table1": None,
+    }
+    for name in ("trajectory", "trajectory_vertices", "planes"):
+        assert CRS.from_user_input(pyogrio.read_info(out / "run.gpkg", layer=name)["crs"]) == crs
+
+    ind = Independent(_origin(exported), 32617)
+    v0, t0 = read_ply_mesh(exported / "model" / "terrain_simplified.ply")
+    v1, t1 = read_ply_mesh(out / "terrain_simplified.ply")
+    assert np.array_equal(t0, t1)
+    e, n, h = ind.projected(v0[:, 0], v0[:, 1], v0[:, 2])
+    assert np.abs(v1 + np.asarray(side["offset"]) - np.column_stack([e, n, h])).max() < 1e-3
+    header = (out / "terrain_simplified.ply").read_bytes()[:400].decode("ascii", "replace")
+    assert "comment crs EPSG:32617" in header and "comment offset" in header
+
+    traj = pd.read_parquet(exported / "ingest" / "trajectory.parquet")
+    planes = pd.read_parquet(exported / "model" / "planes.parquet")
+    _, _, geom, fields = pyogrio.raw.read(out / "run.gpkg", layer="trajectory_vertices")
+    assert len(geom) == len(traj)
+    assert np.array_equal(fields[0], traj.t.to_numpy()) and np.array_equal(fields[1], traj.l)
+    meta, _, geom, fields = pyogrio.raw.read(out / "run.gpkg", layer="planes")
+    cols = list(meta["fields"])
+    assert len(geom) == len(planes)
+    for c in ("l", "h", "roll", "pitch", "observed_at"):
+        want = planes[c].to_numpy(dtype=float)
+        have = np.asarray(fields[cols.index(c)], dtype=float)
+        assert np.array_equal(np.isnan(want), np.isnan(have))
+        assert np.allclose(have[~np.isnan(want)], want[~np.isnan(want)], rtol=0, atol=1e-12)
+    assert np.array_equal(fields[cols.index("valid")].astype(bool), planes.valid.to_numpy())
+    meta, _, _, fields = pyogrio.raw.read(out / "run.gpkg", layer="table1", read_geometry=False)
+    cols = list(meta["fields"])
+    summary = json.loads((exported / "simulate" / "summary.json").read_text())["controllers"]
+    assert sorted(fields[0]) == sorted(summary)
+    for row, name in enumerate(fields[0]):
+        assert fields[cols.index("beta_min_deg")][row] == pytest.approx(
+            summary[name]["beta_min_deg"]
+        )
+
+
+def _hashes(folder):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.iterdir()}
+
+
+def test_export_cli_refuses_bad_input_and_keeps_the_earlier_export(exported, tmp_path):
+    """A geographic CRS, a --to folder holding other files, a run without model/: one
+    line naming the problem, exit 2, the earlier export byte-identical. Another
+    projected CRS goes elsewhere with --to; `aamr run --export` skips a current
+    export."""
+    before = _hashes(exported / "export")
+    p = aamr("export", str(exported), "--crs", "EPSG:4326", check=False)
+    assert p.returncode == 2 and "not a projected CRS" in p.stderr
+    assert p.stderr.strip().count("\n") == 0 and "Traceback" not in p.stderr
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    p = aamr("export", str(exported), "--to", str(other), check=False)
+    assert p.returncode == 2 and "other files" in p.stderr
+    assert (other / "notes.txt").read_text() == "keep" and len(list(other.iterdir())) == 1
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    p = aamr("export", str(bare), check=False)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert _hashes(exported / "export") == before
+
+    p = aamr("export", str(exported), "--to", str(tmp_path / "utm18"), "--crs", "EPSG:32618")
+    man = json.loads((tmp_path / "utm18" / "manifest.json").read_text())
+    assert man["crs"]["epsg"] == 32618
+    with rasterio.open(tmp_path / "utm18" / "dem.tif") as src:
+        assert src.crs.to_epsg() == 32618
+    p = aamr("run", str(BUNDLED), "--out", str(exported), "--export")
+    assert "export    skipped" in p.stderr
+    assert _hashes(exported / "export") == before
+
+
+def test_report_names_files_relative_to_the_run_directory(exported):
+    """report.md's dataset, INS, laser and truth paths are relative to the run directory
+    and name the files there."""
+    text = (exported / "report" / "report.md").read_text()
+    lines = [ln for ln in text.splitlines() if ln.startswith(("- dataset:", "- INS:", "- truth:"))]
+    names = [part.split("`")[1] for ln in lines for part in ln.split(": ")[1:] if "`" in part]
+    assert len(names) == 4
+    for name in names:
+        assert not name.startswith("/")
+        assert (exported / name).exists(), name
+
+
+def test_an_export_is_byte_reproducible(exported, tmp_path):
+    """The same run exported twice gives the same bytes in every file (the GeoPackage's
+    dates are the log's start, not the clock's)."""
+    from aamr_pipeline.export.run import run_export
+
+    for k in (1, 2):
+        run_export(exported, load_named("aamr"), to=tmp_path / f"e{k}")
+    one, two = _hashes(tmp_path / "e1"), _hashes(tmp_path / "e2")
+    one.pop("manifest.json"), two.pop("manifest.json")  # timings
+    assert one == two and len(one) == 5
