@@ -29,7 +29,7 @@ $(STAMP): pyproject.toml constraints.txt | system-deps
 	@touch $(STAMP)
 
 demo: system-deps $(STAMP)
-	$(VENV)/bin/aamr run $(DEMO_DATA) --out $(DEMO_RUN)
+	$(VENV)/bin/aamr run $(DEMO_DATA) --out $(DEMO_RUN) --export
 	$(VENV)/bin/aamr preview $(DEMO_DATA) --out $(DEMO_RUN)/dataset-preview.rrd
 	@echo "report: $(DEMO_RUN)/report/report.md (figures in $(DEMO_RUN)/report/figures/)"
 	@echo "open the run in the Rerun viewer: $(VENV)/bin/aamr view $(DEMO_RUN)   (--web on a headless machine)"

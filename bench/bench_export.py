@@ -47,7 +47,10 @@ def plain_las(run: Path, path: Path) -> float:
     import pyarrow.parquet as pq
 
     t0 = time.perf_counter()
-    pts = pq.read_table(run / "ingest" / "points.parquet", columns=["t", "x", "y", "z"])
+    from aamr_pipeline.rundir import RunDir
+
+    points = RunDir(run).file("ingest/points.parquet")
+    pts = pq.read_table(points, columns=["t", "x", "y", "z"])
     header = laspy.LasHeader(point_format=6, version="1.4")
     header.scales = np.full(3, 1e-4)
     header.offsets = np.zeros(3)

@@ -593,10 +593,10 @@ def _serve_until_interrupted(console, url: str, out: Path) -> None:
     """Keep the replay's web viewer served until Ctrl-C (its files are written)."""
     import time
 
-    console.print(
-        f"replay written to {out / 'replay'}; the web viewer stays at {url} (Ctrl-C to stop)"
-    )
-    try:
+    try:  # from before the line that tells the user Ctrl-C stops it
+        console.print(
+            f"replay written to {out / 'replay'}; the web viewer stays at {url} (Ctrl-C to stop)"
+        )
         while True:
             time.sleep(3600)
     except (KeyboardInterrupt, interrupts.Terminated):

@@ -35,7 +35,7 @@ def test_no_stage_path_is_built_outside_the_run_directory_module():
 @pytest.fixture(scope="module")
 def done_run(small_native, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("contract") / "run"
-    aamr("run", str(small_native), "--out", str(run))
+    aamr("run", str(small_native), "--out", str(run), "--export")
     return run
 
 
@@ -131,6 +131,9 @@ def test_run_redoes_exactly_what_depends_on_a_change(done_run, small_native, tmp
     cfg.write_text(text.replace("plane_step_m = 0.02", "plane_step_m = 0.04"))
     proc = aamr("run", str(small_native), "--out", str(run), "--robot-config", str(cfg))
     assert _ran(proc) == {"ingest": False, "model": True, "simulate": True, "report": True}
+    # The export (only with --export) was made from the old model: it alone runs again.
+    proc = aamr("run", str(small_native), "--out", str(run), "--robot-config", str(cfg), "--export")
+    assert _ran(proc) == {s: s == "export" for s in ORDER}
     # A lost report: only the report.
     shutil.rmtree(run / "report")
     proc = aamr("run", str(small_native), "--out", str(run), "--robot-config", str(cfg))
