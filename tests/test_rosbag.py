@@ -434,3 +434,76 @@ def test_a_bag_with_the_ins_and_the_scans_is_opened_once(bags, monkeypatch, vers
         np.testing.assert_array_equal(a.stamps, b.stamps)
     rosbag.read_ins_rosbag(path, _spec_ins(tables))
     assert len(opened) == 2  # outside the block, each read opens the bag again
+
+
+def _rechunked(src: Path, dst: Path, threshold: int, compression: str | None) -> Path:
+    """The messages of the ROS1 bag ``src`` written again in chunks of about
+    ``threshold`` bytes (lz4 or none), with rosbags' own reader and writer."""
+    from rosbags.rosbag1 import Reader, Writer
+
+    writer = Writer(dst)
+    writer.chunk_threshold = threshold
+    if compression:
+        writer.set_compression(Writer.CompressionFormat[compression])
+    with Reader(src) as reader, writer:
+        conns = {}
+        for c in reader.connections:
+            conns[c.id] = writer.add_connection(
+                c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest
+            )
+        for c, t, raw in reader.messages():
+            writer.write(conns[c.id], t, raw)
+    return dst
+
+
+@pytest.mark.parametrize("compression", [None, "LZ4"])
+def test_ros1_messages_read_from_the_chunks_are_rosbags_own(bags, tmp_path, compression):
+    """A ROS1 bag's messages are read a chunk at a time (records gathered with NumPy):
+    byte for byte rosbags' own, in its order, over many chunks; when a chunk's records
+    are not as expected, the rest comes through rosbags, still all of it in order."""
+    from rosbags.highlevel import AnyReader
+
+    import aamr_pipeline.ingest.readers.rosbag as rb
+
+    src, _ = bags[1, "sqlite3", "navsat_imu"]
+    path = _rechunked(src, tmp_path / "many.bag", 20_000, compression)
+    with AnyReader([path]) as reader:
+        assert len(reader.readers[0].chunks) > 5
+        for topic in reader.topics:
+            conns = [c for c in reader.connections if c.topic == topic]
+            want = [raw for _, _, raw in reader.messages(connections=conns)]
+            fast = rb._chunk_raws(reader, conns)
+            got = []
+            with pytest.raises(StopIteration) as end:
+                while True:
+                    got.append(next(fast))
+            assert end.value.value is True and got == want, topic
+
+            calls = {"n": 0}
+            records = rb._records
+
+            def refuse_third(raw, offsets, conn, layout, calls=calls, records=records):
+                calls["n"] += 1
+                return (None, layout) if calls["n"] == 3 else records(raw, offsets, conn, layout)
+
+            rb._records = refuse_third
+            try:
+                assert list(rb._raws(reader, path, topic)) == want
+            finally:
+                rb._records = records
+            assert calls["n"] == 3
+
+
+def test_ros2_bags_are_read_through_rosbags(bags):
+    """ROS2 bags (sqlite3, MCAP) are not read from chunks: rosbags reads them."""
+    from rosbags.highlevel import AnyReader
+
+    import aamr_pipeline.ingest.readers.rosbag as rb
+
+    for storage in ("sqlite3", "mcap"):
+        path, _ = bags[2, storage, "navsat_imu"]
+        with AnyReader([path]) as reader:
+            conns = [c for c in reader.connections if c.topic == next(iter(reader.topics))]
+            with pytest.raises(StopIteration) as end:
+                next(rb._chunk_raws(reader, conns))
+            assert end.value.value is False

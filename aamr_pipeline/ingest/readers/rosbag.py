@@ -16,7 +16,7 @@ Every problem with a bag is a DataError naming the bag and the problem.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -138,8 +138,20 @@ def _topic(
 
 
 def _raws(reader, path: Path, topic: str) -> Iterator[bytes]:
-    """Serialised messages of one topic, in bag order; a damaged bag is a DataError."""
+    """Serialised messages of one topic, in bag order; a damaged bag is a DataError.
+    A ROS 1 bag's are read straight from its chunks (:func:`_chunk_raws`) as far as
+    their records are laid out as expected; the rest through rosbags."""
     conns = [c for c in reader.connections if c.topic == topic]
+    fast, done = _chunk_raws(reader, conns), 0
+    while True:
+        try:
+            raw = next(fast)
+        except StopIteration as end:
+            if end.value:  # every message read from the chunks
+                return
+            break
+        yield raw
+        done += 1
     it = reader.messages(connections=conns)
     i = 0
     while True:
@@ -151,8 +163,86 @@ def _raws(reader, path: Path, topic: str) -> Iterator[bytes]:
             raise _unreadable(path, topic, i, err) from err
         if item is None:
             return
-        yield item[2]
+        if i >= done:
+            yield item[2]
         i += 1
+
+
+def _chunk_raws(reader, conns) -> Generator[bytes, None, bool]:
+    """The messages of one connection of a ROS 1 bag, in rosbags' order (its index,
+    sorted by time), read a whole chunk at a time: the chunk decompressed once, every
+    message record's header length, header and data length gathered with NumPy at the
+    index's offsets, the data sliced out. It stops (and :func:`_raws` goes on through
+    rosbags from there) at the first chunk whose records differ from the first one's
+    header layout (op 2, this connection, any time), at any other reader or any
+    surprise: rosbags then reads, and reports damage, as it always does. Returns
+    whether it read them all."""
+    if reader.is2 or len(getattr(reader, "readers", ())) != 1 or len(conns) != 1:
+        return False
+    inner = reader.readers[0]
+    try:
+        index = np.array(inner.indexes[conns[0].id], dtype=np.int64).reshape(-1, 3)
+        chunks, bio = inner.chunks, inner.bio
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return False
+    if index.size == 0:
+        return False
+    pos = index[:, 1]
+    starts = np.flatnonzero(np.r_[True, pos[1:] != pos[:-1]])
+    layout = None
+    for a, b in zip(starts, np.r_[starts[1:], len(pos)], strict=True):
+        try:
+            chunk = chunks[int(pos[a])]
+            bio.seek(chunk.datapos)
+            raw = chunk.decompressor(bio.read(chunk.datasize))
+            datas, layout = _records(raw, index[a:b, 2], conns[0].id, layout)
+        except Exception:  # noqa: BLE001 - rosbags reads it again and reports what is wrong
+            return False
+        if datas is None:
+            return False
+        yield from datas
+    return True
+
+
+def _u32(buf: np.ndarray, at: np.ndarray) -> np.ndarray:
+    return buf[at[:, None] + np.arange(4)].view("<u4").ravel().astype(np.int64)
+
+
+def _records(raw: bytes, offsets: np.ndarray, conn: int, layout):
+    """The data of the message records at ``offsets`` of a decompressed chunk, and the
+    header layout they share (found in the first record: its length, and where the
+    time field's value lies); (None, layout) if one record does not have it."""
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    hl = _u32(buf, offsets)
+    if layout is None:
+        n = int(hl[0])
+        head = bytes(raw[offsets[0] + 4 : offsets[0] + 4 + n])
+        fields, at = {}, 0
+        while at < n:
+            size = int.from_bytes(head[at : at + 4], "little")
+            name, _, value = head[at + 4 : at + 4 + size].partition(b"=")
+            fields[name] = (at + 4 + len(name) + 1, value)
+            at += 4 + size
+        if (
+            fields.get(b"op", (0, b""))[1] != b"\x02"
+            or fields.get(b"conn", (0, b""))[1] != int(conn).to_bytes(4, "little")
+            or len(fields.get(b"time", (0, b""))[1]) != 8
+        ):
+            return None, None
+        keep = np.ones(n, dtype=bool)
+        keep[fields[b"time"][0] : fields[b"time"][0] + 8] = False
+        layout = (n, np.frombuffer(head, dtype=np.uint8), keep)
+    n, ref, keep = layout
+    if (hl != n).any():
+        return None, layout
+    headers = buf[offsets[:, None] + 4 + np.arange(n)]
+    if not (headers[:, keep] == ref[keep]).all():
+        return None, layout
+    data_at = offsets + 8 + n
+    lengths = _u32(buf, offsets + 4 + n)
+    if (data_at + lengths > len(raw)).any():
+        return None, layout
+    return [raw[s : s + k] for s, k in zip(data_at.tolist(), lengths.tolist(), strict=True)], layout
 
 
 def _unreadable(path: Path, topic: str, i: int, err: BaseException) -> DataError:
