@@ -494,16 +494,74 @@ def test_ros1_messages_read_from_the_chunks_are_rosbags_own(bags, tmp_path, comp
             assert calls["n"] == 3
 
 
-def test_ros2_bags_are_read_through_rosbags(bags):
-    """ROS2 bags (sqlite3, MCAP) are not read from chunks: rosbags reads them."""
+def _mcap_bag(path: Path, compressed: bool) -> Path:
+    """A ROS 2 MCAP bag of several chunks (rosbags closes one at 1 MiB): two String
+    topics interleaved, 1 kB messages, stamps repeating in threes (ties in and across
+    chunks)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if compressed:
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with writer:
+        conns = [writer.add_connection(t, "std_msgs/msg/String", typestore=store) for t in "ab"]
+        for i in range(5000):
+            text = f"{i:06d}" + "x" * (1000 + i % 7)
+            msg = store.types["std_msgs/msg/String"](data=text)
+            writer.write(
+                conns[i % 2], 1_000_000 * (i // 3), store.serialize_cdr(msg, msg.__msgtype__)
+            )
+    return path
+
+
+@pytest.mark.parametrize("compressed", [False, True], ids=["plain", "zstd"])
+def test_mcap_messages_read_from_the_chunks_are_rosbags_own(tmp_path, compressed):
+    """An MCAP bag's messages are read a chunk at a time through its message index: byte
+    for byte rosbags' own, in its order (ties included), over many chunks; when a
+    chunk's records are not as its index says, the rest comes through rosbags."""
     from rosbags.highlevel import AnyReader
 
     import aamr_pipeline.ingest.readers.rosbag as rb
 
-    for storage in ("sqlite3", "mcap"):
-        path, _ = bags[2, storage, "navsat_imu"]
-        with AnyReader([path]) as reader:
-            conns = [c for c in reader.connections if c.topic == next(iter(reader.topics))]
+    path = _mcap_bag(tmp_path / "many", compressed)
+    with AnyReader([path]) as reader:
+        assert len(reader.readers[0].storage.storages[0].chunks) > 3
+        for topic in reader.topics:
+            conns = [c for c in reader.connections if c.topic == topic]
+            want = [raw for _, _, raw in reader.messages(connections=conns)]
+            fast = rb._chunk_raws(reader, conns)
+            got = []
             with pytest.raises(StopIteration) as end:
-                next(rb._chunk_raws(reader, conns))
-            assert end.value.value is False
+                while True:
+                    got.append(next(fast))
+            assert end.value.value is True and got == want, topic
+
+            calls = {"n": 0}
+            chunk = rb._mcap_chunk
+
+            def refuse_second(*args, calls=calls, chunk=chunk):
+                calls["n"] += 1
+                return None if calls["n"] == 2 else chunk(*args)
+
+            rb._mcap_chunk = refuse_second
+            try:
+                assert list(rb._raws(reader, path, topic)) == want
+            finally:
+                rb._mcap_chunk = chunk
+            assert calls["n"] == 2
+
+
+def test_sqlite3_bags_are_read_through_rosbags(bags):
+    """ROS 2 sqlite3 bags are not read from chunks: rosbags reads them."""
+    from rosbags.highlevel import AnyReader
+
+    import aamr_pipeline.ingest.readers.rosbag as rb
+
+    path, _ = bags[2, "sqlite3", "navsat_imu"]
+    with AnyReader([path]) as reader:
+        conns = [c for c in reader.connections if c.topic == next(iter(reader.topics))]
+        with pytest.raises(StopIteration) as end:
+            next(rb._chunk_raws(reader, conns))
+        assert end.value.value is False

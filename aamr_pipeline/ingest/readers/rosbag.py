@@ -176,9 +176,11 @@ def _chunk_raws(reader, conns) -> Generator[bytes, None, bool]:
     rosbags from there) at the first chunk whose records differ from the first one's
     header layout (op 2, this connection, any time), at any other reader or any
     surprise: rosbags then reads, and reports damage, as it always does. Returns
-    whether it read them all."""
-    if reader.is2 or len(getattr(reader, "readers", ())) != 1 or len(conns) != 1:
+    whether it read them all. An MCAP bag: :func:`_mcap_raws`."""
+    if len(getattr(reader, "readers", ())) != 1 or len(conns) != 1:
         return False
+    if reader.is2:
+        return (yield from _mcap_raws(reader, conns[0]))
     inner = reader.readers[0]
     try:
         index = np.array(inner.indexes[conns[0].id], dtype=np.int64).reshape(-1, 3)
@@ -202,6 +204,72 @@ def _chunk_raws(reader, conns) -> Generator[bytes, None, bool]:
             return False
         yield from datas
     return True
+
+
+def _mcap_raws(reader, conn) -> Generator[bytes, None, bool]:
+    """:func:`_chunk_raws` for a ROS 2 bag of one MCAP file: per chunk that holds the
+    channel, its message index (log time, offset) read as one NumPy array, the chunk
+    decompressed once (rosbags' own decompression and checks), each message record's
+    length and channel gathered at the offsets, the data sliced out, in rosbags' order
+    (by log time; chunks must follow one another in time, as writers make them)."""
+    from rosbags.rosbag2.storage_mcap import McapReader, decompress
+
+    try:
+        folder = reader.readers[0].storage
+        (mcap,) = folder.storages
+        if not isinstance(mcap, McapReader) or folder.metadata.compression_mode == "message":
+            return False
+        (channel,) = [c.id for c in mcap.connections if c.topic == conn.topic]
+        chunks = sorted(
+            (c for c in mcap.chunks if c.channel_count.get(channel, 0)),
+            key=lambda c: (c.message_start_time, c.chunk_start_offset),
+        )
+        bio = mcap.bio
+    except (AttributeError, TypeError, ValueError):
+        return False
+    if not chunks:
+        return False
+    previous_end, previous_at = -(2**63), -1
+    for chunk in chunks:
+        if chunk.message_start_time < previous_end or chunk.chunk_start_offset < previous_at:
+            return False  # overlapping chunks: rosbags merges them
+        previous_end, previous_at = chunk.message_end_time, chunk.chunk_start_offset
+        try:
+            datas = _mcap_chunk(bio, chunk, channel, decompress)
+        except Exception:  # noqa: BLE001 - rosbags reads it again and reports what is wrong
+            return False
+        if datas is None:
+            return False
+        yield from datas
+    return True
+
+
+def _mcap_chunk(bio, chunk, channel: int, decompress) -> list[bytes] | None:
+    """The data of ``channel``'s messages in one MCAP chunk, by log time (ties in record
+    order), or None where a record is not as the index says."""
+    bio.seek(chunk.message_index_offsets[channel])
+    head = bio.read(15)  # opcode, record length, channel id, records' byte length
+    if head[0] != 0x07 or int.from_bytes(head[9:11], "little") != channel:
+        return None
+    n = int.from_bytes(head[11:15], "little")
+    index = np.frombuffer(bio.read(n), dtype="<u8").reshape(-1, 2).astype(np.int64)
+    order = np.lexsort((index[:, 1], index[:, 0]))
+    offsets = index[order, 1]
+    bio.seek(chunk.chunk_start_offset + 9 + 24)
+    crc = int.from_bytes(bio.read(4), "little")
+    bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+    raw = decompress(
+        bio.read(chunk.compressed_size), chunk.compression, chunk.uncompressed_size, crc
+    )
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    if (offsets + 31 > len(raw)).any() or (buf[offsets] != 0x05).any():
+        return None
+    length = buf[offsets[:, None] + 1 + np.arange(8)].view("<u8").ravel().astype(np.int64)
+    chan = buf[offsets[:, None] + 9 + np.arange(2)].view("<u2").ravel()
+    if (chan != channel).any() or (length < 22).any() or (offsets + 9 + length > len(raw)).any():
+        return None
+    begin, end = (offsets + 31).tolist(), (offsets + 9 + length).tolist()
+    return [raw[a:b] for a, b in zip(begin, end, strict=True)]
 
 
 def _u32(buf: np.ndarray, at: np.ndarray) -> np.ndarray:
