@@ -25,6 +25,7 @@ BENCHES = [
     ("bench_ingest.py",),
     ("bench_replay.py",),
     ("bench_export.py",),
+    ("bench_rosbag.py",),
     ("figure_model_rejection.py",),
     ("bench_pfc_policies.py",),
     ("bench_model.py",),
