@@ -7,7 +7,11 @@ frame at the fix, REP 103/145). Laser: sensor_msgs/msg/LaserScan. Times are the
 messages' header stamps, ``sec + nanosec * 1e-9`` float64 seconds in the bag's clock
 (``time_base`` in dataset.toml says which).
 
-rosbags reads the messages; a topic whose messages share one layout (nearly always) is
+rosbags opens the bag and reads its index. The messages of a topic are read a chunk at
+a time where the bag is laid out as its writers make it (:func:`_chunk_raws`: a ROS 1
+chunk's records at its index's offsets, an MCAP chunk's through its message index, both
+gathered with NumPy), else message by message through rosbags; a ROS 2 sqlite3 bag is
+always read through rosbags. A topic whose messages share one layout (nearly always) is
 decoded in bulk, one column per field (:func:`decode_bulk`), the rest by rosbags'
 deserialiser one message at a time.
 
