@@ -25,6 +25,7 @@ from .config import AamrConfig, ControllersConfig, to_plain
 from .control.registry import CONTROLLERS
 from .errors import AamrError, DataError
 from .io import atomic_path, sweep_stale
+from .preflight import dataset_folder
 from .rundir import ORDER, RunDir, fingerprint, stage_config
 
 
@@ -77,8 +78,7 @@ def run_pipeline(
     from .ingest.run import check_apart, run_ingest
 
     dataset, root = Path(dataset), Path(run)
-    if not (dataset / "dataset.toml").is_file():
-        raise DataError(f"{dataset}: not a dataset folder (no dataset.toml)")
+    dataset_folder(dataset)
     check_apart(dataset, root)
     rd = RunDir(root)
     # All or nothing: a stage that fails puts back every stage folder this run replaced.

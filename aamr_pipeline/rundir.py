@@ -62,6 +62,7 @@ from .io import (
     tmp_name,
     write_json,
 )
+from .preflight import run_directory
 
 F64, F32, I32, I16, I64, BOOL, STR = (
     pa.float64(),
@@ -420,9 +421,7 @@ class RunDir:
     # --- manifests and checks --------------------------------------------------------
     def manifest(self, stage: str) -> dict:
         """The stage's manifest, read and checked for the one shape."""
-        if not self.root.is_dir():
-            what = "a file, not a folder" if self.root.exists() else "does not exist"
-            raise DataError(f"{self.root}: not a run directory ({what})")
+        run_directory(self.root)
         f = self.path(f"{stage}/{MANIFEST}")
         man = load_strict_json(f, stage)
         missing = [k for k in MANIFEST_KEYS if not isinstance(man, dict) or k not in man]

@@ -107,6 +107,17 @@ SynthFormat = StrEnum("SynthFormat", {n.replace("-", "_"): n for n in SYNTH_FORM
 RosIns = StrEnum("RosIns", {n: n for n in ROS_INS})
 
 
+def _check(kind: str, path: Path) -> None:
+    """A path's cheap checks (aamr_pipeline.preflight) before a stage's modules load:
+    a wrong path fails at once."""
+    from aamr_pipeline import preflight
+
+    try:
+        (preflight.dataset_folder if kind == "dataset" else preflight.run_directory)(path)
+    except AamrError as err:
+        _fail(str(err))
+
+
 def _parse_origin(origin: str | None) -> tuple[float, float, float] | None:
     """--origin 'LAT,LON,H' (deg, deg, m), checked."""
     if origin is None:
@@ -262,6 +273,7 @@ def ingest(
     robot_config: RobotConfigOpt = None,
 ) -> None:
     """Register the laser scans with the INS poses into one point cloud."""
+    _check("dataset", dataset)
     from rich.console import Console
     from rich.table import Table
 
@@ -310,6 +322,7 @@ def model(
     robot_config: RobotConfigOpt = None,
 ) -> None:
     """Ground model, simplified mesh, wheel contacts and theta(l)."""
+    _check("run", run)
     from rich.console import Console
     from rich.table import Table
 
@@ -380,6 +393,7 @@ def simulate(
     controllers_config: ControllersConfigOpt = None,
 ) -> None:
     """Robot simulation under std, P and PFC controllers; the paper's Table 1."""
+    _check("run", run)
     from rich.console import Console
 
     from aamr_pipeline.config import load_named
@@ -426,6 +440,7 @@ def report(
     run: Annotated[Path, typer.Argument(help="Run directory (ingest/, model/, simulate/).")],
 ) -> None:
     """Rerun recording, figures and a written report: RUN/report/."""
+    _check("run", run)
     from aamr_pipeline.report.run import run_report
     from aamr_pipeline.rundir import RunDir
 
@@ -453,6 +468,7 @@ def export(
     """The results for GIS and terrain tools, in a projected CRS: cloud.laz (ASPRS
     classes), dem.tif (Cloud-Optimised GeoTIFF), terrain_simplified.ply and run.gpkg
     (trajectory, planes, Table 1)."""
+    _check("run", run)
     from aamr_pipeline.config import load_named
     from aamr_pipeline.export.run import run_export
     from aamr_pipeline.rundir import RunDir
@@ -474,6 +490,7 @@ def view(
     web: Annotated[bool, typer.Option(help="Serve the web viewer on localhost instead.")] = False,
 ) -> None:
     """Open the run's recording in the Rerun viewer."""
+    _check("run", run)
     import shutil
     import subprocess
     import sys
@@ -558,6 +575,7 @@ def run(
 ) -> None:
     """All stages: ingest -> model -> simulate -> report (up-to-date stages are skipped);
     with --export, the export too."""
+    _check("dataset", dataset)
     from rich.console import Console
 
     from aamr_pipeline.config import load_named
@@ -640,6 +658,7 @@ def replay(
 ) -> None:
     """The robot's loop as the log plays: registration, ground model, theta(l) and the
     controller online, with each step's latency (RUN/replay/)."""
+    _check("dataset", dataset)
     from rich.console import Console
     from rich.table import Table
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.conftest import aamr
+from tests.conftest import ROOT, aamr
 
 COMMANDS = ["synth", "ingest", "model", "simulate", "report", "run", "batch"]
 
@@ -120,3 +120,33 @@ def test_synth_origin_option(tmp_path):
     assert meta["frame"]["enu_origin"] == {"lat_deg": -33.9, "lon_deg": 151.2, "h_m": 40.0}
     proc = aamr("synth", str(tmp_path / "p"), "--origin", "95,0,0", check=False)
     assert proc.returncode == 2 and "--origin" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["ingest", "/nonexistent/ds", "--out", "/nonexistent/run"],
+        ["run", "/nonexistent/ds", "--out", "/nonexistent/run"],
+        ["replay", "/nonexistent/ds", "--out", "/nonexistent/run"],
+        *[[c, "/nonexistent/run"] for c in ("model", "simulate", "report", "export", "view")],
+    ],
+    ids=lambda a: a[0],
+)
+def test_a_wrong_path_fails_before_the_heavy_libraries_load(args):
+    """A missing dataset or run directory is reported (one line, exit 2) before NumPy,
+    pandas, pyarrow, pyproj or Open3D are imported: at once."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from cli.main import main\n"
+        f"sys.argv = ['aamr', *{args!r}]\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    code = e.code\n"
+        "heavy = [m for m in ('numpy', 'pandas', 'pyarrow', 'pyproj', 'open3d') "
+        "if m in sys.modules]\n"
+        "print('RESULT', code, heavy)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert "RESULT 2 []" in p.stdout, (p.stdout, p.stderr)
+    assert "/nonexistent/" in p.stderr and p.stderr.strip().count("\n") == 0

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from ..config import VehicleSensorsConfig, read_toml, validate_config
 from ..errors import DataError
 from ..geodesy import EnuOrigin
+from ..preflight import dataset_folder
 from .formats import INS_FORMATS, LASER_FORMATS
 
 
@@ -101,15 +102,7 @@ class Dataset:
 
     def __init__(self, root: Path | str):
         self.root = Path(root)
-        if not self.root.exists():
-            raise DataError(f"{self.root}: dataset folder does not exist")
-        if not self.root.is_dir():
-            raise DataError(f"{self.root}: not a folder (a dataset is a folder with dataset.toml)")
-        self.toml = self.root / "dataset.toml"
-        if not self.toml.exists():
-            raise DataError(f"{self.toml}: missing (a dataset folder needs a dataset.toml)")
-        if not self.toml.is_file():
-            raise DataError(f"{self.toml}: not a regular file (a folder, FIFO or device?)")
+        self.toml = dataset_folder(self.root)
         self.spec = validate_config(read_toml(self.toml), DatasetSpec, self.toml)
 
     @property
