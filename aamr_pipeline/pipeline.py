@@ -289,6 +289,7 @@ def local_cluster(workers: int, dashboard: bool = False):
     endpoints (health, metrics) listen on a free port of 127.0.0.1; with it, Dask's
     dashboard (which needs Bokeh) is served on 127.0.0.1:8787, or on a free port when that
     one is taken (``cluster.dashboard_link``). Returns (cluster, client)."""
+    import dask
     from dask.distributed import Client, LocalCluster
     from distributed.security import Security
 
@@ -301,16 +302,21 @@ def local_cluster(workers: int, dashboard: bool = False):
             ) from None
     address = DASHBOARD_ADDRESS if dashboard else "127.0.0.1:0"
     sec = Security.temporary()
-    cluster = LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        protocol="tls://",
-        security=sec,
-        dashboard_address=address if dashboard else None,
-        scheduler_kwargs={"dashboard": dashboard, "dashboard_address": address},
-    )
+    # Dask's nannies start their workers with MALLOC_TRIM_THRESHOLD_=65536, which makes
+    # glibc hand every freed block back to the system at once: a stage's large arrays
+    # then fault their pages in again each time (one 300 m `aamr run` 32 s instead of
+    # 20 s, system time 19.7 s instead of 3.1 s). The workers keep glibc's own policy.
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            protocol="tls://",
+            security=sec,
+            dashboard_address=address if dashboard else None,
+            scheduler_kwargs={"dashboard": dashboard, "dashboard_address": address},
+        )
     return cluster, Client(cluster, security=sec)
 
 

@@ -269,6 +269,9 @@ def test_the_batch_cluster_refuses_a_plain_client_and_serves_no_dashboard():
     try:
         assert cluster.scheduler_address.startswith("tls://127.0.0.1:")
         assert client.submit(lambda: 41 + 1).result(timeout=30) == 42
+        # The workers keep glibc's own trimming (Dask's 64 kB threshold slows a run by 60 %).
+        env = client.run(lambda: __import__("os").environ.get("MALLOC_TRIM_THRESHOLD_", "unset"))
+        assert set(env.values()) == {"unset"}
         with pytest.raises((TypeError, OSError, TimeoutError)):
             Client(cluster.scheduler_address, timeout="3s")
         with socket.socket() as s:
