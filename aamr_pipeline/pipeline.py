@@ -23,7 +23,7 @@ from pathlib import Path
 
 from .config import AamrConfig, ControllersConfig, to_plain
 from .control.registry import CONTROLLERS
-from .errors import AamrError, DataError
+from .errors import AamrError, ConfigError, DataError
 from .io import atomic_path, sweep_stale
 from .preflight import dataset_folder
 from .rundir import ORDER, RunDir, fingerprint, stage_config
@@ -138,13 +138,21 @@ def find_datasets(root: Path) -> list[Path]:
     return found
 
 
-def _task(dataset: str, run: str, cfg_plain: dict, ccfg_plain: dict, force: bool) -> dict:
+def _task(
+    dataset: str,
+    run: str,
+    cfg_plain: dict,
+    ccfg_plain: dict,
+    force: bool,
+    export: bool = False,
+    crs: str | None = None,
+) -> dict:
     """One dataset on a worker: never raises, so one failure cannot stop the batch."""
     t0 = time.perf_counter()
     try:
         cfg = AamrConfig.model_validate(cfg_plain)
         ccfg = ControllersConfig.model_validate(ccfg_plain)
-        out = run_pipeline(dataset, run, cfg, ccfg, force)
+        out = run_pipeline(dataset, run, cfg, ccfg, force, export=export, crs=crs)
         out.update(status="ok", error="", seconds=time.perf_counter() - t0)
         return out
     except AamrError as err:
@@ -180,8 +188,11 @@ def run_batch(
     tls: TlsFiles | None = None,
     dashboard: bool = False,
     on_dashboard=None,
+    export: bool = False,
+    crs: str | None = None,
 ) -> list[dict]:
     """Every dataset under ``root`` on Dask; writes ``out/batch.csv``; returns the rows.
+    ``export``: each run's export too (in ``crs``, checked before the batch starts).
 
     ``scheduler``: the address of a running scheduler (``tls``: the certificate files to
     reach it); else a LocalCluster of ``workers`` processes (local_cluster), with Dask's
@@ -202,6 +213,14 @@ def run_batch(
             f"{scheduler}: --dashboard serves the batch's own cluster; a running "
             "scheduler's dashboard is its own (dask scheduler --dashboard-address)"
         )
+    spec = crs or cfg.export.crs
+    if export and spec != "auto":
+        from .geodesy import EnuOrigin, projected_crs
+
+        try:
+            projected_crs(EnuOrigin(0.0, 0.0, 0.0), spec)
+        except ValueError as err:
+            raise ConfigError(f"--crs / [export] crs: {err}") from None
     if scheduler:
         client = connect(scheduler, tls=tls)
         cluster = None
@@ -220,6 +239,8 @@ def run_batch(
                 to_plain(cfg),
                 to_plain(ccfg),
                 force,
+                export,
+                crs,
                 key=f"aamr-{d.name}",
                 pure=False,
             )

@@ -770,6 +770,10 @@ def batch(
         bool,
         typer.Option(help="Serve Dask's dashboard of the LocalCluster on 127.0.0.1:8787."),
     ] = False,
+    export: Annotated[
+        bool, typer.Option(help="Export each run too: LAZ, GeoTIFF, PLY, GeoPackage.")
+    ] = False,
+    crs: CrsOpt = None,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
 ) -> None:
@@ -803,6 +807,8 @@ def batch(
             tls=tls,
             dashboard=dashboard,
             on_dashboard=lambda link: typer.echo(f"Dask dashboard: {link}", err=True),
+            export=export,
+            crs=crs,
         )
     except AamrError as err:
         _fail(str(err))

@@ -69,9 +69,29 @@ def check_batch(out: Path, proc: subprocess.CompletedProcess) -> None:
 
 
 def test_batch_on_a_local_cluster(batch_root, tmp_path):
+    """The batch, with each run's export: every run directory holds it, in the CRS asked
+    for; a geographic CRS is refused before the cluster starts (exit 2, one line)."""
     out = tmp_path / "runs"
-    proc = aamr("batch", str(batch_root), "--out", str(out), "--workers", "2", check=False)
+    bad = aamr(
+        "batch", str(batch_root), "--out", str(out), "--export", "--crs", "EPSG:4326", check=False
+    )
+    assert bad.returncode == 2 and "not a projected CRS" in bad.stderr and not out.exists()
+    proc = aamr(
+        "batch",
+        str(batch_root),
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "--export",
+        "--crs",
+        "EPSG:32617",
+        check=False,
+    )
     check_batch(out, proc)
+    for run in (p for p in out.iterdir() if p.is_dir()):
+        man = json.loads((run / "export" / "manifest.json").read_text())
+        assert man["crs"]["epsg"] == 32617 and (run / "export" / "cloud.laz").is_file()
 
 
 def _pki(folder: Path) -> dict[str, Path]:
