@@ -39,7 +39,7 @@ CrsOpt = Annotated[
     str | None,
     typer.Option(
         help="Projected CRS of the exports: auto (the UTM zone of the ENU origin) or "
-        "EPSG:NNNN (default: [export] crs)."
+        "EPSG:NNNN (default: crs in the export section of the robot config)."
     ),
 ]
 ControllersConfigOpt = Annotated[
