@@ -34,6 +34,7 @@ demo: system-deps $(STAMP)
 	@echo "report: $(DEMO_RUN)/report/report.md (figures in $(DEMO_RUN)/report/figures/)"
 	@echo "open the run in the Rerun viewer: $(VENV)/bin/aamr view $(DEMO_RUN)   (--web on a headless machine)"
 	@echo "the dataset's ground truth: $(VENV)/bin/rerun $(DEMO_RUN)/dataset-preview.rrd"
+	@echo "GIS files (QGIS, CloudCompare, PDAL): $(DEMO_RUN)/export/ (cloud.laz, dem.tif, run.gpkg, terrain_simplified.ply)"
 
 # The test files run on every core (pytest-xdist), each file on one worker.
 test: system-deps $(STAMP)
