@@ -12,6 +12,7 @@ the contact height is that centre height minus r. A wheel over no-data is invali
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,11 +93,13 @@ class HeightGrid:
         return np.where(ok, z, np.nan), ok
 
 
+@functools.lru_cache(maxsize=32)
 def wheel_sample_offsets(
     radius_m: float, width_m: float, spacing_m: float, along_m: float | None = None
 ):
     """Sample offsets (u along, v across; u major) of a wheel's ground footprint and the
-    disc lift sqrt(r^2 - u^2) at each; ``along_m`` (default ``spacing_m``) spaces u."""
+    disc lift sqrt(r^2 - u^2) at each; ``along_m`` (default ``spacing_m``) spaces u.
+    Made once per footprint (read-only arrays)."""
     du = spacing_m if along_m is None else along_m
     n_u = max(3, int(np.ceil(2 * radius_m / du)) + 1)
     n_u += 1 - n_u % 2  # odd, so u = 0 (the lowest point of the disc) is sampled
@@ -105,7 +108,10 @@ def wheel_sample_offsets(
     v = np.linspace(-width_m / 2, width_m / 2, n_v) if n_v > 1 else np.zeros(1)
     uu, vv = np.meshgrid(u, v, indexing="ij")
     lift = np.sqrt(np.maximum(radius_m**2 - uu**2, 0.0))
-    return uu.ravel(), vv.ravel(), lift.ravel()
+    out = uu.ravel(), vv.ravel(), lift.ravel()
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def wheel_contacts(
@@ -267,12 +273,32 @@ def plane_sequence(
     contacts (cx, cy, cz, valid; (N, W)).
     """
     l_grid = np.asarray(l_grid, dtype=float)
-    p = poses_along_l(trajectory, l_grid)
+    poses = poses_along_l(trajectory, l_grid)
+    planes, c = planes_at_poses(
+        grid, l_grid, poses, wheels_xy_m, radius_m, width_m, spacing_m, min_coverage, along_m
+    )
+    return pd.DataFrame(planes), c
+
+
+def planes_at_poses(
+    grid: HeightGrid,
+    l_grid,
+    poses: dict,
+    wheels_xy_m,
+    radius_m: float,
+    width_m: float,
+    spacing_m: float | None = None,
+    min_coverage: float = 1.0,
+    along_m: float | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """:func:`plane_sequence` at reference poses already interpolated (t, x, y, yaw at
+    ``l_grid``), the planes as a dict of the table's columns: for a loop that fits a
+    few planes at a time along one path (replay.ground)."""
     cx, cy, cz, ok = wheel_contacts(
         grid,
-        p["x"],
-        p["y"],
-        p["yaw"],
+        poses["x"],
+        poses["y"],
+        poses["yaw"],
         wheels_xy_m,
         radius_m,
         width_m,
@@ -280,7 +306,7 @@ def plane_sequence(
         min_coverage=min_coverage,
         along_m=along_m,
     )
-    planes = planes_from_contacts(l_grid, p, wheels_xy_m, cz, ok)
+    planes = plane_columns(l_grid, poses, wheels_xy_m, cz, ok)
     return planes, {"cx": cx, "cy": cy, "cz": cz, "valid": ok}
 
 
@@ -288,28 +314,31 @@ def planes_from_contacts(l_grid, poses: dict, wheels_xy_m, cz, ok) -> pd.DataFra
     """The planes table (:data:`PLANE_COLUMNS`; ``observed_at`` NaN, ``bridged`` 0) of
     the contact heights ``cz`` / validity ``ok`` (N, W) at reference poses ``poses``
     (t, x, y, yaw at ``l_grid``)."""
+    return pd.DataFrame(plane_columns(l_grid, poses, wheels_xy_m, cz, ok))
+
+
+def plane_columns(l_grid, poses: dict, wheels_xy_m, cz, ok) -> dict[str, np.ndarray]:
+    """:func:`planes_from_contacts` as a dict of its columns."""
     h, n_head, valid = fit_planes(wheels_xy_m, cz, ok)
     roll, pitch = plane_angles(n_head)
     n_world = np.einsum("nij,nj->ni", rot_z(poses["yaw"]), n_head)
     nan = np.full_like(h, np.nan)
-    return pd.DataFrame(
-        {
-            "l": np.asarray(l_grid, dtype=float),
-            "t": poses["t"],
-            "x": poses["x"],
-            "y": poses["y"],
-            "yaw": poses["yaw"],
-            "h": np.where(valid, h, np.nan),
-            "roll": np.where(valid, roll, np.nan),
-            "pitch": np.where(valid, pitch, np.nan),
-            "nx": np.where(valid, n_world[:, 0], np.nan),
-            "ny": np.where(valid, n_world[:, 1], np.nan),
-            "nz": np.where(valid, n_world[:, 2], np.nan),
-            "valid": valid,
-            "observed_at": nan,
-            "bridged": np.zeros(h.size, dtype=np.int16),
-        }
-    )
+    return {
+        "l": np.asarray(l_grid, dtype=float),
+        "t": poses["t"],
+        "x": poses["x"],
+        "y": poses["y"],
+        "yaw": poses["yaw"],
+        "h": np.where(valid, h, np.nan),
+        "roll": np.where(valid, roll, np.nan),
+        "pitch": np.where(valid, pitch, np.nan),
+        "nx": np.where(valid, n_world[:, 0], np.nan),
+        "ny": np.where(valid, n_world[:, 1], np.nan),
+        "nz": np.where(valid, n_world[:, 2], np.nan),
+        "valid": valid,
+        "observed_at": nan,
+        "bridged": np.zeros(h.size, dtype=np.int16),
+    }
 
 
 def bridge_gaps(l, cz, ok, first_seen, max_gap_m: float):

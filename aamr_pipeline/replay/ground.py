@@ -30,7 +30,8 @@ from ..config import AamrConfig
 from ..model.contacts import (
     first_seen_grid,
     observed_at,
-    plane_sequence,
+    planes_at_poses,
+    poses_along_l,
     uniform_l_grid,
     wheel_first_seen,
 )
@@ -75,6 +76,7 @@ class OnlineGround:
         self._path_x, self._path_y = self.plan["x"].to_numpy(float), self.plan["y"].to_numpy(float)
         self._tree = cKDTree(np.column_stack([self.plan["x"], self.plan["y"]]))
         self.l = uniform_l_grid(pl[0], pl[-1], tc.plane_step_m)
+        self._poses = poses_along_l(self.plan, self.l)  # the path is the plan: once
         n = self.l.size
         self.h, self.roll, self.pitch = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
         self.valid = np.zeros(n, dtype=bool)
@@ -214,13 +216,13 @@ class OnlineGround:
         yield "theta"
         for at in range(0, idx.size, chunk):
             part = idx[at : at + chunk]
-            planes, c = plane_sequence(
-                self.plan,
+            planes, c = planes_at_poses(
                 grid,
+                self.l[part],
+                {k: v[part] for k, v in self._poses.items()},
                 fp.wheels_xy_m,
                 fp.wheel_radius_m,
                 fp.wheel_width_m,
-                self.l[part],
                 min_coverage=tc.min_wheel_coverage,
                 along_m=tc.contact_along_m,
             )
@@ -231,15 +233,15 @@ class OnlineGround:
                 dem.cell_m,
                 c["cx"],
                 c["cy"],
-                planes.yaw.to_numpy(),
+                planes["yaw"],
                 fp.wheel_radius_m,
                 fp.wheel_width_m,
             )
-            ok = planes["valid"].to_numpy(bool)
+            ok = planes["valid"].astype(bool)
             obs = observed_at(wf)
             self.valid[part] = ok
             for name in ("h", "roll", "pitch"):
-                getattr(self, name)[part] = np.where(ok, planes[name].to_numpy(float), np.nan)
+                getattr(self, name)[part] = np.where(ok, planes[name].astype(float), np.nan)
             self.observed_at[part] = np.where(ok & np.isfinite(obs), obs, np.nan)
             self.changed = (min(self.changed[0], int(part[0])), max(self.changed[1], int(part[-1])))
             yield "theta"
