@@ -207,8 +207,15 @@ def test_replay_writes_its_latency_and_recording(replayed):
     assert (steps.controller_s > 0).all() and (lat[lat.step < 0].controller_s == 0).all()
     assert lat.scans.sum() == s["counts"]["scans"] == 1125
     assert (
-        lat.cycle_s >= lat.registration_s + lat.ground_s + lat.theta_s + lat.controller_s - 1e-12
+        lat.cycle_s >= lat.registration_s + lat.wait_s + lat.theta_s + lat.controller_s - 1e-12
     ).all()
+    # The ground model's updates, in its own process: one used every 0.2 s of log from
+    # the cycle 0.2 s after it started, each timed there (the grid, the planes refitted).
+    used = lat[lat.update_s > 0]
+    assert len(used) == s["counts"]["ground_updates"] > 0.9 * len(lat) * 0.02 / 0.2
+    assert (used.update_s >= used.ground_s + used.refit_s).all() and (used.ground_s > 0).all()
+    assert (np.diff(used.t) >= 0.2 - 1e-9).all()
+    assert s["latency"]["ground"]["n"] == len(used)
     assert s["latency"]["controller"]["median_ms"] == pytest.approx(
         np.median(steps.controller_s) * 1e3
     )

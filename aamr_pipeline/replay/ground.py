@@ -37,7 +37,6 @@ from ..model.contacts import (
 )
 from ..model.ground import Dem, build_dem_steps, grid_extent
 from ..model.run import ground_params, near_stretch
-from ..robot.contact import enveloped
 
 FIRST_SEEN_MARGIN_M = 0.10  # model.contacts.wheel_first_seen's footprint margin
 
@@ -250,19 +249,3 @@ class OnlineGround:
         """An update of the returns since the last one, run to its end."""
         for _ in self.start_update():
             pass
-
-    # ------------------------------------------------------------------ theta as known
-    def enveloped_at(self, lo: int, hi: int, patch_m: float) -> dict[str, np.ndarray]:
-        """The valid planes with index in [lo, hi) as the tyres pass them on
-        (along.enveloped_planes on that stretch: l, h, roll, pitch, observed_at)."""
-        ok = np.flatnonzero(self.valid[lo:hi]) + lo
-        l = self.l[ok]
-        vals = np.column_stack([self.h[ok], self.roll[ok], self.pitch[ok]])
-        env = enveloped(l, vals, patch_m) if ok.size else vals
-        return {
-            "l": l,
-            "h": env[:, 0],
-            "roll": env[:, 1],
-            "pitch": env[:, 2],
-            "observed_at": self.observed_at[ok],
-        }

@@ -48,21 +48,28 @@ from ..errors import DataError
 from ..io import atomic_dir, write_json, write_parquet
 from ..rundir import RunDir
 from .control import BodyState, online_context, online_controller
-from .ground import OnlineGround
 from .online import POSE, OnlineRegistration, scan_rows, scan_span
+from .worker import GroundWorker
 
-STEPS = ("registration", "ground", "theta", "controller")
+# The steps timed: in the loop (registration, theta, controller) and in the ground
+# model's process, per update (ground, refit, update: the whole of it, wait: how long
+# the loop waited for it when it was due).
+STEPS = ("registration", "ground", "refit", "update", "wait", "theta", "controller")
 LATENCY_COLUMNS = (
     "t",
     "step",
     "scans",
     "registration_s",
     "ground_s",
+    "refit_s",
+    "update_s",
+    "wait_s",
     "theta_s",
     "controller_s",
     "cycle_s",
     "returns_held",
 )
+WAITED_S = 1e-3  # a wait longer than this counts (updates_waited_for)
 
 
 def _peak_rss_mb() -> float:
@@ -99,7 +106,7 @@ class Replay:
         ground_update_s: float,
         reach_m: float,
         laser_silence_s: float = 1.0,
-        steps_per_cycle: int = 1,
+        with_dem: bool = False,
     ):
         from ..along import pose_at
         from ..ingest.run import (
@@ -116,6 +123,8 @@ class Replay:
         self.nav = read_navigation(src, cfg.ingest)
         self.reg = registration(src, self.nav, cfg.ingest, opts)
         self.plan = trajectory_table(self.nav, src, cfg.ingest).to_pandas()
+        self._plan_t = self.plan["t"].to_numpy(float)
+        self._plan_l = self.plan["l"].to_numpy(float)
         self.window = tuple(src.spec.analysis.window_l_m or cfg.simulation.window_l_m)
         self.cfg, self.ccfg, self.name = cfg, ccfg, controller
         self.T = T = cfg.simulation.step_s
@@ -130,11 +139,13 @@ class Replay:
         self.plant = {k: np.full(K, np.nan) for k in ("h", "roll", "pitch")}
         self.coincident: list[list[int]] = [[] for _ in range(K)]
         self.body = BodyState(T, cfg.contact)
-        self.ground = OnlineGround(self.plan, cfg, reach_m=reach_m)
         self.online = OnlineRegistration(self.reg)
         horizon = max(ccfg.pfc.horizon_orientation_s, ccfg.pfc.horizon_stability_s)
         self.N = int(round(horizon / T))
+        if not ground_update_s > 0:
+            raise DataError(f"ground_update_s {ground_update_s:g}: must be positive")
         self.due = ground_update_s - 1e-9
+        self.delay = max(1, int(round(ground_update_s / T)))  # cycles from start to use
         self.silence = laser_silence_s
         self.rows: list[tuple] = []
         self.tally = {
@@ -142,15 +153,24 @@ class Replay:
             "points": 0,
             "late_poses": 0,
             "ground_updates": 0,
+            "updates_waited_for": 0,
             "steps_without_laser": 0,
         }
         self.waiting: deque = deque()
-        self.job = None
+        self.job: tuple[int, int] | None = None  # (update id, the cycle it is used from)
+        self.arrived = False  # returns registered since the last update started
         self.last_update = -np.inf
         self.last_scan_t = -np.inf
         self.reg_s, self.scans = 0.0, 0
         self.view = None
-        self.steps_per_cycle = steps_per_cycle
+        self.ground = GroundWorker(self.plan, cfg, reach_m, with_dem)
+        self.planes = self.ground.planes
+
+    def __enter__(self) -> Replay:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.ground.close()
 
     # ------------------------------------------------------------------ arrivals
     def receive(self, kind: int, payload) -> None:
@@ -170,37 +190,38 @@ class Replay:
             self.reg_s += time.perf_counter() - a
             self.scans += 1
             self.last_scan_t = last
+            self.arrived |= got.n_points > 0
             self.tally["scans"] += 1
             self.tally["points"] += int(got.n_points)
             if self.view is not None:
                 self.view.scans(last, got.points)
 
+    def l_at(self, t: float) -> float:
+        return float(np.interp(t, self._plan_t, self._plan_l))
+
     # ------------------------------------------------------------------ one cycle
     def cycle(self, j: int) -> None:
-        T, K, ctx, ground = self.T, self.K, self.ctx, self.ground
+        T, K, ctx = self.T, self.K, self.ctx
         t_c = self.t_steps[0] + j * T
         k = j if 0 <= j < K else -1
         c0 = time.perf_counter()
-        g_s = th_s = c_s = warm = 0.0
-        if self.job is None and ground.pending and t_c - self.last_update >= self.due:
-            self.job = ground.start_update()
-            self.last_update = t_c
-            self.tally["ground_updates"] += 1
-        for _ in range(self.steps_per_cycle):  # steps of the update in progress
-            if self.job is None:
-                break
+        g_s = r_s = busy = wait = th_s = c_s = warm = 0.0
+        if self.job is not None and j >= self.job[1]:  # the update due now, in use
             a = time.perf_counter()
-            kind = next(self.job, None)
-            took = time.perf_counter() - a
-            if kind == "ground":
-                g_s += took
-            else:
-                th_s += took
-            if kind is None:
-                self.job = None
-                if self.view is not None and ground.dem is not None:
-                    self.view.at(t_c, float(np.interp(t_c, self.plan.t, self.plan.l)))
-                    self.view.ground(ground.dem)
+            res, wait = self.ground.result()
+            g_s, r_s, busy = res.ground_s, res.refit_s, res.busy_s
+            self.tally["updates_waited_for"] += wait > WAITED_S
+            self.job = None
+            th_s += time.perf_counter() - a - wait
+            if self.view is not None and res.dem is not None:
+                self.view.at(t_c, self.l_at(t_c))
+                self.view.ground(res.dem)
+        start = None
+        if self.job is None and self.arrived and t_c - self.last_update >= self.due:
+            self.tally["ground_updates"] += 1
+            start = self.tally["ground_updates"]
+            self.job = (start, j + self.delay)
+            self.last_update, self.arrived = t_c, False
         if k >= 0:
             a = time.perf_counter()
             q_k, pv = self._preview(k, t_c)
@@ -217,21 +238,25 @@ class Replay:
             if t_c - self.last_scan_t > self.silence:
                 self.tally["steps_without_laser"] += 1
             if self.view is not None:
-                self._show(k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s})
-        ground.forget_behind(float(np.interp(t_c, self.plan.t, self.plan.l)))
+                self._show(
+                    k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s + r_s}
+                )
+        self.ground.send(self.l_at(t_c), start)  # the cycle's returns, and the update
         total = time.perf_counter() - c0 - warm + self.reg_s
-        self.rows.append((t_c, k, self.scans, self.reg_s, g_s, th_s, c_s, total, ground.held))
+        self.rows.append(
+            (t_c, k, self.scans, self.reg_s, g_s, r_s, busy, wait, th_s, c_s, total, self.ground.held)
+        )
         self.reg_s, self.scans = 0.0, 0
 
     def _preview(self, k: int, t_c: float):
         """The planes known now over the robot's horizon, handed to the controller; the
         plane under the robot (the plant's, and the body's state advanced on it)."""
-        ctx, ground = self.ctx, self.ground
+        ctx, planes = self.ctx, self.planes
         l_k = ctx.l[k]
-        lo = int(np.searchsorted(ground.l, l_k - 1.0))
+        lo = int(np.searchsorted(planes.l, l_k - 1.0))
         far = ctx.l[min(k + self.N + 2, self.K - 1)] + 1.0
-        hi = int(np.searchsorted(ground.l, far, side="right"))
-        pv = ground.enveloped_at(lo, hi, self.cfg.contact.tyre_patch_m)
+        hi = int(np.searchsorted(planes.l, far, side="right"))
+        pv = planes.enveloped_at(lo, hi, self.cfg.contact.tyre_patch_m)
         if pv["l"].size == 0:
             raise DataError(
                 f"{self.src.laser_path}: no ground is known around the robot at l = "
@@ -307,10 +332,10 @@ class Replay:
             run_cycle(j)
             j += 1
         if self.job is not None:  # the update in progress, to its end (planes.parquet)
-            for _ in self.job:
-                pass
-        if self.ground.pending:  # and the returns after it
-            self.ground.update()
+            self.ground.result()
+        if self.arrived:  # and the returns after it
+            self.ground.send(self.l_at(t0 + j * T), self.tally["ground_updates"] + 1)
+            self.ground.result()
         self.tally["late_poses"] = self.online.late_poses
         return time.perf_counter() - wall0
 
@@ -351,11 +376,14 @@ class Replay:
             "log_s": span,
             "wall_s": wall,
             "real_time_factor": span / wall if wall > 0 else None,
-            "peak_rss_mb": _peak_rss_mb(),
+            "peak_rss_mb": _peak_rss_mb() + self.ground.peak_rss_mb,
+            "peak_rss_mb_loop": _peak_rss_mb(),
+            "peak_rss_mb_ground": self.ground.peak_rss_mb,
+            "ground_start_s": self.ground.start_s,
+            "ground_update_s": self.delay * T,
             "counts": self.tally | {"cycles": len(self.rows), "steps": K},
-            "steps_per_cycle": self.steps_per_cycle,
         }
-        g = self.ground
+        g = self.planes
         tables = {
             "latency.parquet": lat,
             "timeseries.parquet": pd.concat(
@@ -386,14 +414,13 @@ def run_replay(
     reach_m: float = 1.0,
     live: str | None = None,
     record: bool = True,
-    steps_per_cycle: int = 2,
     on_live=None,
     serve=None,
 ) -> dict:
     """Replay ``dataset`` into ``run_dir``/replay/; returns the summary (summary.json).
     ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served);
-    ``steps_per_cycle``: how many steps of the ground update a cycle runs (fewer: less
-    work per cycle, planes known later; docs/replay.md). ``on_live(url)`` is told the web
+    ``ground_update_s``: an update of the ground model starts this often and its planes
+    are used this long after it started (docs/replay.md). ``on_live(url)`` is told the web
     viewer's address when it serves; ``serve(url)``, with ``live`` "web", is called once
     the outputs are in place, while the recording is still served (it returns when the
     user is done)."""
@@ -408,13 +435,12 @@ def run_replay(
     except ValueError as err:
         raise DataError(f"--controller: {err}") from None
     dataset, root = Path(dataset), Path(run_dir)
-    rp = Replay(
-        dataset, cfg, ccfg, controller, ground_update_s, reach_m, steps_per_cycle=steps_per_cycle
-    )
     rd = RunDir(root)
     root.mkdir(parents=True, exist_ok=True)
-    with rd.lock(), atomic_dir(root / "replay", force=True) as tmp:
-        if record or live:
+    shown = bool(record or live)
+    rp = Replay(dataset, cfg, ccfg, controller, ground_update_s, reach_m, with_dem=shown)
+    with rp, rd.lock(), atomic_dir(root / "replay", force=True) as tmp:
+        if shown:
             rp.view = ReplayView(
                 tmp / "recording.rrd", controller, live, cfg.robot.width_m, float(rp.plan.t.iloc[0])
             )
@@ -455,13 +481,20 @@ def summary_markdown(s: dict) -> str:
 
 
 def latency_summary(lat: pd.DataFrame, T: float) -> dict:
-    """Median, p99 and max (ms) of each step over the cycles that ran it, and of the
-    controller cycle (theta update + controller step) over the control steps; the
-    cycles past their deadline T."""
+    """Median, p99 and max (ms) of each step over the cycles that ran it (the ground
+    model's steps over the cycles an update was used from), and of the controller cycle
+    (theta update + controller step) over the control steps; the cycles past their
+    deadline T (a cycle's time includes its wait for the ground model)."""
     out = {}
+    used = lat.update_s > 0
     for s in STEPS:
         col = lat[f"{s}_s"]
-        ran = col[col > 0] if s != "controller" else col[lat.step >= 0]
+        if s == "controller":
+            ran = col[lat.step >= 0]
+        elif s in ("ground", "refit", "update", "wait"):
+            ran = col[used]
+        else:
+            ran = col[col > 0]
         out[s] = _stats(ran)
     ctl = lat[lat.step >= 0]
     out["controller_cycle"] = _stats(ctl.theta_s + ctl.controller_s)

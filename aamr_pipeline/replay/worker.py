@@ -1,0 +1,254 @@
+"""The ground model in a process of its own, off the controller's path.
+
+A robot's mapping runs beside its control loop, not inside it: an update of the ground
+grid takes 10-150 ms over the corridor it redoes, longer than a 20 ms cycle. The replay
+hands the registered returns to a worker process (:class:`GroundWorker`), which holds
+them and runs the updates (replay.ground.OnlineGround: the model stage's estimator and
+the planes refitted on its grid); the loop goes on with the planes it knows.
+
+What the controller knows does not depend on the machine's speed (a logical execution
+time): an update starts at a cycle with the returns received before it and its planes
+are used from the cycle ``delay`` cycles later, every time. If the worker is not done by
+then, that cycle waits for it (counted and timed: at ``--rate 1.0`` a missed deadline of
+the ground model, at ``--rate max`` the loop outrunning it). So a replay's Table 1 is
+the same at any rate and on any machine.
+
+The worker runs at a lower priority (``nice`` +10), so that on one core the control
+loop comes first and the ground model takes the time in between.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import socket
+import subprocess
+import sys
+import time
+from multiprocessing.connection import Connection
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import AamrConfig
+from ..robot.contact import enveloped
+
+NICE = 10  # the worker's priority below the loop's
+
+PLANE_COLUMNS = ("h", "roll", "pitch", "valid", "observed_at")
+
+
+@dataclass
+class KnownPlanes:
+    """theta(l) as the loop knows it: the planes published by the ground model so far
+    (NaN and not valid where no update has reached)."""
+
+    l: np.ndarray
+    h: np.ndarray = field(init=False)
+    roll: np.ndarray = field(init=False)
+    pitch: np.ndarray = field(init=False)
+    valid: np.ndarray = field(init=False)
+    observed_at: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = self.l.size
+        self.h, self.roll, self.pitch = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+        self.valid = np.zeros(n, dtype=bool)
+        self.observed_at = np.full(n, np.nan)
+
+    def apply(self, lo: int, values: dict[str, np.ndarray]) -> None:
+        """The planes [lo, lo + len) as an update left them."""
+        for name in PLANE_COLUMNS:
+            v = values[name]
+            getattr(self, name)[lo : lo + v.size] = v
+
+    def enveloped_at(self, lo: int, hi: int, patch_m: float) -> dict[str, np.ndarray]:
+        """The valid planes with index in [lo, hi) as the tyres pass them on
+        (along.enveloped_planes on that stretch: l, h, roll, pitch, observed_at)."""
+        ok = np.flatnonzero(self.valid[lo:hi]) + lo
+        l = self.l[ok]
+        vals = np.column_stack([self.h[ok], self.roll[ok], self.pitch[ok]])
+        env = enveloped(l, vals, patch_m) if ok.size else vals
+        return {
+            "l": l,
+            "h": env[:, 0],
+            "roll": env[:, 1],
+            "pitch": env[:, 2],
+            "observed_at": self.observed_at[ok],
+        }
+
+
+@dataclass
+class UpdateResult:
+    """What one update changed and what it took (seconds of the worker's time)."""
+
+    id: int
+    lo: int  # the first plane written
+    planes: dict[str, np.ndarray]  # PLANE_COLUMNS over [lo, lo + n)
+    dem: object | None  # the grid built (model.ground.Dem), when asked for
+    ground_s: float  # the grid's steps
+    refit_s: float  # the planes refitted on it
+    busy_s: float  # the update from its command's arrival to its result
+    held: int  # returns held after it
+    peak_rss_mb: float  # the worker's
+
+
+class GroundWorkerError(RuntimeError):
+    """The ground model's process failed (its message is the worker's)."""
+
+
+def _lower_priority() -> None:
+    """SCHED_IDLE where the system has it (the worker runs when the loop does not
+    want the core), else nice +10."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        return
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.nice(NICE)
+    except OSError:
+        pass
+
+
+def serve(fd: int) -> None:
+    """The worker's loop on the socket ``fd``: first (plan, cfg, reach_m, with_dem),
+    then ("cycle", points, l_robot, update_id | None) messages in the order the loop
+    sent them; a result per update; ("stop",) ends it."""
+    _lower_priority()
+    conn = Connection(fd)
+    try:
+        from .ground import OnlineGround
+
+        plan, cfg, reach_m, with_dem = conn.recv()
+        ground = OnlineGround(plan, cfg, reach_m=reach_m)
+        conn.send(("ready", ground.l.size))
+        while True:
+            msg = conn.recv()
+            if msg[0] == "stop":
+                break
+            _, points, l_robot, update = msg
+            for p in points:
+                ground.receive(p)
+            if update is not None:
+                conn.send(("done", _update(ground, update, with_dem)))
+            ground.forget_behind(l_robot)
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except Exception as err:  # handed to the loop, which raises it
+        import traceback
+
+        conn.send(("error", f"{type(err).__name__}: {err}\n{traceback.format_exc()}"))
+    finally:
+        conn.close()
+
+
+def _update(ground, update_id: int, with_dem: bool) -> UpdateResult:
+    a = time.perf_counter()
+    ground.changed = (ground.l.size, -1)
+    g_s = r_s = 0.0
+    if ground.pending:
+        job = ground.start_update()
+        while True:
+            b = time.perf_counter()
+            kind = next(job, None)
+            took = time.perf_counter() - b
+            if kind is None:
+                break
+            if kind == "ground":
+                g_s += took
+            else:
+                r_s += took
+    lo, hi = ground.changed
+    planes = {c: getattr(ground, c)[lo : hi + 1].copy() for c in PLANE_COLUMNS}
+    return UpdateResult(
+        id=update_id,
+        lo=int(min(lo, ground.l.size)),
+        planes=planes,
+        dem=ground.dem if with_dem and hi >= lo else None,
+        ground_s=g_s,
+        refit_s=r_s,
+        busy_s=time.perf_counter() - a,
+        held=ground.held,
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    )
+
+
+class GroundWorker:
+    """The loop's side of the ground model's process.
+
+    ``receive`` keeps the returns registered in a cycle; ``send`` hands them over at the
+    cycle's end with where the robot is and, if one starts, an update's id; ``result``
+    is the next update's result (waiting for it if it is not in yet, and saying how long
+    it waited)."""
+
+    def __init__(self, plan, cfg: AamrConfig, reach_m: float, with_dem: bool):
+        from ..model.contacts import uniform_l_grid
+
+        # A fresh interpreter (the loop may hold threads; the caller's script is not
+        # imported again), talking over a socket pair.
+        mine, theirs = socket.socketpair()
+        a = time.perf_counter()
+        fd = theirs.fileno()
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", f"from {__name__} import serve; serve({fd})"],
+            pass_fds=(fd,),
+            stdin=subprocess.DEVNULL,
+        )
+        theirs.close()
+        self._conn = Connection(mine.detach())
+        self._conn.send((plan, cfg, reach_m, with_dem))
+        pl = plan["l"].to_numpy(float)
+        self.planes = KnownPlanes(uniform_l_grid(pl[0], pl[-1], cfg.terrain.plane_step_m))
+        kind, n = self._recv()
+        if kind != "ready" or n != self.planes.l.size:  # pragma: no cover - a bug
+            raise GroundWorkerError(f"the ground model's process started wrongly ({kind}, {n})")
+        self.start_s = time.perf_counter() - a
+        self._out: list[dict] = []
+        self.held = 0
+        self.peak_rss_mb = 0.0
+
+    def receive(self, points: dict) -> None:
+        if points["x"].size:
+            self._out.append({k: points[k] for k in ("x", "y", "z", "t", "scan")})
+
+    def send(self, l_robot: float, update: int | None = None) -> None:
+        self._conn.send(("cycle", self._out, float(l_robot), update))
+        self._out = []
+
+    def result(self) -> tuple[UpdateResult, float]:
+        """The next update's result, applied to the planes known; the seconds waited."""
+        a = time.perf_counter()
+        kind, res = self._recv()
+        waited = time.perf_counter() - a
+        if kind != "done":  # pragma: no cover - a bug
+            raise GroundWorkerError(f"the ground model's process answered {kind!r}")
+        if res.planes["h"].size:
+            self.planes.apply(res.lo, res.planes)
+        self.held = res.held
+        self.peak_rss_mb = max(self.peak_rss_mb, res.peak_rss_mb)
+        return res, waited
+
+    def _recv(self):
+        try:
+            msg = self._conn.recv()
+        except (EOFError, ConnectionResetError):
+            code = self._proc.poll()
+            raise GroundWorkerError(
+                f"the ground model's process ended unexpectedly (exit code {code})"
+            ) from None
+        if msg[0] == "error":
+            raise GroundWorkerError(f"the ground model failed: {msg[1]}")
+        return msg
+
+    def close(self) -> None:
+        try:
+            self._conn.send(("stop",))
+        except (BrokenPipeError, OSError):
+            pass
+        try:
+            self._proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:  # pragma: no cover
+            self._proc.kill()
+            self._proc.wait()
+        self._conn.close()
