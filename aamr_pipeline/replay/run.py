@@ -238,13 +238,12 @@ class Replay:
             if t_c - self.last_scan_t > self.silence:
                 self.tally["steps_without_laser"] += 1
             if self.view is not None:
-                self._show(
-                    k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s + r_s}
-                )
+                self._show(k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s + r_s})
         self.ground.send(self.l_at(t_c), start)  # the cycle's returns, and the update
         total = time.perf_counter() - c0 - warm + self.reg_s
+        held = self.ground.held
         self.rows.append(
-            (t_c, k, self.scans, self.reg_s, g_s, r_s, busy, wait, th_s, c_s, total, self.ground.held)
+            (t_c, k, self.scans, self.reg_s, g_s, r_s, busy, wait, th_s, c_s, total, held)
         )
         self.reg_s, self.scans = 0.0, 0
 

@@ -25,8 +25,8 @@ import socket
 import subprocess
 import sys
 import time
-from multiprocessing.connection import Connection
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 
 import numpy as np
 
