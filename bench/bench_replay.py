@@ -45,6 +45,8 @@ def replay(dataset, run, rate: str, controller: str) -> dict:
 
 
 def show(title: str, s: dict) -> None:
+    from aamr_pipeline.replay.run import REPORTED
+
     lat = s["latency"]
     print(
         f"\n{title}: {s['log_s']:.1f} s of log in {s['wall_s']:.1f} s, "
@@ -52,7 +54,7 @@ def show(title: str, s: dict) -> None:
         f"cycles past {lat['deadline_ms']:.0f} ms: {lat['cycles_past_deadline']} of {lat['cycles']}"
     )
     print(f"  {'step':<17} {'n':>6} {'median':>8} {'p99':>8} {'max':>8}  (ms)")
-    for step in ("registration", "ground", "theta", "controller", "controller_cycle", "cycle"):
+    for step in REPORTED:
         v = lat[step]
         if v["n"]:
             ms = f"{v['median_ms']:>8.2f} {v['p99_ms']:>8.2f} {v['max_ms']:>8.2f}"

@@ -663,7 +663,7 @@ def replay(
     from rich.table import Table
 
     from aamr_pipeline.config import load_named
-    from aamr_pipeline.replay.run import run_replay
+    from aamr_pipeline.replay.run import REPORTED, run_replay
 
     speed = _replay_rate(rate)
     try:
@@ -697,7 +697,7 @@ def replay(
     table = Table(title=f"latency — {out}/replay ({controller}, rate {s['rate']})")
     for col in ("step", "cycles", "median ms", "p99 ms", "max ms"):
         table.add_column(col, justify="left" if col == "step" else "right")
-    for step in ("registration", "ground", "theta", "controller", "controller_cycle", "cycle"):
+    for step in REPORTED:
         v = lat[step]
         if v["n"]:
             table.add_row(
@@ -710,8 +710,9 @@ def replay(
     console.print(table)
     console.print(
         f"cycles past the {lat['deadline_ms']:.0f} ms deadline: {lat['cycles_past_deadline']} "
-        f"of {lat['cycles']}; real-time factor {s['real_time_factor']:.1f}; "
-        f"peak memory {s['peak_rss_mb']:.0f} MB"
+        f"of {lat['cycles']}; ground updates {s['counts']['ground_updates']}, "
+        f"{s['counts']['updates_waited_for']} waited for; "
+        f"real-time factor {s['real_time_factor']:.1f}; peak memory {s['peak_rss_mb']:.0f} MB"
     )
     console.print(_table1(console, s["controllers"], f"Table 1 — replay of {dataset}"))
     console.print(f"open with: rerun {out / 'replay' / 'recording.rrd'}")

@@ -5,13 +5,16 @@ a scan once its last beam is measured, online.arrivals' rule). A cycle runs ever
 (``[simulation] step_s``, 0.02 s) of log time, after every arrival up to its instant:
 
 1. registration: each scan whose last beam the INS has reached is registered
-   (online.OnlineRegistration, ingest's core) and its returns go to the ground model;
-2. ground update: one step of the update in progress (ground.OnlineGround.start_update:
-   the model stage's estimator over the ground the new returns reach); a new update
-   starts every ``ground_update_s`` when returns have arrived and the last one is done;
-3. theta update: the planes over that ground refitted (the update's last steps, a chunk
-   of planes per cycle), and the window of planes ahead of the robot handed to the
-   controller (enveloped by the tyres, as in simulate);
+   (online.OnlineRegistration, ingest's core) and its returns are handed to the ground
+   model, which runs in a process of its own (worker.GroundWorker);
+2. ground update, there: every ``ground_update_s`` (when returns have arrived) an
+   update starts with the returns received before it (ground.OnlineGround: the model
+   stage's estimator over the ground the new returns reach, the planes refitted on it);
+   its planes are used from the cycle ``ground_latency_s`` after it started, every
+   time, whatever the machine's speed (the cycle waits for it if it is late, counted);
+3. theta update: the planes published merged into the planes known, and the window of
+   planes ahead of the robot handed to the controller (enveloped by the tyres, as in
+   simulate);
 4. controller step (inside the analysed window): the controller decides on the planes
    known now (control.OnlinePFC and friends), the legs move d(k+1) = d(k) + T u(k).
 
@@ -28,7 +31,8 @@ known, the last one held beyond (the sensor preview's rule), and the steps witho
 new scan for ``laser_silence_s`` are counted.
 
 Writes RUN/replay/ (under a temporary name, renamed when complete): latency.parquet
-(one row per cycle: what each step took), timeseries.parquet (simulate's columns, the
+(one row per cycle: what each step took, the ground model's on the cycle its update
+was used from), timeseries.parquet (simulate's columns, the
 controller and std), planes.parquet (theta(l) as known at the end), recording.rrd, and
 summary.json (Table 1's rows, the latency summary, the real-time factor, peak memory,
 the faults counted).
@@ -55,6 +59,7 @@ from .worker import GroundWorker
 # model's process, per update (ground, refit, update: the whole of it, wait: how long
 # the loop waited for it when it was due).
 STEPS = ("registration", "ground", "refit", "update", "wait", "theta", "controller")
+REPORTED = STEPS + ("controller_cycle", "cycle")  # the console's and the bench's rows
 LATENCY_COLUMNS = (
     "t",
     "step",
@@ -107,6 +112,7 @@ class Replay:
         reach_m: float,
         laser_silence_s: float = 1.0,
         with_dem: bool = False,
+        ground_latency_s: float | None = None,
     ):
         from ..along import pose_at
         from ..ingest.run import (
@@ -142,10 +148,15 @@ class Replay:
         self.online = OnlineRegistration(self.reg)
         horizon = max(ccfg.pfc.horizon_orientation_s, ccfg.pfc.horizon_stability_s)
         self.N = int(round(horizon / T))
-        if not ground_update_s > 0:
-            raise DataError(f"ground_update_s {ground_update_s:g}: must be positive")
+        latency = ground_update_s if ground_latency_s is None else ground_latency_s
+        if not (ground_update_s > 0 and latency >= ground_update_s - 1e-9):
+            raise DataError(
+                f"ground update every {ground_update_s:g} s, used {latency:g} s after it "
+                "starts: the period must be positive and the latency at least the period"
+            )
         self.due = ground_update_s - 1e-9
-        self.delay = max(1, int(round(ground_update_s / T)))  # cycles from start to use
+        self.delay = max(1, int(round(latency / T)))  # cycles from an update's start to use
+        self.in_flight = max(1, int(np.ceil(latency / ground_update_s - 1e-9)))
         self.silence = laser_silence_s
         self.rows: list[tuple] = []
         self.tally = {
@@ -157,7 +168,7 @@ class Replay:
             "steps_without_laser": 0,
         }
         self.waiting: deque = deque()
-        self.job: tuple[int, int] | None = None  # (update id, the cycle it is used from)
+        self.jobs: deque = deque()  # (update id, the cycle it is used from), in order
         self.arrived = False  # returns registered since the last update started
         self.last_update = -np.inf
         self.last_scan_t = -np.inf
@@ -205,22 +216,23 @@ class Replay:
         t_c = self.t_steps[0] + j * T
         k = j if 0 <= j < K else -1
         c0 = time.perf_counter()
-        g_s = r_s = busy = wait = th_s = c_s = warm = 0.0
-        if self.job is not None and j >= self.job[1]:  # the update due now, in use
+        g_s = r_s = busy = wait = th_s = c_s = 0.0
+        if self.jobs and j >= self.jobs[0][1]:  # the update due now, in use
             a = time.perf_counter()
             res, wait = self.ground.result()
             g_s, r_s, busy = res.ground_s, res.refit_s, res.busy_s
             self.tally["updates_waited_for"] += wait > WAITED_S
-            self.job = None
+            self.jobs.popleft()
             th_s += time.perf_counter() - a - wait
             if self.view is not None and res.dem is not None:
                 self.view.at(t_c, self.l_at(t_c))
                 self.view.ground(res.dem)
         start = None
-        if self.job is None and self.arrived and t_c - self.last_update >= self.due:
+        free = len(self.jobs) < self.in_flight
+        if free and self.arrived and t_c - self.last_update >= self.due:
             self.tally["ground_updates"] += 1
             start = self.tally["ground_updates"]
-            self.job = (start, j + self.delay)
+            self.jobs.append((start, j + self.delay))
             self.last_update, self.arrived = t_c, False
         if k >= 0:
             a = time.perf_counter()
@@ -229,9 +241,6 @@ class Replay:
             th_s += b - a
             if k == 0:
                 self.ctrl.reset(ctx, self.d[0])
-                if hasattr(self.ctrl, "start"):
-                    self.ctrl.start(self.d[0])  # the compiled kernels loaded, not timed
-                warm = time.perf_counter() - b
                 b = time.perf_counter()
             self._control(k)
             c_s = time.perf_counter() - b
@@ -240,12 +249,31 @@ class Replay:
             if self.view is not None:
                 self._show(k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s + r_s})
         self.ground.send(self.l_at(t_c), start)  # the cycle's returns, and the update
-        total = time.perf_counter() - c0 - warm + self.reg_s
+        total = time.perf_counter() - c0 + self.reg_s
         held = self.ground.held
         self.rows.append(
             (t_c, k, self.scans, self.reg_s, g_s, r_s, busy, wait, th_s, c_s, total, held)
         )
         self.reg_s, self.scans = 0.0, 0
+
+    def warm_up(self) -> None:
+        """The controller's compiled kernels loaded (a PFC step on flat ground, its
+        result discarded) before the loop starts, as a robot does when it starts."""
+        if not hasattr(self.ctrl, "start"):
+            return
+        ctx, d0 = self.ctx, self.d[0]
+        far = ctx.l[min(self.N + 2, self.K - 1)] + 1.0
+        l = np.linspace(ctx.l[0] - 1.0, far, 64)
+        flat = np.zeros_like(l)
+        ctx.set_preview(
+            {"l": l, "h": flat, "roll": flat, "pitch": flat, "observed_at": flat - np.inf}
+        )
+        self.ctrl.reset(ctx, d0)
+        self.ctrl.start(d0)
+        empty = np.zeros(0)
+        ctx.set_preview(
+            {"l": empty, "h": empty, "roll": empty, "pitch": empty, "observed_at": empty}
+        )
 
     def _preview(self, k: int, t_c: float):
         """The planes known now over the robot's horizon, handed to the controller; the
@@ -312,6 +340,7 @@ class Replay:
         t0 = self.t_steps[0]
         t_first = float(min(p.t[0], t0))
         j = int(np.floor((t_first - t0) / T))
+        self.warm_up()
         wall0 = time.perf_counter()
 
         def run_cycle(j: int) -> None:
@@ -330,7 +359,7 @@ class Replay:
         while j < self.K:
             run_cycle(j)
             j += 1
-        if self.job is not None:  # the update in progress, to its end (planes.parquet)
+        for _ in self.jobs:  # the updates in progress, to their end (planes.parquet)
             self.ground.result()
         if self.arrived:  # and the returns after it
             self.ground.send(self.l_at(t0 + j * T), self.tally["ground_updates"] + 1)
@@ -379,7 +408,8 @@ class Replay:
             "peak_rss_mb_loop": _peak_rss_mb(),
             "peak_rss_mb_ground": self.ground.peak_rss_mb,
             "ground_start_s": self.ground.start_s,
-            "ground_update_s": self.delay * T,
+            "ground_update_s": self.due + 1e-9,
+            "ground_latency_s": self.delay * T,
             "counts": self.tally | {"cycles": len(self.rows), "steps": K},
         }
         g = self.planes
@@ -410,6 +440,7 @@ def run_replay(
     controller: str = "pfc-stability",
     rate: float | None = None,
     ground_update_s: float = 0.2,
+    ground_latency_s: float | None = 0.4,
     reach_m: float = 1.0,
     live: str | None = None,
     record: bool = True,
@@ -418,8 +449,9 @@ def run_replay(
 ) -> dict:
     """Replay ``dataset`` into ``run_dir``/replay/; returns the summary (summary.json).
     ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served);
-    ``ground_update_s``: an update of the ground model starts this often and its planes
-    are used this long after it started (docs/replay.md). ``on_live(url)`` is told the web
+    ``ground_update_s``: an update of the ground model starts this often;
+    ``ground_latency_s`` (None: the period): its planes are used this long after it
+    started, two updates in flight by default (docs/replay.md). ``on_live(url)`` is told the web
     viewer's address when it serves; ``serve(url)``, with ``live`` "web", is called once
     the outputs are in place, while the recording is still served (it returns when the
     user is done)."""
@@ -437,7 +469,16 @@ def run_replay(
     rd = RunDir(root)
     root.mkdir(parents=True, exist_ok=True)
     shown = bool(record or live)
-    rp = Replay(dataset, cfg, ccfg, controller, ground_update_s, reach_m, with_dem=shown)
+    rp = Replay(
+        dataset,
+        cfg,
+        ccfg,
+        controller,
+        ground_update_s,
+        reach_m,
+        with_dem=shown,
+        ground_latency_s=ground_latency_s,
+    )
     with rp, rd.lock(), atomic_dir(root / "replay", force=True) as tmp:
         if shown:
             rp.view = ReplayView(

@@ -33,6 +33,8 @@ rho' in omega) are left out (at most 0.1 m/s; docs/control.md measures them).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ..filters import savgol
@@ -70,6 +72,19 @@ def enveloped(l, values, patch_m: float):
     return (integral(l + half) - integral(l - half)) / patch_m
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b of (N, 3) arrays: np.cross's products and sums, without its
+    axis handling (it costs more than the product on the few dozen rows of a
+    horizon)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def _col(a, like):
     """``a`` (N,) shaped to broadcast against ``like``'s trailing axes."""
     return np.asarray(a).reshape(a.shape + (1,) * (np.ndim(like) - 1))
@@ -88,6 +103,29 @@ def _transition(omega: float, zeta: float, t):
     out[..., 0, 1] = ex * s
     out[..., 1, 0] = -ex * omega * omega * s
     out[..., 1, 1] = ex * (c - sw * s)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _step_filter(omega: float, zeta: float, T: float):
+    """The filter of one mode's step recursion s(j+1)- = P s(j)- - P e2 kick(j), per
+    state component: (num for e, num for e'), den = det(zI - P), num = c adj(zI - P) B.
+    The same for every call of a mode and step (made once)."""
+    P = _transition(omega, zeta, T)[0]
+    B = -P[:, 1]
+    M = np.array([[-P[1, 1], P[0, 1]], [P[1, 0], -P[0, 0]]])
+    den = np.array([1.0, -np.trace(P), np.linalg.det(P)])
+    nums = tuple(np.array([0.0, B[c], (M @ B)[c]]) for c in (0, 1))
+    for a in (den, *nums):
+        a.flags.writeable = False
+    return nums, den
+
+
+@lru_cache(maxsize=256)
+def _free_response(omega: float, zeta: float, T: float, n: int) -> np.ndarray:
+    """exp(A T j) for j = 0 .. n - 1 (read-only, made once per mode, step and length)."""
+    out = _transition(omega, zeta, T * np.arange(n))
+    out.flags.writeable = False
     return out
 
 
@@ -112,21 +150,15 @@ def follow(q, T: float, f_hz: float, zeta: float, state0=(0.0, 0.0), rate_before
         rate[:] = 0.0 if rate_before is None else rate_before
     before = rate[0] if rate_before is None else float(rate_before)
     kick = np.diff(rate, prepend=before)  # change of the terrain's rate at each sample
-    P = _transition(omega, zeta, T)[0]
-    # s(j+1)- = P s(j)- - P e2 kick(j): a second-order recursion per state component,
-    # run as a filter (den = det(zI - P), num = c adj(zI - P) B), plus the free response.
     from .recursion import second_order  # numba, loaded when first needed
 
-    B = -P[:, 1]
-    M = np.array([[-P[1, 1], P[0, 1]], [P[1, 0], -P[0, 0]]])
-    den = np.array([1.0, -np.trace(P), np.linalg.det(P)])
+    nums, den = _step_filter(omega, zeta, T)
     forced = np.empty((2, n))
     for c in (0, 1):
-        num = np.array([0.0, B[c], (M @ B)[c]])
-        forced[c] = second_order(num, den, kick)
+        forced[c] = second_order(nums[c], den, kick)
     s0 = np.asarray(state0, dtype=float)
     if s0.any():
-        free = _transition(omega, zeta, T * np.arange(n)) @ s0
+        free = _free_response(omega, zeta, T, n) @ s0
         forced += free.T
     e, ed_minus = forced
     ed_plus = ed_minus - kick
@@ -214,7 +246,7 @@ def rotation_rates(roll, pitch, yaw, rolld, pitchd, yawd, rolldd, pitchdd, yawdd
         + pitchdd[:, None] * ey
         + pitchd[:, None] * dey
         + rolldd[:, None] * ex
-        + rolld[:, None] * np.cross(w_zy, ex)
+        + rolld[:, None] * cross(w_zy, ex)
     )
     return omega, omega_dot
 
@@ -239,7 +271,7 @@ def body_motion(x, y, yaw, h, roll, pitch, T: float, contact, state0=None, path=
     )
     R = euler_to_matrix(rm["q"], pm["q"], yaw)
     n = R[:, :, 2]
-    nn = np.cross(omega_dot, n) + np.cross(omega, np.cross(omega, n))
+    nn = cross(omega_dot, n) + cross(omega, cross(omega, n))
     return {
         "x": np.asarray(x, dtype=float),
         "y": np.asarray(y, dtype=float),

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..frames import euler_to_matrix, rot_x
-from .contact import body_motion
+from .contact import body_motion, cross
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
@@ -191,7 +191,7 @@ def motion_wrench(R, a, omega, omega_dot, mass: float, inertia_diag):
     f_i = mass * (GRAVITY - a)
     eta_i = -(
         np.einsum("nij,nj->ni", I_world, omega_dot)
-        + np.cross(omega, np.einsum("nij,nj->ni", I_world, omega))
+        + cross(omega, np.einsum("nij,nj->ni", I_world, omega))
     )
     Rt = np.transpose(R, (0, 2, 1))
     return np.einsum("nij,nj->ni", Rt, f_i), np.einsum("nij,nj->ni", Rt, eta_i)
