@@ -164,9 +164,9 @@ def test_replay_with_a_band_of_its_own_equals_the_offline_sensor_preview(tmp_pat
     online (scans registered as they arrive, the grid and theta(l) rebuilt where new
     returns fell, spread over cycles, the PFC on the planes known at each step, the
     plant on the plane under the robot as known then) gives the offline run's Table 1
-    with the sensor preview: measured 0.001 deg for PFC h&s, 0.000 for std (two steps
-    of the ground update per cycle; with one, the planes come later and PFC h&s moves
-    0.1 deg)."""
+    with the sensor preview: measured 0.001 deg for PFC h&s, 0.000 for std (an update
+    every 0.2 s, its planes used 0.4 s after it starts; docs/replay.md measures other
+    periods and latencies)."""
     terrain = CFG.terrain.model_copy(update={"fit_band_sigma": 1e-9})
     cfg = CFG.model_copy(update={"terrain": terrain})
     offline, replays = _offline_and_replayed(tmp_path, cfg, ["pfc-stability"])
@@ -184,7 +184,8 @@ def test_replay_table1_beside_the_offline_sensor_preview(replayed, name):
     sigma as far as the group has come, and refitted when the group is complete, so
     over the far end of its horizon the PFC sees planes that differ a little from the
     final ones the offline sensor preview shows: Table 1 within 0.1 deg (measured
-    0.065 for PFC h&s), the plant's (std) within 0.05 (measured 0.028)."""
+    0.035 for PFC h&s, 0.016 for PFC h&o), the plant's (std) within 0.05 (measured
+    0.016)."""
     offline, replays = replayed
     _, s = replays[name]
     for ctrl, tol in ((name, 0.1), ("std", 0.05)):
@@ -228,6 +229,32 @@ def test_replay_writes_its_latency_and_recording(replayed):
     assert inside.valid.all() and (inside.observed_at <= lat.t.iloc[-1]).all()
     # The returns held stay bounded: the window around the robot, not the run.
     assert lat.returns_held.max() < 0.8 * s["counts"]["points"]
+
+
+def test_replay_is_the_same_at_any_rate(replayed, tmp_path, monkeypatch):
+    """The planes an update publishes are used a fixed 0.4 s of log after it starts,
+    whatever the machine's speed: with the ground model made slow (every update 0.3 s
+    longer in its process, so that the loop waits for most of them) the replay's
+    Table 1 and its controller's legs are those of the replay at full speed, to the
+    last digit."""
+    from aamr_pipeline.replay.run import run_replay
+
+    monkeypatch.setenv("AAMR_REPLAY_GROUND_DELAY_S", "0.3")
+    run, fast = replayed[1]["pfc-stability"]
+    slow = run_replay(BUNDLED, tmp_path / "slow", CFG, load_named("controllers"), record=False)
+    waits = [
+        pd.read_parquet(r / "replay" / "latency.parquet").wait_s for r in (run, tmp_path / "slow")
+    ]
+    n = slow["counts"]["ground_updates"]
+    assert n == fast["counts"]["ground_updates"] and slow["counts"]["updates_waited_for"] > 0
+    # The loop waited for the worker: it cannot end before the worker's updates have.
+    assert slow["wall_s"] > n * 0.3 and waits[1].sum() > waits[0].sum()
+    assert slow["latency"]["wait"]["max_ms"] == pytest.approx(waits[1].max() * 1e3)
+    for name in ("pfc-stability", "std"):
+        table1 = {k: v for k, v in fast["controllers"][name].items() if not k.startswith("solve")}
+        assert table1 == {k: slow["controllers"][name][k] for k in table1}
+    a, b = (pd.read_parquet(r / "replay" / "timeseries.parquet") for r in (run, tmp_path / "slow"))
+    pd.testing.assert_frame_equal(a.drop(columns="solve_s"), b.drop(columns="solve_s"))
 
 
 def _copy_dataset(dst):

@@ -34,6 +34,9 @@ from ..config import AamrConfig
 from ..robot.contact import enveloped
 
 NICE = 10  # the worker's priority below the loop's
+# Fault injection: seconds added to every update (a slower machine's ground model), to
+# see the loop wait for it (docs/replay.md).
+DELAY_ENV = "AAMR_REPLAY_GROUND_DELAY_S"
 
 PLANE_COLUMNS = ("h", "roll", "pitch", "valid", "observed_at")
 
@@ -122,6 +125,7 @@ def serve(fd: int) -> None:
 
         plan, cfg, reach_m, with_dem = conn.recv()
         ground = OnlineGround(plan, cfg, reach_m=reach_m)
+        extra_s = float(os.environ.get(DELAY_ENV) or 0.0)
         conn.send(("ready", ground.l.size))
         while True:
             msg = conn.recv()
@@ -131,7 +135,7 @@ def serve(fd: int) -> None:
             for p in points:
                 ground.receive(p)
             if update is not None:
-                conn.send(("done", _update(ground, update, with_dem)))
+                conn.send(("done", _update(ground, update, with_dem, extra_s)))
             ground.forget_behind(l_robot)
     except (EOFError, KeyboardInterrupt):
         pass
@@ -143,7 +147,7 @@ def serve(fd: int) -> None:
         conn.close()
 
 
-def _update(ground, update_id: int, with_dem: bool) -> UpdateResult:
+def _update(ground, update_id: int, with_dem: bool, extra_s: float = 0.0) -> UpdateResult:
     a = time.perf_counter()
     ground.changed = (ground.l.size, -1)
     g_s = r_s = 0.0
@@ -159,6 +163,8 @@ def _update(ground, update_id: int, with_dem: bool) -> UpdateResult:
                 g_s += took
             else:
                 r_s += took
+    if extra_s > 0:
+        time.sleep(extra_s)
     lo, hi = ground.changed
     planes = {c: getattr(ground, c)[lo : hi + 1].copy() for c in PLANE_COLUMNS}
     return UpdateResult(
