@@ -1,7 +1,8 @@
 """`aamr replay`: the loop's latencies, its real-time factor and its memory.
 
-On the bundled sample: one replay as fast as it goes (--rate max) and one in real time
-(--rate 1.0), each step's median / p99 / max, the controller cycle (theta update +
+On the bundled sample: one replay as fast as it goes (--rate max), one in real time
+(--rate 1.0) and one in real time with the loop and the ground model's process on one
+core, each step's median / p99 / max, the controller cycle (theta update +
 controller step) and the cycles past the 20 ms deadline; beside them, the offline
 pipeline on the same dataset in the same process (ingest + model + simulate of the one
 controller: what the replay does online). With --long DATASET (e.g. a 1 km
@@ -24,7 +25,9 @@ import time
 from benchkit import BUNDLED, parser, work_dir
 
 ONE = """
-import json, sys
+import json, os, sys
+if sys.argv[5] == "one":  # the loop and the ground model's process on one core
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 from aamr_pipeline.config import load_named
 from aamr_pipeline.replay.run import run_replay
 rate = None if sys.argv[3] == "max" else float(sys.argv[3])
@@ -34,9 +37,9 @@ print(json.dumps(s))
 """
 
 
-def replay(dataset, run, rate: str, controller: str) -> dict:
+def replay(dataset, run, rate: str, controller: str, cores: str = "all") -> dict:
     out = subprocess.run(
-        [sys.executable, "-c", ONE, str(dataset), str(run), rate, controller],
+        [sys.executable, "-c", ONE, str(dataset), str(run), rate, controller, cores],
         capture_output=True,
         text=True,
         check=True,
@@ -50,8 +53,11 @@ def show(title: str, s: dict) -> None:
     lat = s["latency"]
     print(
         f"\n{title}: {s['log_s']:.1f} s of log in {s['wall_s']:.1f} s, "
-        f"real-time factor {s['real_time_factor']:.2f}, peak {s['peak_rss_mb']:.0f} MB, "
-        f"cycles past {lat['deadline_ms']:.0f} ms: {lat['cycles_past_deadline']} of {lat['cycles']}"
+        f"real-time factor {s['real_time_factor']:.2f}, peak {s['peak_rss_mb']:.0f} MB "
+        f"(loop {s['peak_rss_mb_loop']:.0f}, ground model {s['peak_rss_mb_ground']:.0f}), "
+        f"cycles past {lat['deadline_ms']:.0f} ms: {lat['cycles_past_deadline']} of "
+        f"{lat['cycles']}, ground updates waited for: {s['counts']['updates_waited_for']} of "
+        f"{s['counts']['ground_updates']}"
     )
     print(f"  {'step':<17} {'n':>6} {'median':>8} {'p99':>8} {'max':>8}  (ms)")
     for step in REPORTED:
@@ -88,6 +94,14 @@ def main() -> None:
         )
         real = replay(BUNDLED, tmp / "real", "1.0", args.controller)
         show("bundled sample, --rate 1.0", real)
+        one = replay(BUNDLED, tmp / "one", "1.0", args.controller, "one")
+        show("bundled sample, --rate 1.0, the loop and the ground model on one core", one)
+        same = all(
+            {k: v for k, v in r["controllers"][args.controller].items() if "solve" not in k}
+            == {k: v for k, v in fast["controllers"][args.controller].items() if "solve" not in k}
+            for r in (real, one)
+        )
+        print(f"\nTable 1 the same at --rate max, 1.0 and 1.0 on one core: {same}")
         if args.long:
             long = replay(args.long, tmp / "long", "max", args.controller)
             show(f"{args.long}, --rate max", long)

@@ -144,3 +144,18 @@ def test_a_stiff_contact_follows_a_smooth_motion_exactly():
     b = body_motion(t, z, z, z, 0.5 * a * t**2, z, T, contact)
     late = (t > 1.5) & (t < t[-1] - T)
     assert np.allclose(b["modes"]["roll"]["qdd"][late], a, atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 57, 400])
+@pytest.mark.parametrize("state0", [(0.0, 0.0), (0.01, -0.2)])
+@pytest.mark.parametrize("rate_before", [None, 0.3])
+def test_the_compiled_response_equals_the_numpy_one(n, state0, rate_before):
+    """follow (one compiled pass) against follow_reference (NumPy, the filter and the
+    free response as matrices) on a random terrain: every output to 1e-12."""
+    from aamr_pipeline.robot.contact import follow_reference
+
+    q = np.cumsum(np.random.default_rng(n).normal(0.0, 0.01, n))
+    got = follow(q, 0.02, 6.0, 0.4, state0, rate_before)
+    want = follow_reference(q, 0.02, 6.0, 0.4, state0, rate_before)
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)

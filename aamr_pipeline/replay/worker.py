@@ -118,6 +118,10 @@ def serve(fd: int) -> None:
     """The worker's loop on the socket ``fd``: first (plan, cfg, reach_m, with_dem),
     then ("cycle", points, l_robot, update_id | None) messages in the order the loop
     sent them; a result per update; ("stop",) ends it."""
+    import signal
+
+    # Ctrl-C is the loop's to handle: the worker ends when the loop says so or goes.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _lower_priority()
     conn = Connection(fd)
     try:
@@ -137,7 +141,7 @@ def serve(fd: int) -> None:
             if update is not None:
                 conn.send(("done", _update(ground, update, with_dem, extra_s)))
             ground.forget_behind(l_robot)
-    except (EOFError, KeyboardInterrupt):
+    except EOFError:  # the loop has gone
         pass
     except Exception as err:  # handed to the loop, which raises it
         import traceback

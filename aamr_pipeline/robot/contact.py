@@ -115,8 +115,8 @@ def _step_filter(omega: float, zeta: float, T: float):
     B = -P[:, 1]
     M = np.array([[-P[1, 1], P[0, 1]], [P[1, 0], -P[0, 0]]])
     den = np.array([1.0, -np.trace(P), np.linalg.det(P)])
-    nums = tuple(np.array([0.0, B[c], (M @ B)[c]]) for c in (0, 1))
-    for a in (den, *nums):
+    nums = np.array([[0.0, B[c], (M @ B)[c]] for c in (0, 1)])  # rows: e, e'
+    for a in (den, nums):
         a.flags.writeable = False
     return nums, den
 
@@ -135,7 +135,34 @@ def follow(q, T: float, f_hz: float, zeta: float, state0=(0.0, 0.0), rate_before
     ``rate_before``: the terrain's rate before the first sample (default: its first
     rate, i.e. no change there). Returns (q_e, q_e', q_e'', e, e'-) at the samples
     (q_e'' the mean over the steps on either side; e'- the deviation's rate just before
-    each sample's rate change)."""
+    each sample's rate change). Compiled (robot.recursion.follow_compiled); the NumPy
+    form is :func:`follow_reference`."""
+    q = np.ascontiguousarray(q, dtype=float)
+    n = q.size
+    omega = 2.0 * np.pi * f_hz
+    if n == 0:
+        z = np.zeros(0)
+        return z, z, z, z, z
+    from .recursion import follow_compiled  # numba, loaded when first needed
+
+    nums, den = _step_filter(omega, zeta, T)
+    s0 = np.asarray(state0, dtype=float)
+    free = _free_response(omega, zeta, T, n) if s0.any() else _NO_FREE
+    out = follow_compiled(q, T, rate_before, nums, den, free, s0, omega, zeta)
+    return out[0], out[1], out[2], out[3], out[4]
+
+
+_NO_FREE = np.zeros((0, 2, 2))
+
+
+def follow_reference(q, T: float, f_hz: float, zeta: float, state0=(0.0, 0.0), rate_before=None):
+    """The mode's response q_e to the terrain ``q`` sampled every ``T`` (linear between
+    samples). ``state0`` = (e, e') at the first sample, just before its rate change;
+    ``rate_before``: the terrain's rate before the first sample (default: its first
+    rate, i.e. no change there). Returns (q_e, q_e', q_e'', e, e'-) at the samples
+    (q_e'' the mean over the steps on either side; e'- the deviation's rate just before
+    each sample's rate change). The NumPy form of :func:`follow` (its reference in
+    tests)."""
     q = np.asarray(q, dtype=float)
     n = q.size
     omega = 2.0 * np.pi * f_hz
