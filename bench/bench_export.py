@@ -24,11 +24,12 @@ from pathlib import Path
 from benchkit import BUNDLED, QUICK_WINDOW, parser, work_dir
 
 ONE = """
-import json, resource, sys
+import json, sys
+from aamr_pipeline.memory import peak_rss_mb
 from aamr_pipeline.config import load_named
 from aamr_pipeline.export.run import run_export
 m = run_export(sys.argv[1], load_named("aamr"), to=sys.argv[2])
-m["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
+m["peak_rss_mb"] = peak_rss_mb()
 print(json.dumps({k: m[k] for k in ("timings", "bytes", "counts", "peak_rss_mb")}))
 """
 

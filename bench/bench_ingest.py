@@ -48,13 +48,15 @@ from aamr_pipeline.ingest.sources import iter_scans  # noqa: E402
 from aamr_pipeline.ingest.types import ScanBlock  # noqa: E402
 
 END_TO_END = r"""
-import json, resource, sys, time
+import json, sys
+import time
+from aamr_pipeline.memory import peak_rss_mb
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
 t0 = time.perf_counter()
 m = run_ingest(sys.argv[1], sys.argv[2], load_named("aamr"))
 wall = time.perf_counter() - t0
-rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+rss = peak_rss_mb()
 print(json.dumps({"wall_s": wall, "peak_rss_mb": rss, "points": m["counts"]["points"],
                   "core_s": m["timings"]["core_s"]}))
 """

@@ -23,7 +23,9 @@ from pathlib import Path
 from benchkit import QUICK_SYNTH, parser, work_dir
 
 CHILD = r"""
-import json, resource, sys, time
+import json, sys
+import time
+from aamr_pipeline.memory import peak_rss_mb
 from pathlib import Path
 from aamr_pipeline.config import load_named
 from aamr_pipeline.synth.generate import run_synth
@@ -32,7 +34,7 @@ t0 = time.perf_counter()
 s = run_synth(Path(sys.argv[1]), SynthOptions(**json.loads(sys.argv[2])),
               load_named("laurel"), load_named("aamr"))
 wall = time.perf_counter() - t0
-rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+rss = peak_rss_mb()
 print(json.dumps({"wall_s": wall, "peak_rss_mb": rss, "returns": s["returns"],
                   "timings": s["timings"]}))
 """

@@ -13,14 +13,13 @@ then, that cycle waits for it (counted and timed: at ``--rate 1.0`` a missed dea
 the ground model, at ``--rate max`` the loop outrunning it). So a replay's Table 1 is
 the same at any rate and on any machine.
 
-The worker runs at a lower priority (``nice`` +10), so that on one core the control
-loop comes first and the ground model takes the time in between.
+The worker runs at a lower priority (SCHED_IDLE, else ``nice`` +10), so that on one
+core the control loop comes first and the ground model takes the time in between.
 """
 
 from __future__ import annotations
 
 import os
-import resource
 import socket
 import subprocess
 import sys
@@ -31,6 +30,7 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from ..config import AamrConfig
+from ..memory import peak_rss_mb
 from ..robot.contact import enveloped
 
 NICE = 10  # the worker's priority below the loop's
@@ -180,7 +180,7 @@ def _update(ground, update_id: int, with_dem: bool, extra_s: float = 0.0) -> Upd
         refit_s=r_s,
         busy_s=time.perf_counter() - a,
         held=ground.held,
-        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        peak_rss_mb=peak_rss_mb(),
     )
 
 
