@@ -20,3 +20,22 @@ def peak_rss_mb() -> float:
 
     kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return kb / (1024.0 * 1024.0) if sys.platform == "darwin" else kb / 1024.0
+
+
+_PAGE = None
+
+
+def rss_mb() -> float:
+    """This process's resident set now (MB; /proc/self/statm, about 10 µs), NaN where
+    the system has no /proc."""
+    global _PAGE
+    try:
+        with open("/proc/self/statm", encoding="ascii") as f:
+            resident = int(f.read().split()[1])
+    except OSError:
+        return float("nan")
+    if _PAGE is None:
+        import os
+
+        _PAGE = os.sysconf("SC_PAGE_SIZE")
+    return resident * _PAGE / (1024.0 * 1024.0)

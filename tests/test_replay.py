@@ -211,7 +211,7 @@ def test_replay_writes_its_latency_and_recording(replayed):
         lat.cycle_s >= lat.registration_s + lat.wait_s + lat.theta_s + lat.controller_s - 1e-12
     ).all()
     # The ground model's updates, in its own process: one used every 0.2 s of log from
-    # the cycle 0.2 s after it started, each timed there (the grid, the planes refitted).
+    # the cycle 0.4 s after it started, each timed there (the grid, the planes refitted).
     used = lat[lat.update_s > 0]
     assert len(used) == s["counts"]["ground_updates"] > 0.9 * len(lat) * 0.02 / 0.2
     assert (used.update_s >= used.ground_s + used.refit_s).all() and (used.ground_s > 0).all()
@@ -229,6 +229,11 @@ def test_replay_writes_its_latency_and_recording(replayed):
     assert inside.valid.all() and (inside.observed_at <= lat.t.iloc[-1]).all()
     # The returns held stay bounded: the window around the robot, not the run.
     assert lat.returns_held.max() < 0.8 * s["counts"]["points"]
+    # Each process's resident set at every cycle, within its own peak.
+    assert (lat.rss_mb > 50).all() and lat.rss_mb.max() <= s["peak_rss_mb_loop"] + 1e-9
+    reported = lat.ground_rss_mb.dropna()
+    assert len(reported) >= len(lat) - len(lat[lat.t < used.t.iloc[0]])
+    assert (reported > 50).all() and reported.max() <= s["peak_rss_mb_ground"] + 1e-9
 
 
 def test_replay_is_the_same_at_any_rate(replayed, tmp_path, monkeypatch):

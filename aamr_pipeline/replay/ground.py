@@ -39,6 +39,7 @@ from ..model.ground import Dem, build_dem_steps, grid_extent
 from ..model.run import ground_params, near_stretch
 
 FIRST_SEEN_MARGIN_M = 0.10  # model.contacts.wheel_first_seen's footprint margin
+FORGET_STEP_M = 0.25  # the returns behind the robot are dropped this often (travel)
 
 
 def _steps(gen):
@@ -89,6 +90,8 @@ class OnlineGround:
         self._open_group = -1  # the newest line group with returns (still filling)
         self._cols = {k: np.empty(0) for k in ("x", "y", "z", "t", "l")}
         self._scan = np.empty(0, dtype=np.int64)
+        self._parts: list[tuple[dict, np.ndarray]] = []  # received, not yet in _cols
+        self._dropped_at = -np.inf  # where forget_behind last dropped returns
         self._new_lo, self._new_hi = np.inf, -np.inf
         self.updates = 0
         self.l_robot = -np.inf  # where the robot is (forget_behind)
@@ -130,9 +133,7 @@ class OnlineGround:
             "t": np.asarray(points["t"], float)[keep],
             "l": l_near,
         }
-        for k, v in new.items():
-            self._cols[k] = np.concatenate([self._cols[k], v])
-        self._scan = np.concatenate([self._scan, np.asarray(points["scan"])[keep]])
+        self._parts.append((new, np.asarray(points["scan"])[keep]))
         self._new_lo = min(self._new_lo, float(l_near.min()))
         self._new_hi = max(self._new_hi, float(l_near.max()))
         if self.lines:
@@ -141,21 +142,38 @@ class OnlineGround:
             # refitted once (those near its new returns were refitted as they came).
             top = int(np.asarray(points["scan"])[keep].max()) // self.lines
             if top > self._open_group >= 0:
+                self._gather()
                 g = self._scan // self.lines
                 done = (g >= self._open_group) & (g < top)
                 if done.any():
                     self._new_lo = min(self._new_lo, float(self._cols["l"][done].min()))
                     self._new_hi = max(self._new_hi, float(self._cols["l"][done].max()))
             self._open_group = max(self._open_group, top)
-        self.held = self._scan.size
+        self.held += int(keep.size)
         return int(keep.size)
+
+    def _gather(self) -> None:
+        """The returns received since the last call appended to the ones held (one
+        concatenation for many cycles' returns, not one per cycle)."""
+        if not self._parts:
+            return
+        for k in self._cols:
+            self._cols[k] = np.concatenate([self._cols[k], *(p[k] for p, _ in self._parts)])
+        self._scan = np.concatenate([self._scan, *(s for _, s in self._parts)])
+        self._parts = []
 
     def forget_behind(self, l_robot: float) -> None:
         """Drop the returns too far behind the robot to reach a plane still ahead (whole
         line groups: a group's band needs all of its returns); planes more than a metre
-        behind the robot are not refitted any more."""
+        behind the robot are not refitted any more. The returns are dropped each time
+        the robot has gone ``FORGET_STEP_M`` further: an update never takes one of them
+        (its grid starts beyond them), so when they go changes nothing but memory."""
         self.l_robot = l_robot
         lo = l_robot - self.back_m - self.front_m - 2 * self.reach_m - self.behind_m
+        if lo - self._dropped_at < FORGET_STEP_M:
+            return
+        self._dropped_at = lo
+        self._gather()
         keep = self._cols["l"] >= lo
         if keep.all():
             return
@@ -196,6 +214,7 @@ class OnlineGround:
             return
         ga = self.l[idx[0]] - self.back_m - 2 * self.reach_m
         gb = self.l[idx[-1]] + self.front_m + 2 * self.reach_m
+        self._gather()
         inside = (self._cols["l"] >= ga) & (self._cols["l"] <= gb)
         if self.lines and inside.any():  # whole line groups: each group's band as in the model
             g = self._scan // self.lines

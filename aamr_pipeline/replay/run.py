@@ -50,6 +50,7 @@ import pandas as pd
 from ..config import AamrConfig, ControllersConfig
 from ..errors import DataError
 from ..io import atomic_dir, write_json, write_parquet
+from ..memory import peak_rss_mb, rss_mb
 from ..rundir import RunDir
 from .control import BodyState, online_context, online_controller
 from .online import POSE, OnlineRegistration, scan_rows, scan_span
@@ -73,14 +74,10 @@ LATENCY_COLUMNS = (
     "controller_s",
     "cycle_s",
     "returns_held",
+    "rss_mb",
+    "ground_rss_mb",
 )
 WAITED_S = 1e-3  # a wait longer than this counts (updates_waited_for)
-
-
-def _peak_rss_mb() -> float:
-    import resource
-
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def arrival_stream(poses_t: np.ndarray, blocks, reg):
@@ -250,9 +247,10 @@ class Replay:
                 self._show(k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s + r_s})
         self.ground.send(self.l_at(t_c), start)  # the cycle's returns, and the update
         total = time.perf_counter() - c0 + self.reg_s
-        held = self.ground.held
+        g = self.ground
         self.rows.append(
-            (t_c, k, self.scans, self.reg_s, g_s, r_s, busy, wait, th_s, c_s, total, held)
+            (t_c, k, self.scans, self.reg_s, g_s, r_s, busy, wait, th_s, c_s, total, g.held)
+            + (rss_mb(), g.rss_mb)
         )
         self.reg_s, self.scans = 0.0, 0
 
@@ -404,8 +402,8 @@ class Replay:
             "log_s": span,
             "wall_s": wall,
             "real_time_factor": span / wall if wall > 0 else None,
-            "peak_rss_mb": _peak_rss_mb() + self.ground.peak_rss_mb,
-            "peak_rss_mb_loop": _peak_rss_mb(),
+            "peak_rss_mb": peak_rss_mb() + self.ground.peak_rss_mb,
+            "peak_rss_mb_loop": peak_rss_mb(),
             "peak_rss_mb_ground": self.ground.peak_rss_mb,
             "ground_start_s": self.ground.start_s,
             "ground_update_s": self.due + 1e-9,

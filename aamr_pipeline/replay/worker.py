@@ -20,9 +20,12 @@ core the control loop comes first and the ground model takes the time in between
 from __future__ import annotations
 
 import os
+import pickle
+import queue
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
@@ -30,7 +33,7 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from ..config import AamrConfig
-from ..memory import peak_rss_mb
+from ..memory import peak_rss_mb, rss_mb
 from ..robot.contact import enveloped
 
 NICE = 10  # the worker's priority below the loop's
@@ -93,6 +96,7 @@ class UpdateResult:
     refit_s: float  # the planes refitted on it
     busy_s: float  # the update from its command's arrival to its result
     held: int  # returns held after it
+    rss_mb: float  # the worker's resident set after it
     peak_rss_mb: float  # the worker's
 
 
@@ -131,8 +135,12 @@ def serve(fd: int) -> None:
         ground = OnlineGround(plan, cfg, reach_m=reach_m)
         extra_s = float(os.environ.get(DELAY_ENV) or 0.0)
         conn.send(("ready", ground.l.size))
+        inbox = _drained(conn)
         while True:
-            msg = conn.recv()
+            buf = inbox.get()
+            if buf is None:  # the loop has gone
+                break
+            msg = pickle.loads(buf)
             if msg[0] == "stop":
                 break
             _, points, l_robot, update = msg
@@ -149,6 +157,25 @@ def serve(fd: int) -> None:
         conn.send(("error", f"{type(err).__name__}: {err}\n{traceback.format_exc()}"))
     finally:
         conn.close()
+
+
+def _drained(conn: Connection) -> queue.SimpleQueue:
+    """The loop's messages as they come, read on a thread of their own into a queue
+    (their bytes; None when the loop has gone). While an update runs the worker does
+    not ask for messages; unread, they would fill the socket's buffer (a few hundred
+    kB, about twenty cycles of returns) and the loop's next send would wait for the
+    update to end."""
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+
+    def read() -> None:
+        try:
+            while True:
+                inbox.put(conn.recv_bytes())
+        except (EOFError, OSError):
+            inbox.put(None)
+
+    threading.Thread(target=read, name="ground-inbox", daemon=True).start()
+    return inbox
 
 
 def _update(ground, update_id: int, with_dem: bool, extra_s: float = 0.0) -> UpdateResult:
@@ -180,6 +207,7 @@ def _update(ground, update_id: int, with_dem: bool, extra_s: float = 0.0) -> Upd
         refit_s=r_s,
         busy_s=time.perf_counter() - a,
         held=ground.held,
+        rss_mb=rss_mb(),
         peak_rss_mb=peak_rss_mb(),
     )
 
@@ -216,6 +244,7 @@ class GroundWorker:
         self.start_s = time.perf_counter() - a
         self._out: list[dict] = []
         self.held = 0
+        self.rss_mb = float("nan")  # the worker's, as its last update reported it
         self.peak_rss_mb = 0.0
 
     def receive(self, points: dict) -> None:
@@ -236,6 +265,7 @@ class GroundWorker:
         if res.planes["h"].size:
             self.planes.apply(res.lo, res.planes)
         self.held = res.held
+        self.rss_mb = res.rss_mb
         self.peak_rss_mb = max(self.peak_rss_mb, res.peak_rss_mb)
         return res, waited
 
