@@ -653,12 +653,30 @@ def replay(
     web: Annotated[
         bool, typer.Option(help="Stream it live to the web viewer on 127.0.0.1 instead.")
     ] = False,
+    ground_period: Annotated[
+        float,
+        typer.Option(help="An update of the ground model starts this often (s of log)."),
+    ] = 0.2,
+    ground_latency: Annotated[
+        float,
+        typer.Option(
+            help="Its planes are used this long after it starts (s of log; at least the "
+            "period): what the robot's computer is given for one update."
+        ),
+    ] = 0.4,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
 ) -> None:
     """The robot's loop as the log plays: registration, ground model, theta(l) and the
     controller online, with each step's latency (RUN/replay/)."""
     _check("dataset", dataset)
+    if not (math.isfinite(ground_period) and ground_period > 0):
+        _fail(f"--ground-period {ground_period:g}: must be a positive number of seconds")
+    if not (math.isfinite(ground_latency) and ground_latency >= ground_period - 1e-9):
+        _fail(
+            f"--ground-latency {ground_latency:g}: must be at least --ground-period "
+            f"({ground_period:g} s): an update's planes cannot be used before it ends"
+        )
     from rich.console import Console
     from rich.table import Table
 
@@ -687,6 +705,8 @@ def replay(
                 ccfg,
                 controller,
                 speed,
+                ground_update_s=ground_period,
+                ground_latency_s=ground_latency,
                 live=live,
                 on_live=on_live,
                 serve=lambda url: _serve_until_interrupted(console, url, out),

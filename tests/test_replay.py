@@ -3,6 +3,7 @@ received so far, against ingest's cloud of the same dataset."""
 
 from __future__ import annotations
 
+import json
 from collections import deque
 
 import numpy as np
@@ -319,10 +320,22 @@ def test_aamr_replay_from_the_command_line(tmp_path):
         (("--rate", "fast"), "--rate"),
         (("--rate", "-1"), "--rate"),
         (("--controller", "pid"), "--controller"),
+        (("--ground-period", "0"), "--ground-period"),
+        (("--ground-period", "nan"), "--ground-period"),
+        (("--ground-latency", "0.1"), "--ground-latency"),
     ):
         bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "bad"), *args, check=False)
         assert bad.returncode == 2 and what in bad.stderr and "Traceback" not in bad.stderr
         assert not (tmp_path / "bad").exists()
+    # The ground model's period and latency, as a slower robot computer would have them.
+    slow = tmp_path / "slow"
+    aamr("replay", str(BUNDLED), "--out", str(slow), "--rate", "max", "--ground-period", "0.4",
+         "--ground-latency", "0.8")  # fmt: skip
+    a = json.loads((out / "replay" / "summary.json").read_text())
+    b = json.loads((slow / "replay" / "summary.json").read_text())
+    assert (a["ground_update_s"], a["ground_latency_s"]) == pytest.approx((0.2, 0.4))
+    assert (b["ground_update_s"], b["ground_latency_s"]) == pytest.approx((0.4, 0.8))
+    assert abs(b["counts"]["ground_updates"] - a["counts"]["ground_updates"] / 2) <= 2
 
 
 def test_aamr_replay_streams_to_the_web_viewer_until_stopped(tmp_path):

@@ -80,6 +80,40 @@ LATENCY_COLUMNS = (
 WAITED_S = 1e-3  # a wait longer than this counts (updates_waited_for)
 
 
+class CycleRows:
+    """latency.parquet's rows as the loop writes them, in blocks of float64 (8 bytes a
+    figure: the record of a 1 km run is 6 MB, not the 30 MB of a tuple per cycle)."""
+
+    BLOCK = 4096
+    INTEGER = ("step", "scans", "returns_held")
+
+    def __init__(self) -> None:
+        self._blocks: list[np.ndarray] = []
+        self._n = 0  # rows written in the last block
+
+    def append(self, row: tuple) -> None:
+        if not self._blocks or self._n == self.BLOCK:
+            self._blocks.append(np.empty((self.BLOCK, len(LATENCY_COLUMNS))))
+            self._n = 0
+        self._blocks[-1][self._n] = row
+        self._n += 1
+
+    def __len__(self) -> int:
+        return (len(self._blocks) - 1) * self.BLOCK + self._n if self._blocks else 0
+
+    def last(self, column: str) -> float:
+        """The last row's ``column`` (0 before the first row)."""
+        if not self._blocks:
+            return 0.0
+        return float(self._blocks[-1][self._n - 1, LATENCY_COLUMNS.index(column)])
+
+    def frame(self) -> pd.DataFrame:
+        width = len(LATENCY_COLUMNS)
+        a = np.concatenate(self._blocks)[: len(self)] if self._blocks else np.empty((0, width))
+        df = pd.DataFrame(a, columns=list(LATENCY_COLUMNS))
+        return df.astype({c: np.int64 for c in self.INTEGER})
+
+
 def arrival_stream(poses_t: np.ndarray, blocks, reg):
     """(kind, time, payload) in arrival order: poses at their times, scans at their last
     beam's time; the laser log is read block by block (memory does not grow with it)."""
@@ -155,7 +189,7 @@ class Replay:
         self.delay = max(1, int(round(latency / T)))  # cycles from an update's start to use
         self.in_flight = max(1, int(np.ceil(latency / ground_update_s - 1e-9)))
         self.silence = laser_silence_s
-        self.rows: list[tuple] = []
+        self.rows = CycleRows()
         self.tally = {
             "scans": 0,
             "points": 0,
@@ -323,7 +357,7 @@ class Replay:
             d,
             strip,
             cp,
-            latency | {"registration": self.rows[-1][3] if self.rows else 0.0},
+            latency | {"registration": self.rows.last("registration_s")},
         )
         self.view.series(float(np.degrees(q_k[1] + relative_roll(d[0], d[1], L))), d)
 
@@ -372,7 +406,7 @@ class Replay:
         cfg, ccfg, K, T, ctx = self.cfg, self.ccfg, self.K, self.T, self.ctx
         robot = cfg.robot
         plant = {"x": ctx.x, "y": ctx.y, "yaw": ctx.yaw, **self.plant}
-        lat = pd.DataFrame(self.rows, columns=list(LATENCY_COLUMNS))
+        lat = self.rows.frame()
         steps = lat[lat.step >= 0]
         series = {}
         d0 = np.tile(np.asarray(robot.d0_m, float), (K, 1))
@@ -391,7 +425,7 @@ class Replay:
                 "solve_s": steps.controller_s.to_numpy() if name == self.name else np.zeros(K),
                 "coincident": self.coincident if name == self.name else [[] for _ in range(K)],
             }
-        span = (self.rows[-1][0] - self.rows[0][0] + T) if self.rows else 0.0
+        span = (lat.t.iloc[-1] - lat.t.iloc[0] + T) if len(lat) else 0.0
         summary = {
             "dataset": str(self.src.ds.toml.parent),
             "controller": self.name,
