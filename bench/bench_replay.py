@@ -1,18 +1,19 @@
 """`aamr replay`: the loop's latencies, its real-time factor and its memory.
 
-On the bundled sample: one replay as fast as it goes (--rate max), one in real time
-(--rate 1.0) and one in real time with the loop and the ground model's process on one
-core, each step's median / p99 / max, the controller cycle (theta update +
-controller step) and the cycles past the 20 ms deadline; beside them, the offline
-pipeline on the same dataset in the same process (ingest + model + simulate of the one
-controller: what the replay does online). With --long DATASET (e.g. a 1 km
-`aamr synth --scenario random --length 1000`) also a replay of that one at --rate max,
-its real-time factor and peak memory beside the sample's: memory must not grow with
-the run. Each replay runs in its own process (peak memory is per process).
+On the bundled sample: one replay as fast as it goes (--rate max), then --repeat runs
+(3) in real time (--rate 1.0) and as many in real time with the loop and the ground
+model's process on one core: each step's median / p99 / max, the controller cycle (theta
+update + controller step) and the cycles past the 20 ms deadline, per run (a host's
+noise moves the p99 from run to run); beside them, the offline pipeline on the same
+dataset in the same process. With --long DATASET (e.g. a 1 km `aamr synth --scenario
+random --length 1000`) also a replay of that one at --rate max, its real-time factor,
+peak memory and each process's resident set as the run goes on (it must not grow with
+the run). Each replay runs in its own process (peak memory is per process).
 
 --quick: the sample at --rate max only.
 
-Usage: python bench/bench_replay.py [--controller NAME] [--long DATASET] [--quick] [--work DIR]
+Usage: python bench/bench_replay.py [--controller NAME] [--long DATASET] [--repeat N]
+       [--quick] [--work DIR]
 """
 
 from __future__ import annotations
@@ -76,6 +77,7 @@ def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--controller", default="pfc-stability")
     ap.add_argument("--long", default=None, help="a long dataset to replay at --rate max")
+    ap.add_argument("--repeat", type=int, default=3, help="runs at --rate 1.0 on each setting")
     args = ap.parse_args()
     from aamr_pipeline.config import load_named
     from aamr_pipeline.pipeline import run_pipeline
@@ -92,23 +94,47 @@ def main() -> None:
         print(
             f"  offline baseline (aamr run, all five controllers and the report): {offline:.1f} s"
         )
-        real = replay(BUNDLED, tmp / "real", "1.0", args.controller)
-        show("bundled sample, --rate 1.0", real)
-        one = replay(BUNDLED, tmp / "one", "1.0", args.controller, "one")
-        show("bundled sample, --rate 1.0, the loop and the ground model on one core", one)
-        same = all(
-            {k: v for k, v in r["controllers"][args.controller].items() if "solve" not in k}
-            == {k: v for k, v in fast["controllers"][args.controller].items() if "solve" not in k}
-            for r in (real, one)
-        )
-        print(f"\nTable 1 the same at --rate max, 1.0 and 1.0 on one core: {same}")
+        runs = [fast]
+        for cores, title in (("all", ""), ("one", ", the loop and the ground model on one core")):
+            real = [
+                replay(BUNDLED, tmp / f"real-{cores}-{i}", "1.0", args.controller, cores)
+                for i in range(args.repeat)
+            ]
+            show(f"bundled sample, --rate 1.0{title}", real[0])
+            for i, r in enumerate(real):
+                lat, cc = r["latency"], r["latency"]["controller_cycle"]
+                print(
+                    f"  run {i + 1}: controller cycle median / p99 / max {cc['median_ms']:.2f} / "
+                    f"{cc['p99_ms']:.2f} / {cc['max_ms']:.2f} ms, past {lat['deadline_ms']:.0f} "
+                    f"ms: {lat['cycles_past_deadline']} of {lat['cycles']}, updates waited for: "
+                    f"{r['counts']['updates_waited_for']}"
+                )
+            runs += real
+        same = all(table1(r, args.controller) == table1(fast, args.controller) for r in runs)
+        print(f"\nTable 1 the same at --rate max and in every run at 1.0: {same}")
         if args.long:
             long = replay(args.long, tmp / "long", "max", args.controller)
             show(f"{args.long}, --rate max", long)
-            print(
-                f"\npeak memory, long / sample: {long['peak_rss_mb'] / fast['peak_rss_mb']:.2f} "
-                f"for {long['log_s'] / fast['log_s']:.0f} times the log"
-            )
+            memory_over_the_run(tmp / "long" / "replay" / "latency.parquet")
+
+
+def table1(s: dict, controller: str) -> dict:
+    return {k: v for k, v in s["controllers"][controller].items() if "solve" not in k}
+
+
+def memory_over_the_run(path) -> None:
+    """Each process's resident set as the run goes on (latency.parquet): flat when the
+    state the loop holds is a window around the robot."""
+    import pandas as pd
+
+    lat = pd.read_parquet(path)
+    print("  resident set by the end of each part of the run (MB): loop, ground model")
+    for f in (0.1, 0.25, 0.5, 0.75, 1.0):
+        part = lat.iloc[: max(1, int(f * len(lat)))]
+        print(
+            f"    {f:>5.0%} of the log: {part.rss_mb.max():6.0f}, {part.ground_rss_mb.max():6.0f}"
+            f"   returns held {part.returns_held.max()}"
+        )
 
 
 if __name__ == "__main__":
