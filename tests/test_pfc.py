@@ -375,7 +375,9 @@ def test_compiled_solve_equals_the_numpy_reference(monkeypatch, name, prediction
         update={"pfc": CCFG.pfc.model_copy(update={"stability_prediction": prediction})}
     )
     ctx, plant = step_terrain(roll_deg=25.0)
-    # The step problems themselves are the NumPy ones, bit for bit.
+    # The step problems themselves are the NumPy ones, bit for bit, but for the
+    # reference's alpha^i: a power that numba's and NumPy's libraries may round a unit in
+    # the last place apart (seen on some machines).
     pfc = PFC(name.removeprefix("pfc-"), ccfg)
     pfc.reset(ctx, np.array([0.6, 0.6]))
     for k, d in ((0, (0.6, 0.6)), (150, (0.5, 0.7)), (199, (0.75, 0.4)), (399, (0.6, 0.6))):
@@ -383,8 +385,9 @@ def test_compiled_solve_equals_the_numpy_reference(monkeypatch, name, prediction
         pfc.reference = True
         want = pfc.problem(k, np.array(d))
         pfc.reference = False
-        for key in ("points", "starts", "lengths", "A", "w_ref"):
+        for key in ("points", "starts", "lengths", "A"):
             assert np.array_equal(getattr(got, key), getattr(want, key)), key
+        np.testing.assert_allclose(got.w_ref, want.w_ref, rtol=4e-16, atol=0)
         assert got.terrain.keys() == want.terrain.keys()
         assert all(np.array_equal(got.terrain[t], want.terrain[t]) for t in got.terrain)
     fast = simulate_one(name, ctx, plant, CFG.robot, ccfg)
