@@ -7,11 +7,17 @@ keeps a failed optional import as an object and goes on) can swallow that except
 signal is remembered, and :func:`honour` raises it again at the next point where an
 output would be committed (every atomic rename, the end of ``aamr run``'s transaction),
 so a swallowed signal never lets a stage land.
+
+Python code called back from C (a ctypes callback: numba's compiler, through llvmlite,
+calls one while it caches a kernel) cannot raise: Python prints the exception as
+"ignored" and goes on. :func:`install` keeps that quiet for the two signals' exceptions
+and raises them again a few milliseconds later, outside the callback.
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 
 _PENDING: list[int] = []
 
@@ -31,10 +37,29 @@ def _on_signal(signum, frame) -> None:
     _raise(signum)
 
 
+RETRY_S = 0.01  # how soon a signal swallowed by a callback from C is raised again
+
+
+def _on_alarm(signum, frame) -> None:
+    honour()
+
+
+def _unraisable(info) -> None:
+    """sys.unraisablehook: our own exceptions, raised where Python could not propagate
+    them, are raised again shortly; anything else goes to the default hook."""
+    if isinstance(info.exc_value, (Terminated, KeyboardInterrupt)) and _PENDING:
+        if hasattr(signal, "setitimer"):
+            signal.signal(signal.SIGALRM, _on_alarm)
+            signal.setitimer(signal.ITIMER_REAL, RETRY_S)
+        return  # else honour() raises it before the next output is committed
+    sys.__unraisablehook__(info)
+
+
 def install() -> None:
     """Handle SIGTERM and SIGINT as above (from the main thread)."""
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
+    sys.unraisablehook = _unraisable
 
 
 def pending() -> int | None:

@@ -848,6 +848,60 @@ def test_a_swallowed_signal_lets_no_stage_land(small_native, tmp_path, name, cod
     assert sorted(p.name for p in tmp_path.iterdir()) == ["carry_on.py"]
 
 
+CALLED_BACK = """
+import ctypes, os, signal, sys, time
+sys.argv = ["aamr", "ingest", DATASET, "--out", RUN]
+import cli.main as m
+import aamr_pipeline.ingest.run as ingest
+
+read_navigation = ingest.read_navigation
+
+def inside_the_callback():
+    os.kill(os.getpid(), signal.SIGNAME)
+    signal.pthread_kill(signal.pthread_self(), 0)
+
+def called_back(*args, **kwargs):
+    # Python called from C, as llvmlite's object cache is while numba compiles: an
+    # exception cannot leave the callback.
+    ctypes.CFUNCTYPE(None)(inside_the_callback)()
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < 2.0:  # the stage's work goes on outside it
+        sum(range(1000))
+    print("the signal never came back", file=sys.stderr)
+    return read_navigation(*args, **kwargs)
+
+ingest.read_navigation = called_back
+m.main()
+"""
+
+
+@pytest.mark.parametrize(
+    ("name", "code", "word"), [("SIGTERM", 143, "terminated"), ("SIGINT", 130, "interrupted")]
+)
+def test_a_signal_inside_a_callback_from_c_ends_the_command_soon(
+    small_native, tmp_path, name, code, word
+):
+    """SIGTERM while numba compiled a kernel (in a ctypes callback of llvmlite) was
+    printed as an "Exception ignored" traceback and took effect only at the next output
+    committed. Now it is raised again a few milliseconds later, outside the callback:
+    the one line, the signal's exit, nothing written."""
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    script = tmp_path / "called_back.py"
+    script.write_text(
+        CALLED_BACK.replace("SIGNAME", name)
+        .replace("DATASET", repr(str(small_native)))
+        .replace("RUN", repr(str(run)))
+    )
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == code, proc.stderr
+    assert proc.stderr.strip() == f"error: {word}; nothing was left half-written"
+    assert not run.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["called_back.py"]
+
+
 def test_a_truncated_truth_terrain_is_named_by_preview(small_native, tmp_path):
     ds = _dataset(small_native, tmp_path)
     npz = ds / "truth" / "terrain.npz"
