@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pyproj import Transformer
 
 
 @dataclass(frozen=True)
@@ -28,6 +27,8 @@ class LocalENU:
     """Vectorised geodetic <-> ENU conversion about ``origin`` (degrees, metres)."""
 
     def __init__(self, origin: EnuOrigin):
+        from pyproj import Transformer  # loaded when a conversion is first needed
+
         self.origin = origin
         pipeline = (
             "+proj=pipeline +step +proj=axisswap +order=2,1 "
@@ -123,7 +124,7 @@ class ProjectedFrame:
     ellipsoidal heights (the INS's), whatever the CRS's datum."""
 
     def __init__(self, origin: EnuOrigin, crs):
-        from pyproj import CRS
+        from pyproj import CRS, Transformer
 
         self.origin = origin
         self.crs = CRS.from_user_input(crs)
