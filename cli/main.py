@@ -733,6 +733,7 @@ def replay(
         f"of {lat['cycles']}; ground updates {s['counts']['ground_updates']}, "
         f"{s['counts']['updates_waited_for']} waited for; "
         f"real-time factor {s['real_time_factor']:.1f}; peak memory {s['peak_rss_mb']:.0f} MB"
+        + ("; the loop ran at real-time priority" if s["loop_scheduling"] == "fifo" else "")
     )
     console.print(_table1(console, s["controllers"], f"Table 1 — replay of {dataset}"))
     console.print(f"open with: rerun {out / 'replay' / 'recording.rrd'}")

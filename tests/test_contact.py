@@ -159,3 +159,17 @@ def test_the_compiled_response_equals_the_numpy_one(n, state0, rate_before):
     want = follow_reference(q, 0.02, 6.0, 0.4, state0, rate_before)
     for a, b in zip(got, want, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_the_compiled_response_is_one_specialisation():
+    """A mode at rest and a mode in motion, a rate before or none, any length: the
+    compiled recursion is called with one argument type each time, so it is compiled
+    (or loaded from numba's cache) once and never again in a timed step."""
+    from aamr_pipeline.robot.recursion import _follow
+
+    q = np.linspace(0.0, 0.1, 30)
+    for state0 in ((0.0, 0.0), (0.01, -0.2)):
+        for rate_before in (None, 0.3):
+            follow(q, 0.02, 6.0, 0.4, state0, rate_before)
+            follow(q[:2], 0.02, 6.0, 0.4, state0, rate_before)
+    assert len(_follow.signatures) == 1, _follow.signatures

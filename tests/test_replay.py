@@ -396,3 +396,50 @@ def test_aamr_replay_streams_to_the_web_viewer_until_stopped(tmp_path):
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         assert bad.returncode == 2 and "--web" in bad.stderr
         assert not (tmp_path / "v").exists()
+
+
+def test_the_loop_plays_in_real_time_at_a_real_time_priority():
+    """In real time the loop's thread runs under SCHED_FIFO where the system allows it
+    (else it keeps its own policy and says so); a process it starts meanwhile does not
+    inherit the priority; its policy is back as it was afterwards, and at --rate max it
+    is never changed."""
+    import os
+    import subprocess
+    import sys
+
+    from aamr_pipeline.replay.run import LOOP_PRIORITY, loop_priority
+
+    before = os.sched_getscheduler(0)
+    with loop_priority(False) as policy:
+        assert policy == "normal" and os.sched_getscheduler(0) == before
+    with loop_priority(True) as policy:
+        now = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+        if policy == "fifo":
+            assert now == os.SCHED_FIFO and os.sched_getparam(0).sched_priority == LOOP_PRIORITY
+            child = subprocess.run(
+                [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            assert int(child.stdout) == before
+        else:
+            assert policy == "normal" and now == before
+    assert os.sched_getscheduler(0) == before
+
+
+def test_the_objects_made_before_the_loop_are_not_collected_again_while_it_runs():
+    """gc.freeze over the loop: what exists when it starts is out of the collector's
+    generations (a collection scans only what the loop makes), and back afterwards,
+    also when the loop fails."""
+    import gc
+
+    from aamr_pipeline.replay.run import setup_frozen
+
+    made = [[k] for k in range(1000)]
+    with setup_frozen():
+        assert gc.get_freeze_count() >= len(made)
+    assert gc.get_freeze_count() == 0
+    with pytest.raises(KeyError), setup_frozen():
+        raise KeyError("a failing loop")
+    assert gc.get_freeze_count() == 0

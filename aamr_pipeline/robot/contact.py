@@ -152,7 +152,12 @@ def follow(q, T: float, f_hz: float, zeta: float, state0=(0.0, 0.0), rate_before
     return out[0], out[1], out[2], out[3], out[4]
 
 
+# Read-only like _free_response's arrays: numba compiles one specialisation of the
+# recursion per argument type, and a read-only array is a type of its own, so an empty
+# writeable one would load a second at the first state that is not at rest (a 7 ms cycle
+# online; a compilation on a cold cache).
 _NO_FREE = np.zeros((0, 2, 2))
+_NO_FREE.flags.writeable = False
 
 
 def follow_reference(q, T: float, f_hz: float, zeta: float, state0=(0.0, 0.0), rate_before=None):
