@@ -1,14 +1,16 @@
 """`aamr replay`: the loop's latencies, its real-time factor and its memory.
 
 On the bundled sample: one replay as fast as it goes (--rate max), then --repeat runs
-(3) in real time (--rate 1.0) and as many in real time with the loop and the ground
-model's process on one core: each step's median / p99 / max, the controller cycle (theta
-update + controller step) and the cycles past the 20 ms deadline, per run (a host's
-noise moves the p99 from run to run); beside them, the offline pipeline on the same
-dataset in the same process. With --long DATASET (e.g. a 1 km `aamr synth --scenario
-random --length 1000`) also a replay of that one at --rate max, its real-time factor,
-peak memory and each process's resident set as the run goes on (it must not grow with
-the run). Each replay runs in its own process (peak memory is per process).
+(3) in real time (--rate 1.0), as many in real time with the loop and the ground model's
+process on one core, and as many on one core with the loop at normal priority (--no-realtime:
+the baseline of the real-time priority): each step's median / p99 / max, the
+controller cycle (theta update + controller step) and the cycles past the 20 ms
+deadline, per run (a host's noise moves the p99 from run to run); beside them, the
+offline pipeline on the same dataset in the same process. With --long DATASET (e.g. a 1
+km `aamr synth --scenario random --length 1000`) also a replay of that one at --rate
+max, its real-time factor, peak memory and each process's resident set as the run goes
+on (it must not grow with the run). Each replay runs in its own process (peak memory is
+per process).
 
 --quick: the sample at --rate max only.
 
@@ -33,14 +35,16 @@ from aamr_pipeline.config import load_named
 from aamr_pipeline.replay.run import run_replay
 rate = None if sys.argv[3] == "max" else float(sys.argv[3])
 s = run_replay(sys.argv[1], sys.argv[2], load_named("aamr"), load_named("controllers"),
-               sys.argv[4], rate=rate, record=False)
+               sys.argv[4], rate=rate, record=False, realtime=sys.argv[6] == "fifo")
 print(json.dumps(s))
 """
 
 
-def replay(dataset, run, rate: str, controller: str, cores: str = "all") -> dict:
+def replay(
+    dataset, run, rate: str, controller: str, cores: str = "all", policy: str = "fifo"
+) -> dict:
     out = subprocess.run(
-        [sys.executable, "-c", ONE, str(dataset), str(run), rate, controller, cores],
+        [sys.executable, "-c", ONE, str(dataset), str(run), rate, controller, cores, policy],
         capture_output=True,
         text=True,
         check=True,
@@ -95,9 +99,16 @@ def main() -> None:
             f"  offline baseline (aamr run, all five controllers and the report): {offline:.1f} s"
         )
         runs = [fast]
-        for cores, title in (("all", ""), ("one", ", the loop and the ground model on one core")):
+        settings = (
+            ("all", "fifo", ""),
+            ("one", "fifo", ", the loop and the ground model on one core"),
+            ("one", "normal", ", on one core, the loop at normal priority (the baseline)"),
+        )
+        for cores, policy, title in settings:
             real = [
-                replay(BUNDLED, tmp / f"real-{cores}-{i}", "1.0", args.controller, cores)
+                replay(
+                    BUNDLED, tmp / f"{cores}-{policy}-{i}", "1.0", args.controller, cores, policy
+                )
                 for i in range(args.repeat)
             ]
             show(f"bundled sample, --rate 1.0{title}", real[0])
@@ -107,8 +118,14 @@ def main() -> None:
                     f"  run {i + 1}: controller cycle median / p99 / max {cc['median_ms']:.2f} / "
                     f"{cc['p99_ms']:.2f} / {cc['max_ms']:.2f} ms, past {lat['deadline_ms']:.0f} "
                     f"ms: {lat['cycles_past_deadline']} of {lat['cycles']}, updates waited for: "
-                    f"{r['counts']['updates_waited_for']}"
+                    f"{r['counts']['updates_waited_for']}, loop {r['loop_scheduling']}"
                 )
+            met = sum(
+                r["latency"]["controller_cycle"]["p99_ms"] <= 5.0
+                and r["latency"]["cycles_past_deadline"] <= r["latency"]["cycles"] // 1000
+                for r in real
+            )
+            print(f"  p99 <= 5 ms and at most 1 in 1000 past the deadline: {met} of {len(real)}")
             runs += real
         same = all(table1(r, args.controller) == table1(fast, args.controller) for r in runs)
         print(f"\nTable 1 the same at --rate max and in every run at 1.0: {same}")

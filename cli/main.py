@@ -664,6 +664,13 @@ def replay(
             "period): what the robot's computer is given for one update."
         ),
     ] = 0.4,
+    realtime: Annotated[
+        bool,
+        typer.Option(
+            help="In real time, run the loop at a real-time priority (SCHED_FIFO) where "
+            "the system allows it."
+        ),
+    ] = True,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
 ) -> None:
@@ -707,6 +714,7 @@ def replay(
                 speed,
                 ground_update_s=ground_period,
                 ground_latency_s=ground_latency,
+                realtime=realtime,
                 live=live,
                 on_live=on_live,
                 serve=lambda url: _serve_until_interrupted(console, url, out),

@@ -365,8 +365,9 @@ class Replay:
         self.view.series(float(np.degrees(q_k[1] + relative_roll(d[0], d[1], L))), d)
 
     # ------------------------------------------------------------------ the whole log
-    def play(self, rate: float | None) -> float:
-        """Every arrival and cycle of the log; returns the wall time it took."""
+    def play(self, rate: float | None, realtime: bool = True) -> float:
+        """Every arrival and cycle of the log; returns the wall time it took (in real
+        time at a real-time priority where allowed, unless not ``realtime``)."""
         from ..ingest.sources import iter_scans
 
         src, T = self.src, self.T
@@ -376,7 +377,7 @@ class Replay:
         t_first = float(min(p.t[0], t0))
         j = int(np.floor((t_first - t0) / T))
         self.warm_up()
-        with setup_frozen(), loop_priority(rate is not None) as self.scheduling:
+        with setup_frozen(), loop_priority(realtime and rate is not None) as self.scheduling:
             return self._play(rate, blocks, t0, t_first, j)
 
     def _play(self, rate, blocks, t0: float, t_first: float, j: int) -> float:
@@ -531,6 +532,7 @@ def run_replay(
     ground_update_s: float = 0.2,
     ground_latency_s: float | None = 0.4,
     reach_m: float = 1.0,
+    realtime: bool = True,
     live: str | None = None,
     record: bool = True,
     on_live=None,
@@ -540,7 +542,8 @@ def run_replay(
     ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served);
     ``ground_update_s``: an update of the ground model starts this often;
     ``ground_latency_s`` (None: the period): its planes are used this long after it
-    started, two updates in flight by default (docs/replay.md). ``on_live(url)`` is told the web
+    started, two updates in flight by default (docs/replay.md); ``realtime``: in real
+    time the loop runs at SCHED_FIFO where allowed (loop_priority). ``on_live(url)`` is told the web
     viewer's address when it serves; ``serve(url)``, with ``live`` "web", is called once
     the outputs are in place, while the recording is still served (it returns when the
     user is done)."""
@@ -575,7 +578,7 @@ def run_replay(
             )
             if live == "web" and on_live is not None:
                 on_live(rp.view.web_url)
-        wall = rp.play(rate)
+        wall = rp.play(rate, realtime)
         summary, tables = rp.results(wall, rate)
         for name, df in tables.items():
             write_parquet(tmp / name, df)
