@@ -1,6 +1,9 @@
 """`aamr batch` on Dask: the same batch of small synthetic datasets with 1 and with 2
-worker processes (LocalCluster on 127.0.0.1), every stage redone; the speed-up is the
-ratio of the two wall times, measured in this one call.
+worker processes (LocalCluster on 127.0.0.1), every stage redone, each batch an `aamr
+batch` command of its own (as a user runs it: its interpreter, its cluster); the
+speed-up is the ratio of the two wall times, measured in this one call. Beside each
+batch: the CPU the whole machine spent meanwhile (cores busy on average), each
+dataset's task and what is left of the wall time (cluster start-up, hand-over).
 
 --quick: one copy of the bundled sample, analysed over a 2.5 m window.
 
@@ -9,16 +12,15 @@ Usage: python bench/bench_batch.py [--datasets 4] [--length 3] [--quick] [--work
 
 from __future__ import annotations
 
+import csv
 import re
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 from benchkit import BUNDLED, QUICK_WINDOW, parser, synth, work_dir
-
-from aamr_pipeline.config import load_named
-from aamr_pipeline.pipeline import run_batch
 
 
 def quick_copy(dest: Path) -> None:
@@ -32,12 +34,44 @@ def quick_copy(dest: Path) -> None:
     toml.write_text(text, encoding="utf-8")
 
 
+def batch(root: Path, out: Path, workers: int) -> float:
+    """`aamr batch ROOT --out OUT --workers N --force`; prints its figures, returns its
+    wall time."""
+    import psutil
+
+    aamr = Path(sys.executable).with_name("aamr")
+    cmd = [str(aamr) if aamr.exists() else "aamr", "batch", str(root), "--out", str(out)]
+    c0 = busy_s(psutil.cpu_times())
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [*cmd, "--workers", str(workers), "--force"], capture_output=True, text=True
+    )
+    wall = time.perf_counter() - t0
+    cpu = busy_s(psutil.cpu_times()) - c0
+    rows = list(csv.DictReader((out / "batch.csv").open())) if proc.returncode == 0 else []
+    if proc.returncode != 0 or any(r["status"] != "ok" for r in rows):
+        sys.exit(f"aamr batch ({workers} workers) failed:\n{proc.stderr[-3000:]}")
+    tasks = [float(r["seconds"]) for r in rows]
+    rest = wall - sum(tasks) / min(workers, len(tasks))  # the tasks spread evenly
+    print(
+        f"{workers} worker(s): {len(rows)} datasets in {wall:.1f} s; machine CPU "
+        f"{cpu:.1f} s ({cpu / wall:.2f} cores busy on average); each dataset's task (s): "
+        f"{', '.join(f'{t:.1f}' for t in tasks)}; the rest (interpreter, cluster start-up, "
+        f"hand-over) {rest:.1f} s"
+    )
+    return wall
+
+
+def busy_s(t) -> float:
+    """The machine's CPU seconds not idle (psutil.cpu_times)."""
+    return t.user + t.nice + t.system + getattr(t, "irq", 0.0) + getattr(t, "softirq", 0.0)
+
+
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--datasets", type=int, default=4)
     ap.add_argument("--length", type=float, default=3.0, help="each dataset's length (m)")
     args = ap.parse_args()
-    cfg, ccfg = load_named("aamr"), load_named("controllers")
     with work_dir(args.work) as tmp:
         root = tmp / "datasets"
         for k in range(1 if args.quick else args.datasets):
@@ -45,16 +79,7 @@ def main() -> None:
                 quick_copy(root / f"lane-{k}")
             else:
                 synth(root / f"lane-{k}", scenario="random", seed=k, length_m=args.length)
-        walls = {}
-        for workers in (1, 2):
-            t0 = time.perf_counter()
-            rows = run_batch(root, tmp / f"runs-{workers}", cfg, ccfg, workers=workers, force=True)
-            walls[workers] = time.perf_counter() - t0
-            ok = sum(r["status"] == "ok" for r in rows)
-            print(f"{workers} worker(s): {ok}/{len(rows)} datasets in {walls[workers]:.1f} s")
-            if ok < len(rows):
-                failed = [f"{r['dataset']}: {r['error']}" for r in rows if r["status"] != "ok"]
-                sys.exit("datasets failed:\n" + "\n".join(failed))
+        walls = {n: batch(root, tmp / f"runs-{n}", n) for n in (1, 2)}
     print(f"speed-up with 2 workers: {walls[1] / walls[2]:.2f}x (ideal 2.00x on 2 cores)")
 
 
