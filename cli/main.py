@@ -704,21 +704,23 @@ def replay(
         def on_live(url: str) -> None:
             console.print(f"streaming to the web viewer: {url}")
 
-        with console.status(f"replaying {dataset} ({rate}x)"):
-            s = run_replay(
-                dataset,
-                out,
-                cfg,
-                ccfg,
-                controller,
-                speed,
-                ground_update_s=ground_period,
-                ground_latency_s=ground_latency,
-                realtime=realtime,
-                live=live,
-                on_live=on_live,
-                serve=lambda url: _serve_until_interrupted(console, url, out),
-            )
+        # A line, not rich's spinner: the spinner's thread would take the interpreter's
+        # lock from the loop a dozen times a second.
+        console.print(f"replaying {dataset} ({rate}x) ...")
+        s = run_replay(
+            dataset,
+            out,
+            cfg,
+            ccfg,
+            controller,
+            speed,
+            ground_update_s=ground_period,
+            ground_latency_s=ground_latency,
+            realtime=realtime,
+            live=live,
+            on_live=on_live,
+            serve=lambda url: _serve_until_interrupted(console, url, out),
+        )
     except AamrError as err:
         _fail(str(err))
     lat = s["latency"]

@@ -224,6 +224,11 @@ def test_replay_writes_its_latency_and_recording(replayed):
     assert s["latency"]["cycles_past_deadline"] == int((lat.cycle_s > 0.02).sum())
     assert s["real_time_factor"] > 0 and s["peak_rss_mb"] > 0
     assert (folder / "recording.rrd").stat().st_size > 100_000
+    # The recording drawn after each cycle's work, timed apart from it: at every
+    # control step (the robot) and at every update used (its grid).
+    drawn = lat.view_s > 0
+    assert drawn[lat.step >= 0].all() and drawn[lat.update_s > 0].all()
+    assert s["latency"]["view"]["n"] == int(drawn.sum())
     planes = pd.read_parquet(folder / "planes.parquet")
     w = s["window_l_m"]
     inside = planes[(planes.l >= w[0]) & (planes.l <= w[1])]
@@ -443,3 +448,24 @@ def test_the_objects_made_before_the_loop_are_not_collected_again_while_it_runs(
     with pytest.raises(KeyError), setup_frozen():
         raise KeyError("a failing loop")
     assert gc.get_freeze_count() == 0
+
+
+def test_the_view_is_sent_the_grid_heights_alone():
+    """What the worker sends the view of an update's grid: the heights on the grid's
+    nodes as float32 (NaN where the grid has none), its origin and cell; what the view
+    draws (the valid nodes' positions and heights) as the whole grid gives them."""
+    from aamr_pipeline.model.ground import Dem
+    from aamr_pipeline.replay.worker import view_grid
+
+    rng = np.random.default_rng(3)
+    h = rng.normal(0.0, 0.2, (40, 60))
+    h[rng.random(h.shape) < 0.2] = np.nan
+    z = np.zeros(h.shape)
+    dem = Dem(h, z.astype(np.int32), z, z.astype(np.float32), z.astype(np.uint8), 5.0, -2.0, 0.05)
+    g, want = view_grid(dem), dem.grid()
+    assert g.heights.dtype == np.float32 and (g.x0, g.y0, g.cell_m) == (5.0, -2.0, 0.05)
+    np.testing.assert_array_equal(g.valid_mask(), want.valid_mask())
+    ok = want.valid_mask()
+    np.testing.assert_allclose(g.heights[ok], h[ok], rtol=1e-6)
+    for a, b in zip(g.node_xy(), want.node_xy(), strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -62,7 +62,7 @@ from .worker import GroundWorker
 # model's process, per update (ground, refit, update: the whole of it, wait: how long
 # the loop waited for it when it was due).
 STEPS = ("registration", "ground", "refit", "update", "wait", "theta", "controller")
-REPORTED = STEPS + ("controller_cycle", "cycle")  # the console's and the bench's rows
+REPORTED = STEPS + ("controller_cycle", "cycle", "view")  # the console's and the bench's rows
 LATENCY_COLUMNS = (
     "t",
     "step",
@@ -78,6 +78,7 @@ LATENCY_COLUMNS = (
     "returns_held",
     "rss_mb",
     "ground_rss_mb",
+    "view_s",
 )
 WAITED_S = 1e-3  # a wait longer than this counts (updates_waited_for)
 
@@ -102,12 +103,6 @@ class CycleRows:
 
     def __len__(self) -> int:
         return (len(self._blocks) - 1) * self.BLOCK + self._n if self._blocks else 0
-
-    def last(self, column: str) -> float:
-        """The last row's ``column`` (0 before the first row)."""
-        if not self._blocks:
-            return 0.0
-        return float(self._blocks[-1][self._n - 1, LATENCY_COLUMNS.index(column)])
 
     def frame(self) -> pd.DataFrame:
         width = len(LATENCY_COLUMNS)
@@ -251,6 +246,7 @@ class Replay:
         k = j if 0 <= j < K else -1
         c0 = time.perf_counter()
         g_s = r_s = busy = wait = th_s = c_s = 0.0
+        grid = shown = None
         if self.jobs and j >= self.jobs[0][1]:  # the update due now, in use
             a = time.perf_counter()
             res, wait = self.ground.result()
@@ -258,9 +254,7 @@ class Replay:
             self.tally["updates_waited_for"] += wait > WAITED_S
             self.jobs.popleft()
             th_s += time.perf_counter() - a - wait
-            if self.view is not None and res.dem is not None:
-                self.view.at(t_c, self.l_at(t_c))
-                self.view.ground(res.dem)
+            grid = res.dem
         start = None
         free = len(self.jobs) < self.in_flight
         if free and self.arrived and t_c - self.last_update >= self.due:
@@ -280,14 +274,25 @@ class Replay:
             c_s = time.perf_counter() - b
             if t_c - self.last_scan_t > self.silence:
                 self.tally["steps_without_laser"] += 1
-            if self.view is not None:
-                self._show(k, t_c, q_k, pv, {"theta": th_s, "controller": c_s, "ground": g_s + r_s})
+            shown = q_k, pv
         self.ground.send(self.l_at(t_c), start)  # the cycle's returns, and the update
         total = time.perf_counter() - c0 + self.reg_s
+        # The view after the cycle's work (as a robot sends its telemetry after its
+        # command), timed on its own: the grid and the step drawn took 2-11 ms.
+        view_s = 0.0
+        if self.view is not None:
+            a = time.perf_counter()
+            if grid is not None:
+                self.view.at(t_c, self.l_at(t_c))
+                self.view.ground(grid)
+            if shown is not None:
+                lat = {"registration": self.reg_s, "theta": th_s, "controller": c_s}
+                self._show(k, t_c, *shown, lat | {"ground": g_s + r_s})
+            view_s = time.perf_counter() - a
         g = self.ground
         self.rows.append(
             (t_c, k, self.scans, self.reg_s, g_s, r_s, busy, wait, th_s, c_s, total, g.held)
-            + (rss_mb(), g.rss_mb)
+            + (rss_mb(), g.rss_mb, view_s)
         )
         self.reg_s, self.scans = 0.0, 0
 
@@ -360,7 +365,7 @@ class Replay:
             d,
             strip,
             cp,
-            latency | {"registration": self.rows.last("registration_s")},
+            latency,
         )
         self.view.series(float(np.degrees(q_k[1] + relative_roll(d[0], d[1], L))), d)
 
@@ -631,6 +636,7 @@ def latency_summary(lat: pd.DataFrame, T: float) -> dict:
     ctl = lat[lat.step >= 0]
     out["controller_cycle"] = _stats(ctl.theta_s + ctl.controller_s)
     out["cycle"] = _stats(lat.cycle_s)
+    out["view"] = _stats(lat.view_s[lat.view_s > 0])  # after the cycle (none without one)
     out["deadline_ms"] = T * 1e3
     out["cycles_past_deadline"] = int((lat.cycle_s > T).sum())
     out["cycles"] = len(lat)

@@ -132,9 +132,9 @@ class ReplayView:
                 self.rr.Points3D(p, colors=self._heights(p[:, 2]), radii=0.01),
             )
 
-    def ground(self, dem) -> None:
-        """The grid of the last update, its valid cells as points coloured by height."""
-        g = dem.grid()
+    def ground(self, g) -> None:
+        """The grid of the last update (a HeightGrid, replay.worker.view_grid), its
+        valid cells as points coloured by height."""
         X, Y = g.node_xy()
         ok = g.valid_mask()
         if ok.any():

@@ -91,7 +91,7 @@ class UpdateResult:
     id: int
     lo: int  # the first plane written
     planes: dict[str, np.ndarray]  # PLANE_COLUMNS over [lo, lo + n)
-    dem: object | None  # the grid built (model.ground.Dem), when asked for
+    dem: object | None  # the grid built, for the view (view_grid), when asked for
     ground_s: float  # the grid's steps
     refit_s: float  # the planes refitted on it
     busy_s: float  # the update from its command's arrival to its result
@@ -178,6 +178,18 @@ def _drained(conn: Connection) -> queue.SimpleQueue:
     return inbox
 
 
+def view_grid(dem):
+    """What the view draws of an update's grid: its heights (float32, NaN where not
+    valid) on the grid's nodes, a sixth of the whole Dem (its counts, lowest returns,
+    spreads and labels) to pickle and unpickle. The whole one took 3 ms median, 12 ms at
+    most, to reach the loop and be unpickled there, inside a cycle."""
+    from ..model.contacts import HeightGrid
+
+    g = dem.grid()
+    heights = np.where(g.valid_mask(), g.heights, np.nan).astype(np.float32)
+    return HeightGrid(heights, g.x0, g.y0, g.cell_m)
+
+
 def _update(ground, update_id: int, with_dem: bool, extra_s: float = 0.0) -> UpdateResult:
     a = time.perf_counter()
     ground.changed = (ground.l.size, -1)
@@ -202,7 +214,7 @@ def _update(ground, update_id: int, with_dem: bool, extra_s: float = 0.0) -> Upd
         id=update_id,
         lo=int(min(lo, ground.l.size)),
         planes=planes,
-        dem=ground.dem if with_dem and hi >= lo else None,
+        dem=view_grid(ground.dem) if with_dem and hi >= lo else None,
         ground_s=g_s,
         refit_s=r_s,
         busy_s=time.perf_counter() - a,
@@ -258,8 +270,9 @@ class GroundWorker:
     def result(self) -> tuple[UpdateResult, float]:
         """The next update's result, applied to the planes known; the seconds waited."""
         a = time.perf_counter()
+        self._ready()
+        waited = time.perf_counter() - a  # until the result is there; reading it is not
         kind, res = self._recv()
-        waited = time.perf_counter() - a
         if kind != "done":  # pragma: no cover - a bug
             raise GroundWorkerError(f"the ground model's process answered {kind!r}")
         if res.planes["h"].size:
@@ -268,6 +281,13 @@ class GroundWorker:
         self.rss_mb = res.rss_mb
         self.peak_rss_mb = max(self.peak_rss_mb, res.peak_rss_mb)
         return res, waited
+
+    def _ready(self) -> None:
+        """Wait until the worker's next message has begun to arrive (or it has gone)."""
+        try:
+            self._conn.poll(None)
+        except (EOFError, OSError):
+            pass  # _recv says how the worker went
 
     def _recv(self):
         try:
