@@ -229,6 +229,21 @@ def test_replay_writes_its_latency_and_recording(replayed):
     drawn = lat.view_s > 0
     assert drawn[lat.step >= 0].all() and drawn[lat.update_s > 0].all()
     assert s["latency"]["view"]["n"] == int(drawn.sum())
+    # The time series, sent a few steps at a time, hold one value per control step.
+    import re
+    import subprocess
+
+    from tests.test_report import rerun_exe
+
+    printed = subprocess.run(
+        [rerun_exe(), "rrd", "print", str(folder / "recording.rrd")],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    for entity in ("/plots/latency/controller", "/plots/legs/d1", "/plots/roll/pfc-stability"):
+        chunks = re.findall(rf"with (\d+) rows .* - {entity} - data columns: \[Scalars", printed)
+        assert sum(map(int, chunks)) == s["counts"]["steps"], entity
     planes = pd.read_parquet(folder / "planes.parquet")
     w = s["window_l_m"]
     inside = planes[(planes.l >= w[0]) & (planes.l <= w[1])]

@@ -383,6 +383,8 @@ class Replay:
         j = int(np.floor((t_first - t0) / T))
         self.warm_up()
         with setup_frozen(), loop_priority(realtime and rate is not None) as self.scheduling:
+            if self.scheduling == "fifo":
+                self.ground.share_fairly()
             return self._play(rate, blocks, t0, t_first, j)
 
     def _play(self, rate, blocks, t0: float, t_first: float, j: int) -> float:

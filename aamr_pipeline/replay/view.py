@@ -20,6 +20,7 @@ import numpy as np
 from ..control.registry import REGISTRY
 
 WEB_PORT = 9090  # the web viewer's, as `aamr view --web` serves it
+SERIES_EVERY = 10  # control steps whose time series values go in one call (0.2 s)
 
 
 def check_live(live: str | None) -> None:
@@ -87,6 +88,9 @@ class ReplayView:
         self.width_m, self.t_ref = width_m, t_ref
         self.viewer_lost = False
         self._layer, self._layer_pts = -1, []
+        self._t, self._l_mm = 0.0, 0
+        self._series: dict[str, list] = {}
+        self._steps = 0
         rec = self.rec
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for step, rgb in (
@@ -108,8 +112,31 @@ class ReplayView:
         self.name = name
 
     def at(self, t: float, l: float) -> None:
-        self.rec.set_time("time", duration=t - self.t_ref)
-        self.rec.set_time("distance", sequence=int(round(l * 1000)))
+        self._t, self._l_mm = t - self.t_ref, int(round(l * 1000))
+        self.rec.set_time("time", duration=self._t)
+        self.rec.set_time("distance", sequence=self._l_mm)
+
+    def _scalar(self, entity: str, value: float) -> None:
+        """A time series' value at the current time, sent with the next SERIES_EVERY
+        steps' in one call (send_columns): one log call per value cost the loop more
+        than its controller step."""
+        self._series.setdefault(entity, []).append((self._t, self._l_mm, value))
+
+    def _flush_series(self) -> None:
+        rr = self.rr
+        for entity, rows in self._series.items():
+            if rows:
+                t, l, v = zip(*rows, strict=True)
+                self.rec.send_columns(
+                    entity,
+                    indexes=[
+                        rr.TimeColumn("time", duration=t),
+                        rr.TimeColumn("distance", sequence=l),
+                    ],
+                    columns=rr.Scalars.columns(scalars=v),
+                )
+        self._series = {}
+        self._steps = 0
 
     def scans(self, t: float, points: dict) -> None:
         """Registered returns: one layer of the cloud per second of log."""
@@ -162,18 +189,21 @@ class ReplayView:
                 "world/coincident", rr.Points3D(coincident, radii=0.05, colors=_colour(self.name))
             )
         for s, v in latency.items():
-            rec.log(f"plots/latency/{s}", rr.Scalars(v * 1e3))
+            self._scalar(f"plots/latency/{s}", v * 1e3)
+        self._steps += 1
+        if self._steps >= SERIES_EVERY:
+            self._flush_series()
 
     def series(self, roll_deg: float, d) -> None:
-        rec, rr = self.rec, self.rr
-        rec.log(f"plots/roll/{self.name}", rr.Scalars(roll_deg))
-        rec.log("plots/legs/d1", rr.Scalars(float(d[0])))
-        rec.log("plots/legs/d2", rr.Scalars(float(d[1])))
+        self._scalar(f"plots/roll/{self.name}", float(roll_deg))
+        self._scalar("plots/legs/d1", float(d[0]))
+        self._scalar("plots/legs/d2", float(d[1]))
 
     def close(self, summary_md: str, disconnect: bool = True) -> None:
         """The last layer and the summary; the recording complete (and, with
         ``disconnect`` False, still served until :meth:`disconnect`)."""
         self._flush_layer()
+        self._flush_series()
         self.rec.log(
             "summary", self.rr.TextDocument(summary_md, media_type="text/markdown"), static=True
         )

@@ -259,6 +259,21 @@ class GroundWorker:
         self.rss_mb = float("nan")  # the worker's, as its last update reported it
         self.peak_rss_mb = 0.0
 
+    def share_fairly(self) -> bool:
+        """The worker's threads from SCHED_IDLE to the normal policy: for a loop that
+        runs at a real-time priority, which the worker cannot delay any more, so that
+        the worker shares the rest of the machine with the other normal tasks (a
+        recording's encoder threads on one core left it too little: 6-17 of 76 updates
+        late). False where the system does not allow it."""
+        pid = self._proc.pid
+        try:
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+            for tid in tids:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, AttributeError, ValueError):
+            return False
+        return True
+
     def receive(self, points: dict) -> None:
         if points["x"].size:
             self._out.append({k: points[k] for k in ("x", "y", "z", "t", "scan")})
