@@ -2,15 +2,16 @@
 
 On the bundled sample: one replay as fast as it goes (--rate max), then --repeat runs
 (3) in real time (--rate 1.0), as many in real time with the loop and the ground model's
-process on one core, and as many on one core with the loop at normal priority (--no-realtime:
-the baseline of the real-time priority): each step's median / p99 / max, the
-controller cycle (theta update + controller step) and the cycles past the 20 ms
-deadline, per run (a host's noise moves the p99 from run to run); beside them, the
-offline pipeline on the same dataset in the same process. With --long DATASET (e.g. a 1
-km `aamr synth --scenario random --length 1000`) also a replay of that one at --rate
-max, its real-time factor, peak memory and each process's resident set as the run goes
-on (it must not grow with the run). Each replay runs in its own process (peak memory is
-per process).
+process on one core, as many on one core with the loop at normal priority (--no-
+realtime: the baseline of the real-time priority) and as many on one core with the
+recording written as it plays (the command's default; the others write none): each
+step's median / p99 / max, the controller cycle (theta update + controller step) and the
+cycles past the 20 ms deadline, per run (a host's noise moves the p99 from run to run);
+beside them, the offline pipeline on the same dataset in the same process. With --long
+DATASET (e.g. a 1 km `aamr synth --scenario random --length 1000`) also a replay of that
+one at --rate max, its real-time factor, peak memory and each process's resident set as
+the run goes on (it must not grow with the run). Each replay runs in its own process
+(peak memory is per process).
 
 --quick: the sample at --rate max only.
 
@@ -35,16 +36,24 @@ from aamr_pipeline.config import load_named
 from aamr_pipeline.replay.run import run_replay
 rate = None if sys.argv[3] == "max" else float(sys.argv[3])
 s = run_replay(sys.argv[1], sys.argv[2], load_named("aamr"), load_named("controllers"),
-               sys.argv[4], rate=rate, record=False, realtime=sys.argv[6] == "fifo")
+               sys.argv[4], rate=rate, record=sys.argv[7] == "record",
+               realtime=sys.argv[6] == "fifo")
 print(json.dumps(s))
 """
 
 
 def replay(
-    dataset, run, rate: str, controller: str, cores: str = "all", policy: str = "fifo"
+    dataset,
+    run,
+    rate: str,
+    controller: str,
+    cores: str = "all",
+    policy: str = "fifo",
+    record: str = "no",
 ) -> dict:
+    args = [str(dataset), str(run), rate, controller, cores, policy, record]
     out = subprocess.run(
-        [sys.executable, "-c", ONE, str(dataset), str(run), rate, controller, cores, policy],
+        [sys.executable, "-c", ONE, *args],
         capture_output=True,
         text=True,
         check=True,
@@ -100,15 +109,22 @@ def main() -> None:
         )
         runs = [fast]
         settings = (
-            ("all", "fifo", ""),
-            ("one", "fifo", ", the loop and the ground model on one core"),
-            ("one", "normal", ", on one core, the loop at normal priority (the baseline)"),
+            ("all", "fifo", "no", ""),
+            ("one", "fifo", "no", ", the loop and the ground model on one core"),
+            ("one", "normal", "no", ", on one core, the loop at normal priority (the baseline)"),
+            ("one", "fifo", "record", ", on one core, with the recording (the command's default)"),
         )
-        for cores, policy, title in settings:
+        for cores, policy, record, title in settings:
             real = [
                 replay(
-                    BUNDLED, tmp / f"{cores}-{policy}-{i}", "1.0", args.controller, cores, policy
-                )
+                    BUNDLED,
+                    tmp / f"{cores}-{policy}-{record}-{i}",
+                    "1.0",
+                    args.controller,
+                    cores,
+                    policy,
+                    record,
+                )  # fmt: skip
                 for i in range(args.repeat)
             ]
             show(f"bundled sample, --rate 1.0{title}", real[0])
