@@ -671,6 +671,13 @@ def replay(
             "the system allows it."
         ),
     ] = True,
+    recording: Annotated[
+        bool,
+        typer.Option(
+            help="Write RUN/replay/recording.rrd as it plays (--view and --web always "
+            "record); --no-recording leaves the machine to the loop and the ground model."
+        ),
+    ] = True,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
 ) -> None:
@@ -718,6 +725,7 @@ def replay(
             ground_latency_s=ground_latency,
             realtime=realtime,
             live=live,
+            record=recording,
             on_live=on_live,
             serve=lambda url: _serve_until_interrupted(console, url, out),
         )
@@ -746,7 +754,8 @@ def replay(
         + ("; the loop ran at real-time priority" if s["loop_scheduling"] == "fifo" else "")
     )
     console.print(_table1(console, s["controllers"], f"Table 1 — replay of {dataset}"))
-    console.print(f"open with: rerun {out / 'replay' / 'recording.rrd'}")
+    if recording or live:
+        console.print(f"open with: rerun {out / 'replay' / 'recording.rrd'}")
 
 
 def _batch_table(out: Path, rows: list[dict]):

@@ -347,10 +347,12 @@ def test_aamr_replay_from_the_command_line(tmp_path):
         bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "bad"), *args, check=False)
         assert bad.returncode == 2 and what in bad.stderr and "Traceback" not in bad.stderr
         assert not (tmp_path / "bad").exists()
-    # The ground model's period and latency, as a slower robot computer would have them.
+    # The ground model's period and latency, as a slower robot computer would have them;
+    # without the recording.
     slow = tmp_path / "slow"
     aamr("replay", str(BUNDLED), "--out", str(slow), "--rate", "max", "--ground-period", "0.4",
-         "--ground-latency", "0.8")  # fmt: skip
+         "--ground-latency", "0.8", "--no-recording")  # fmt: skip
+    assert {p.name for p in (slow / "replay").iterdir()} == files - {"recording.rrd"}
     a = json.loads((out / "replay" / "summary.json").read_text())
     b = json.loads((slow / "replay" / "summary.json").read_text())
     assert (a["ground_update_s"], a["ground_latency_s"]) == pytest.approx((0.2, 0.4))
