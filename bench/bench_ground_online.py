@@ -29,6 +29,7 @@ from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.dataset import Dataset
 from aamr_pipeline.ingest.run import run_ingest
 from aamr_pipeline.replay.ground import OnlineGround
+from aamr_pipeline.rundir import RunDir
 
 # (name, terrain overrides of the config, GroundParams overrides, OnlineGround's reach_m)
 VARIANTS = [
@@ -88,9 +89,10 @@ def main() -> None:
     window = Dataset(BUNDLED).spec.analysis.window_l_m
     with work_dir(args.work) as tmp:
         run_ingest(BUNDLED, tmp / "run", base)
-        points = pd.read_parquet(tmp / "run" / "ingest" / "points.parquet")
+        run = RunDir(tmp / "run")
+        points = run.read_table("ingest/points.parquet")
         points = points.sort_values(["scan", "t"], kind="stable").reset_index(drop=True)
-        plan = pd.read_parquet(tmp / "run" / "ingest" / "trajectory.parquet")
+        plan = run.read_table("ingest/trajectory.parquet")
         variants = VARIANTS
         if args.quick:
             t_end = float(np.interp(window[0] + 3.0, plan.l, plan.t)) + 3.0
