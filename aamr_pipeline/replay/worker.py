@@ -262,9 +262,10 @@ class GroundWorker:
     def share_fairly(self) -> bool:
         """The worker's threads from SCHED_IDLE to the normal policy: for a loop that
         runs at a real-time priority, which the worker cannot delay any more, so that
-        the worker shares the rest of the machine with the other normal tasks (a
-        recording's encoder threads on one core left it too little: 6-17 of 76 updates
-        late). False where the system does not allow it."""
+        the worker shares the rest of the machine with the other normal tasks (on one
+        core with the recording, three replays each: 6-17 of 76 updates late at
+        SCHED_IDLE, 6-12 with this; the core is short of time either way, see
+        docs/replay.md). False where the system does not allow it."""
         pid = self._proc.pid
         try:
             tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
