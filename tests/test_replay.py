@@ -223,6 +223,7 @@ def test_replay_writes_its_latency_and_recording(replayed):
     )
     assert s["latency"]["cycles_past_deadline"] == int((lat.cycle_s > 0.02).sum())
     assert s["real_time_factor"] > 0 and s["peak_rss_mb"] > 0
+    assert s["rate"] == "max" and s["loop_scheduling"] == "normal"  # no deadline there
     assert (folder / "recording.rrd").stat().st_size > 100_000
     # The recording drawn after each cycle's work, timed apart from it: at every
     # control step (the robot) and at every update used (its grid).
@@ -486,3 +487,21 @@ def test_the_view_is_sent_the_grid_heights_alone():
     np.testing.assert_allclose(g.heights[ok], h[ok], rtol=1e-6)
     for a, b in zip(g.node_xy(), want.node_xy(), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path):
+    """A replay with a rate runs its loop at SCHED_FIFO where the system allows it, and
+    says so; with realtime off at its own priority (as fast as it goes, too: the
+    summaries of the replays above)."""
+    import os
+
+    from aamr_pipeline.replay.run import loop_priority, run_replay
+
+    with loop_priority(True) as allowed:
+        pass
+    ccfg = load_named("controllers")
+    for realtime, want in ((True, allowed), (False, "normal")):
+        s = run_replay(BUNDLED, tmp_path / str(realtime), CFG, ccfg, rate=50.0,
+                       realtime=realtime, record=False)  # fmt: skip
+        assert s["loop_scheduling"] == want, realtime
+    assert os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER
