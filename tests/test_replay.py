@@ -245,6 +245,10 @@ def test_replay_writes_its_latency_and_recording(replayed):
     for entity in ("/plots/latency/controller", "/plots/legs/d1", "/plots/roll/pfc-stability"):
         chunks = re.findall(rf"with (\d+) rows .* - {entity} - data columns: \[Scalars", printed)
         assert sum(map(int, chunks)) == s["counts"]["steps"], entity
+    # The ground model's updates on a plot of their own: one value per update used at a
+    # control step.
+    chunks = re.findall(r"with (\d+) rows .* - /plots/ground/update - data columns: \[Sc", printed)
+    assert sum(map(int, chunks)) == int(((lat.step >= 0) & (lat.update_s > 0)).sum()) > 0
     planes = pd.read_parquet(folder / "planes.parquet")
     w = s["window_l_m"]
     inside = planes[(planes.l >= w[0]) & (planes.l <= w[1])]

@@ -8,7 +8,8 @@ as it grows (a layer per second of scans, every third return), the ground grid o
 last update, the planes known ahead of the robot, the robot on the plane known under it
 (body and legs; the body's motion on its tyres is simulate.evaluate's, in
 timeseries.parquet), the PFC's coincident points, and the latency of every step
-(plots/latency).
+(plots/latency: the loop's; plots/ground: the ground model's updates, 50-100 times
+longer, on a plot of their own).
 """
 
 from __future__ import annotations
@@ -53,7 +54,10 @@ class ReplayView:
         self.rr, self._heights = rr, height_colours
         self.rec = rr.RecordingStream("aamr-pipeline", recording_id=f"replay:{name}")
         plots = [
-            rrb.TimeSeriesView(origin="plots/latency", name="latency (ms)"),
+            rrb.TimeSeriesView(origin="plots/latency", name="the loop's latency (ms)"),
+            rrb.TimeSeriesView(
+                origin="plots/ground", name="the ground model's update, in its process (ms)"
+            ),
             rrb.TimeSeriesView(origin="plots/roll", name="body roll on the plane known (deg)"),
             rrb.TimeSeriesView(origin="plots/legs", name="legs d (m)"),
         ]
@@ -95,11 +99,15 @@ class ReplayView:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for step, rgb in (
             ("registration", (31, 119, 180)),
-            ("ground", (140, 86, 75)),
             ("theta", (44, 160, 44)),
             ("controller", (214, 39, 40)),
         ):
             rec.log(f"plots/latency/{step}", rr.SeriesLines(colors=rgb, names=step), static=True)
+        rec.log(
+            "plots/ground/update",
+            rr.SeriesPoints(colors=(140, 86, 75), names="grid + planes refitted"),
+            static=True,
+        )
         rgb = _colour(name)
         rec.log(f"plots/roll/{name}", rr.SeriesLines(colors=rgb, names=f"{name} roll"), static=True)
         for leg in ("d1", "d2"):
@@ -189,7 +197,10 @@ class ReplayView:
                 "world/coincident", rr.Points3D(coincident, radii=0.05, colors=_colour(self.name))
             )
         for s, v in latency.items():
-            self._scalar(f"plots/latency/{s}", v * 1e3)
+            if s != "ground":
+                self._scalar(f"plots/latency/{s}", v * 1e3)
+            elif v > 0:  # at the steps an update is used from, on a scale of its own
+                self._scalar("plots/ground/update", v * 1e3)
         self._steps += 1
         if self._steps >= SERIES_EVERY:
             self._flush_series()
