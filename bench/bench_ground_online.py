@@ -9,7 +9,9 @@ ground model alone would allow (the period over the mean update: the replay at -
 max cannot go faster), and how far its last planes lie from the default's (largest
 |dh| in mm and |droll|, |dpitch| in degrees over the analysed window). The default runs
 first and last (its two medians show the host's drift within the run); the last but one
-variant makes every cheaper choice at once.
+variant makes every cheaper choice at once. The ground model runs the local planes'
+compiled kernels, as the replay's process does (model.ground.use_compiled_kernels); the
+second variant is the default on the NumPy path (the model stage's), the same planes.
 
 --quick: the default and one variant, over the analysed window's first metres.
 
@@ -28,12 +30,14 @@ from benchkit import BUNDLED, parser, work_dir
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.dataset import Dataset
 from aamr_pipeline.ingest.run import run_ingest
+from aamr_pipeline.model import ground
 from aamr_pipeline.replay.ground import OnlineGround
 from aamr_pipeline.rundir import RunDir
 
 # (name, terrain overrides of the config, GroundParams overrides, OnlineGround's reach_m)
 VARIANTS = [
     ("default", {}, {}, 1.0),
+    ("default, NumPy local planes", {}, {}, 1.0),
     ("dem cell 0.10 m", {"dem_cell_m": 0.10}, {}, 1.0),
     ("fit iterations 1 (3)", {}, {"fit_iterations": 1}, 1.0),
     ("levelling iterations 1 (3)", {}, {"level_iterations": 1}, 1.0),
@@ -97,15 +101,17 @@ def main() -> None:
         if args.quick:
             t_end = float(np.interp(window[0] + 3.0, plan.l, plan.t)) + 3.0
             points = points[points.t <= t_end]
-            variants = VARIANTS[:2]
+            variants = VARIANTS[:3]
         ref = None
         print(f"an update every {args.period:g} s of log, {len(points)} returns")
         print(
             f"  {'variant':<38} {'updates':>7} {'median':>7} {'p99':>7} {'RTF bound':>9}"
             f"  {'|dh| mm':>7} {'|droll|':>7} {'|dpitch|':>8}"
         )
+        ground.use_compiled_kernels()
         for name, t_over, g_over, reach in variants:
             cfg = base.model_copy(update={"terrain": base.terrain.model_copy(update=t_over)})
+            ground.COMPILED = "NumPy" not in name
             took, og = feed(points, plan, cfg, g_over, reach, args.period)
             inside = (og.l >= window[0]) & (og.l <= window[1])
             planes = np.column_stack([og.h, np.degrees(og.roll), np.degrees(og.pitch)])[inside]

@@ -166,14 +166,15 @@ def test_the_local_planes_follow_a_curved_surface():
     assert np.nanmax(err_low) > 1.5e-3
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("packed_width", [1536, 40])
 def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell(
-    monkeypatch, packed_width
+    monkeypatch, packed_width, compiled
 ):
     """Gaussian-weighted planes around every cell of a grid whose returns lie on a
     diagonal strip (packed as bands of rows; with a narrow packing, several rows of
     bands): the same as the weighted least-squares plane written out cell by cell, to
-    the rounding of the float32 window sums."""
+    the rounding of the float32 window sums; compiled (numba) and NumPy."""
     from aamr_pipeline.model import ground
 
     monkeypatch.setattr(ground, "_PACKED_WIDTH", packed_width)
@@ -193,7 +194,8 @@ def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell
     if packed_width < 100:
         assert len(set(bands.row0.tolist())) > 1
     a, b, c0 = (
-        bands.to_grid(v) for v in ground._local_planes(bands, bands.of_cells(cid), dx, dy, z, w, p)
+        bands.to_grid(v)
+        for v in ground._local_planes(bands, bands.of_cells(cid), dx, dy, z, w, p, compiled)
     )
     half = ground._half(p.fit_sigma_cells)
     g = np.exp(-0.5 * (np.arange(-half, half + 1) / p.fit_sigma_cells) ** 2)
@@ -217,6 +219,29 @@ def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell
     # The window sums are float32 (measured: slopes within 4.1e-6, 2.4e-4 deg, at the
     # strip's edge where few returns reach the window; heights within 0.7 um).
     assert worst[0] <= 1e-5 and worst[1] <= 1e-5 and worst[2] <= 2e-6
+
+
+def test_the_compiled_estimator_equals_the_numpy_one_to_the_last_bit(monkeypatch):
+    """The whole estimator (scan lines levelled, bands per line group, grass rejected,
+    twicing) with the local planes' moments and solve compiled, and with NumPy's: the
+    same heights, bit for bit, on a sloping, wavy ground with lifted lines and grass."""
+    from aamr_pipeline.model import ground
+
+    rng = np.random.default_rng(5)
+    line = np.repeat(np.arange(300), 150)
+    x = line * 0.012 + rng.normal(0, 0.002, line.size)
+    y = rng.uniform(0, 3, line.size)
+    z = 0.08 * x - 0.03 * y + 0.03 * np.sin(2 * x) + rng.normal(0, 0.003, 300)[line]
+    grass = rng.random(x.size) < 0.08
+    z[grass] += rng.uniform(0.01, 0.3, grass.sum())
+    x0, y0, shape = ground.grid_extent(x, y, 0.05)
+    p = GroundParams(fit_band_lines=100)
+    out = {}
+    for compiled in (True, False):
+        monkeypatch.setattr(ground, "COMPILED", compiled)
+        out[compiled] = build_dem(x, y, z, x0, y0, shape, p, line).heights
+    assert np.isfinite(out[True]).mean() > 0.6
+    np.testing.assert_array_equal(out[True], out[False])
 
 
 def test_scan_lines_lifted_by_the_ins_are_levelled():

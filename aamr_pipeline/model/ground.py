@@ -32,6 +32,14 @@ from scipy import ndimage
 
 from .contacts import HeightGrid
 
+# The local planes' moments and solve compiled (model.ground_kernels, numba), the same
+# to the last bit, or NumPy's (the reference, the default). The model stage keeps NumPy:
+# there the local planes are a small part of a grid, and loading numba in a command that
+# has not loaded it would cost more than it saves (`aamr model` of the bundled sample
+# took 1.43x as long). The replay's ground model, which redoes grids many times a second,
+# turns them on (use_compiled_kernels).
+COMPILED = False
+
 # Cell labels in the `label` layer.
 EMPTY, GROUND, FILLED, REJECTED_ABOVE, REJECTED_STEP = 0, 1, 2, 3, 4
 LABEL_NAMES = {
@@ -290,7 +298,7 @@ def _window_sums(m: dict, sigma_cells: float, c: float) -> dict:
     k = [_kernel(sigma_cells, n).astype(np.float32) for n in range(3)]
     kx = [t[None, :] for t in k]
     ky = [t[:, None] for t in k]
-    m = {key: v.astype(np.float32) for key, v in m.items()}
+    m = {key: np.asarray(v, dtype=np.float32) for key, v in m.items()}
     c = np.float32(c)
 
     def X(a, p):
@@ -394,7 +402,11 @@ class _Bands:
         """Per-cell sums (packed) of ``weights`` over the returns at packed indices
         ``pidx``, the halos copied from the neighbouring bands' own rows."""
         out = np.bincount(pidx, weights=weights, minlength=self.core.size)
-        out = out.reshape(self.packed)
+        return self.halos(out.reshape(self.packed))
+
+    def halos(self, out: np.ndarray) -> np.ndarray:
+        """``out`` (per-cell sums on the bands' own rows, packed, any leading axes) with
+        each band's halo rows copied from its neighbours' own rows, in place."""
         h, rows = self.half, self.rows
         for k in range(1, self.band.size):
             if self.band[k] != self.band[k - 1] + 1:
@@ -410,8 +422,8 @@ class _Bands:
                 self.col0[k - 1] + s0 - self.c0[k - 1], self.col0[k - 1] + s1 - self.c0[k - 1]
             )
             ra, rb = self.row0[k], self.row0[k - 1]
-            out[ra : ra + h, a] = out[rb + rows : rb + rows + h, b]
-            out[rb + rows + h : rb + rows + 2 * h, b] = out[ra + h : ra + 2 * h, a]
+            out[..., ra : ra + h, a] = out[..., rb + rows : rb + rows + h, b]
+            out[..., rb + rows + h : rb + rows + 2 * h, b] = out[..., ra + h : ra + 2 * h, a]
         return out
 
     def to_grid(self, values: np.ndarray) -> np.ndarray:
@@ -429,7 +441,7 @@ _BAND_ROWS = (16, 24, 32, 48, 64, 96, 128, 192, 256)
 _PACKED_WIDTH = 1536
 
 
-def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
+def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams, compiled=None):
     """Weighted least-squares plane z = a X + b Y + c around every cell centre through
     the returns of the cells within the Gaussian window (X, Y from the centre).
 
@@ -441,15 +453,30 @@ def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
     enough returns only. Returns (a, b, c), flat over the packed bands, NaN where the
     window's Gaussian-weighted count of returns is below ``fit_min_weight`` (a return
     at the centre counts 1), where they do not span a plane and off the bands' own
-    rows.
+    rows. ``compiled`` (default :data:`COMPILED`): the moments and the solve in
+    model.ground_kernels (numba), the same to the last bit; False: the NumPy reference.
     """
-
-    def cells(v):
-        return bands.sums(pidx, v)
 
     # Heights about a reference within the returns' range: the window sums are float32.
     z_ref = 0.5 * (float(np.min(z)) + float(np.max(z))) if z.size else 0.0
     z = z - z_ref
+    if COMPILED if compiled is None else compiled:
+        from .ground_kernels import moments, plane_solve
+
+        sums = moments(pidx, dx, dy, z, w, bands.core.size)
+        sums = bands.halos(sums.reshape((9, *bands.packed))).astype(np.float32)
+        S = _window_sums(dict(zip(_MOMENTS, sums, strict=True)), p.fit_sigma_cells, p.cell_m)
+        return plane_solve(
+            *(S[key].ravel() for key in _WINDOW_SUMS),
+            bands.core,
+            p.fit_min_weight,
+            p.cell_m**4,
+            z_ref,
+        )
+
+    def cells(v):
+        return bands.sums(pidx, v)
+
     wz, wdx, wdy = w * z, w * dx, w * dy
     m = {
         "n": cells(w),
@@ -483,6 +510,26 @@ def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams):
     b[on] = (c12 * rxz + c22 * ryz + c23 * rz) * inv
     c[on] = (c13 * rxz + c23 * ryz + c33 * rz) * inv + z_ref
     return a, b, c
+
+
+def use_compiled_kernels() -> None:
+    """The local planes' moments and solve compiled from now on in this process
+    (:data:`COMPILED`), loaded now (from numba's cache, or compiled once) so that the
+    first grid does not pay for it: the replay's ground model, before its loop starts."""
+    global COMPILED
+    from .ground_kernels import moments, plane_solve
+
+    COMPILED = True
+    one = np.zeros(1)
+    moments(np.zeros(1, dtype=np.int64), one, one, one, one, 1)
+    f = np.zeros(1, dtype=np.float32)
+    plane_solve(f, f, f, f, f, f, f, f, f, np.zeros(1, dtype=bool), 0.5, 1.0, 0.0)
+
+
+# The per-cell moments (model.ground_kernels.moments' rows) and the window sums, in the
+# compiled solve's order.
+_MOMENTS = ("n", "sx", "sy", "sxx", "sxy", "syy", "sz", "sxz", "syz")
+_WINDOW_SUMS = ("N", "SX", "SY", "SXX", "SXY", "SYY", "SZ", "SXZ", "SYZ")
 
 
 def _band(r: np.ndarray, p: GroundParams) -> float:

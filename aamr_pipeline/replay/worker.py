@@ -129,10 +129,12 @@ def serve(fd: int) -> None:
     _lower_priority()
     conn = Connection(fd)
     try:
+        from ..model.ground import use_compiled_kernels
         from .ground import OnlineGround
 
         plan, cfg, reach_m, with_dem = conn.recv()
         ground = OnlineGround(plan, cfg, reach_m=reach_m)
+        use_compiled_kernels()  # loaded before the loop starts, not in its first update
         extra_s = float(os.environ.get(DELAY_ENV) or 0.0)
         conn.send(("ready", ground.l.size))
         inbox = _drained(conn)
