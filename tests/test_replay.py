@@ -245,6 +245,20 @@ def test_replay_writes_its_latency_and_recording(replayed):
     for entity in ("/plots/latency/controller", "/plots/legs/d1", "/plots/roll/pfc-stability"):
         chunks = re.findall(rf"with (\d+) rows .* - {entity} - data columns: \[Scalars", printed)
         assert sum(map(int, chunks)) == s["counts"]["steps"], entity
+    # The robot and its legs, sent a few steps at a time too: one pose and one pair of
+    # legs per control step; the planes ahead and the coincident points where there were.
+    for entity, kind, most in (
+        ("/world/robot", "Transform3D:quaternion", True),
+        ("/world/robot/legs", "LineStrips3D:strips", True),
+        ("/world/planes_ahead", "LineStrips3D:strips", False),
+        ("/world/coincident", "Points3D:positions", False),
+    ):
+        rows = sum(
+            map(
+                int, re.findall(rf"with (\d+) rows .* - {entity} - data columns: \[{kind}", printed)
+            )
+        )
+        assert rows == s["counts"]["steps"] if most else 0 < rows <= s["counts"]["steps"], entity
     # The ground model's updates on a plot of their own: one value per update used at a
     # control step.
     chunks = re.findall(r"with (\d+) rows .* - /plots/ground/update - data columns: \[Sc", printed)
@@ -473,24 +487,29 @@ def test_the_objects_made_before_the_loop_are_not_collected_again_while_it_runs(
 
 
 def test_the_view_is_sent_the_grid_heights_alone():
-    """What the worker sends the view of an update's grid: the heights on the grid's
-    nodes as float32 (NaN where the grid has none), its origin and cell; what the view
-    draws (the valid nodes' positions and heights) as the whole grid gives them."""
+    """What the worker sends the view of an update's grid: the heights on every other
+    node as float32 (NaN where the grid has none), its origin and the nodes' spacing;
+    what the view draws (the valid nodes' positions and heights) as the whole grid gives
+    them at those nodes."""
     from aamr_pipeline.model.ground import Dem
-    from aamr_pipeline.replay.worker import view_grid
+    from aamr_pipeline.replay.worker import VIEW_EVERY, view_grid
 
+    assert VIEW_EVERY == 2
     rng = np.random.default_rng(3)
-    h = rng.normal(0.0, 0.2, (40, 60))
+    h = rng.normal(0.0, 0.2, (41, 60))
     h[rng.random(h.shape) < 0.2] = np.nan
     z = np.zeros(h.shape)
     dem = Dem(h, z.astype(np.int32), z, z.astype(np.float32), z.astype(np.uint8), 5.0, -2.0, 0.05)
-    g, want = view_grid(dem), dem.grid()
-    assert g.heights.dtype == np.float32 and (g.x0, g.y0, g.cell_m) == (5.0, -2.0, 0.05)
-    np.testing.assert_array_equal(g.valid_mask(), want.valid_mask())
-    ok = want.valid_mask()
-    np.testing.assert_allclose(g.heights[ok], h[ok], rtol=1e-6)
-    for a, b in zip(g.node_xy(), want.node_xy(), strict=True):
-        np.testing.assert_array_equal(a, b)
+    g, whole = view_grid(dem), dem.grid()
+    assert g.heights.dtype == np.float32 and (g.x0, g.y0, g.cell_m) == (5.0, -2.0, 0.10)
+    assert g.heights.shape == (21, 30)
+    X, Y = (a[::2, ::2] for a in whole.node_xy())
+    ok = whole.valid_mask()[::2, ::2]
+    np.testing.assert_array_equal(g.valid_mask(), ok)
+    np.testing.assert_allclose(g.heights[ok], h[::2, ::2][ok], rtol=1e-6)
+    gx, gy = g.node_xy()
+    np.testing.assert_allclose(gx, X, atol=1e-12)
+    np.testing.assert_allclose(gy, Y, atol=1e-12)
 
 
 def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path):

@@ -5,11 +5,11 @@ web viewer served on 127.0.0.1).
 What it holds, on the report's timelines (``time`` from the log's start, ``distance``
 in mm of l) and in the report's layout (a 3D view beside the time series): the cloud
 as it grows (a layer per second of scans, every third return), the ground grid of the
-last update, the planes known ahead of the robot, the robot on the plane known under it
-(body and legs; the body's motion on its tyres is simulate.evaluate's, in
-timeseries.parquet), the PFC's coincident points, and the latency of every step
-(plots/latency: the loop's; plots/ground: the ground model's updates, 50-100 times
-longer, on a plot of their own).
+last update (every other node), the planes known ahead of the robot, the robot on the
+plane known under it (body and legs; the body's motion on its tyres is
+simulate.evaluate's, in timeseries.parquet), the PFC's coincident points, and the
+latency of every step (plots/latency: the loop's; plots/ground: the ground model's
+updates, 50-100 times longer, on a plot of their own).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 from ..control.registry import REGISTRY
 
 WEB_PORT = 9090  # the web viewer's, as `aamr view --web` serves it
-SERIES_EVERY = 10  # control steps whose time series values go in one call (0.2 s)
+SERIES_EVERY = 10  # control steps whose values (series and 3D) go in one call (0.2 s)
 
 
 def check_live(live: str | None) -> None:
@@ -37,6 +37,9 @@ def check_live(live: str | None) -> None:
         )
 
 
+_FRAMES = ("robot", "legs", "planes", "coincident")  # ReplayView._flush_frames
+
+
 def _colour(name: str):
     return REGISTRY[name].colour if name in REGISTRY else (200, 200, 200)
 
@@ -48,10 +51,11 @@ class ReplayView:
     def __init__(self, path: Path, name: str, live: str | None, width_m: float, t_ref: float):
         import rerun as rr
         import rerun.blueprint as rrb
+        from scipy.spatial.transform import Rotation
 
         from ..report.recording import height_colours
 
-        self.rr, self._heights = rr, height_colours
+        self.rr, self._heights, self._rotation = rr, height_colours, Rotation
         self.rec = rr.RecordingStream("aamr-pipeline", recording_id=f"replay:{name}")
         plots = [
             rrb.TimeSeriesView(origin="plots/latency", name="the loop's latency (ms)"),
@@ -94,6 +98,7 @@ class ReplayView:
         self._layer, self._layer_pts = -1, []
         self._t, self._l_mm = 0.0, 0
         self._series: dict[str, list] = {}
+        self._frames: dict[str, list] = {k: [] for k in _FRAMES}
         self._steps = 0
         rec = self.rec
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -117,6 +122,12 @@ class ReplayView:
             rr.Boxes3D(half_sizes=[[0.35, width_m / 2, 0.08]], colors=rgb),
             static=True,
         )
+        # The frames' constant looks, once: each step sends its geometry alone.
+        rec.log("world/robot/legs", rr.LineStrips3D.from_fields(colors=rgb), static=True)
+        rec.log(
+            "world/planes_ahead", rr.LineStrips3D.from_fields(colors=(255, 200, 0)), static=True
+        )
+        rec.log("world/coincident", rr.Points3D.from_fields(radii=0.05, colors=rgb), static=True)
         self.name = name
 
     def at(self, t: float, l: float) -> None:
@@ -136,15 +147,42 @@ class ReplayView:
             if rows:
                 t, l, v = zip(*rows, strict=True)
                 self.rec.send_columns(
-                    entity,
-                    indexes=[
-                        rr.TimeColumn("time", duration=t),
-                        rr.TimeColumn("distance", sequence=l),
-                    ],
-                    columns=rr.Scalars.columns(scalars=v),
+                    entity, indexes=self._indexes(t, l), columns=rr.Scalars.columns(scalars=v)
                 )
         self._series = {}
+        self._flush_frames()
         self._steps = 0
+
+    def _indexes(self, t, l) -> list:
+        rr = self.rr
+        return [rr.TimeColumn("time", duration=t), rr.TimeColumn("distance", sequence=l)]
+
+    def _flush_frames(self) -> None:
+        """The robot, its legs, the planes ahead and the coincident points of the steps
+        since the last flush, an entity at a time (send_columns): logged one by one they
+        cost a step 1.9 ms, the robot's pose from its matrix 1.2 ms of it."""
+        rr, rec, f, Rotation = self.rr, self.rec, self._frames, self._rotation
+        if rows := f["robot"]:
+            t, l, p, R = zip(*rows, strict=True)
+            rec.send_columns(
+                "world/robot",
+                indexes=self._indexes(t, l),
+                columns=rr.Transform3D.columns(
+                    translation=np.stack(p), quaternion=Rotation.from_matrix(np.stack(R)).as_quat()
+                ),
+            )
+        for key, entity in (("legs", "world/robot/legs"), ("planes", "world/planes_ahead")):
+            if rows := f[key]:
+                t, l, strip = zip(*rows, strict=True)
+                columns = rr.LineStrips3D.columns(strips=list(strip)).partition([1] * len(strip))
+                rec.send_columns(entity, indexes=self._indexes(t, l), columns=columns)
+        if rows := f["coincident"]:
+            t, l, pts = zip(*rows, strict=True)
+            columns = rr.Points3D.columns(positions=np.concatenate(pts)).partition(
+                [len(q) for q in pts]
+            )
+            rec.send_columns("world/coincident", indexes=self._indexes(t, l), columns=columns)
+        self._frames = {k: [] for k in _FRAMES}
 
     def scans(self, t: float, points: dict) -> None:
         """Registered returns: one layer of the cloud per second of log."""
@@ -168,8 +206,8 @@ class ReplayView:
             )
 
     def ground(self, g) -> None:
-        """The grid of the last update (a HeightGrid, replay.worker.view_grid), its
-        valid cells as points coloured by height."""
+        """The grid of the last update (a HeightGrid, replay.worker.view_grid: every
+        other node), its valid nodes as points coloured by height."""
         X, Y = g.node_xy()
         ok = g.valid_mask()
         if ok.any():
@@ -177,25 +215,25 @@ class ReplayView:
             self.rec.log(
                 "world/ground",
                 self.rr.Points3D(
-                    np.column_stack([X[ok], Y[ok], z]), colors=self._heights(z), radii=0.02
+                    np.column_stack([X[ok], Y[ok], z]),
+                    colors=self._heights(z),
+                    radii=0.4 * g.cell_m,
                 ),
             )
 
     def step(self, k, pose, d, planes_ahead, coincident, latency: dict) -> None:
         """One control step: the robot, the planes ahead, the coincident points and the
         latencies (ms)."""
-        rr, rec = self.rr, self.rec
+        at, f = (self._t, self._l_mm), self._frames
         p, R = pose
-        rec.log("world/robot", rr.Transform3D(translation=p, mat3x3=R))
+        f["robot"].append((*at, np.array(p, dtype=float), np.array(R, dtype=float)))
         L = self.width_m
         legs = np.array([[0, L / 2, 0], [0, L / 2, -d[0]], [0, -L / 2, -d[1]], [0, -L / 2, 0]])
-        rec.log("world/robot/legs", rr.LineStrips3D([legs], colors=_colour(self.name)))
+        f["legs"].append((*at, legs))
         if planes_ahead is not None and len(planes_ahead):
-            rec.log("world/planes_ahead", rr.LineStrips3D([planes_ahead], colors=(255, 200, 0)))
+            f["planes"].append((*at, np.array(planes_ahead, dtype=float)))
         if coincident is not None and len(coincident):
-            rec.log(
-                "world/coincident", rr.Points3D(coincident, radii=0.05, colors=_colour(self.name))
-            )
+            f["coincident"].append((*at, np.array(coincident, dtype=float).reshape(-1, 3)))
         for s, v in latency.items():
             if s != "ground":
                 self._scalar(f"plots/latency/{s}", v * 1e3)

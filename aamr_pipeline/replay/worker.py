@@ -180,16 +180,23 @@ def _drained(conn: Connection) -> queue.SimpleQueue:
     return inbox
 
 
+# The view draws every VIEW_EVERY-th node of an update's grid along each axis (10 cm): all
+# of them (5 cm) made the recording 27 MB for the bundled sample's 16 s (8.8 MB now) and
+# cost the loop a drawing of 7-8 ms p99 (3-4 ms now).
+VIEW_EVERY = 2
+
+
 def view_grid(dem):
     """What the view draws of an update's grid: its heights (float32, NaN where not
-    valid) on the grid's nodes, a sixth of the whole Dem (its counts, lowest returns,
-    spreads and labels) to pickle and unpickle. The whole one took 3 ms median, 12 ms at
-    most, to reach the loop and be unpickled there, inside a cycle."""
+    valid) on every VIEW_EVERY-th node, a small part of the whole Dem (its counts, lowest
+    returns, spreads and labels) to pickle and unpickle. The whole one took 3 ms median,
+    12 ms at most, to reach the loop and be unpickled there, inside a cycle."""
     from ..model.contacts import HeightGrid
 
     g = dem.grid()
-    heights = np.where(g.valid_mask(), g.heights, np.nan).astype(np.float32)
-    return HeightGrid(heights, g.x0, g.y0, g.cell_m)
+    k = VIEW_EVERY
+    heights = np.where(g.valid_mask(), g.heights, np.nan)[::k, ::k].astype(np.float32)
+    return HeightGrid(heights, g.x0, g.y0, g.cell_m * k)
 
 
 def _update(ground, update_id: int, with_dem: bool, extra_s: float = 0.0) -> UpdateResult:
