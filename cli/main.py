@@ -664,6 +664,13 @@ def replay(
             "period): what the robot's computer is given for one update."
         ),
     ] = 0.4,
+    ground_processes: Annotated[
+        int | None,
+        typer.Option(
+            help="The ground model's processes, each running every n-th update (default: "
+            "2 on two processors or more, else 1); the same planes with any number."
+        ),
+    ] = None,
     realtime: Annotated[
         bool,
         typer.Option(
@@ -723,6 +730,7 @@ def replay(
             speed,
             ground_update_s=ground_period,
             ground_latency_s=ground_latency,
+            ground_processes=ground_processes,
             realtime=realtime,
             live=live,
             record=recording,
@@ -748,7 +756,8 @@ def replay(
     console.print(table)
     console.print(
         f"cycles past the {lat['deadline_ms']:.0f} ms deadline: {lat['cycles_past_deadline']} "
-        f"of {lat['cycles']}; ground updates {s['counts']['ground_updates']}, "
+        f"of {lat['cycles']}; ground updates {s['counts']['ground_updates']} "
+        f"({s['ground_processes']} process{'es' if s['ground_processes'] > 1 else ''}), "
         f"{s['counts']['updates_waited_for']} waited for; "
         f"real-time factor {s['real_time_factor']:.1f}; peak memory {s['peak_rss_mb']:.0f} MB"
         + ("; the loop ran at real-time priority" if s["loop_scheduling"] == "fifo" else "")

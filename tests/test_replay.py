@@ -279,14 +279,16 @@ def test_replay_writes_its_latency_and_recording(replayed):
 def test_replay_is_the_same_at_any_rate(replayed, tmp_path, monkeypatch):
     """The planes an update publishes are used a fixed 0.4 s of log after it starts,
     whatever the machine's speed: with the ground model made slow (every update 0.3 s
-    longer in its process, so that the loop waits for most of them) the replay's
-    Table 1 and its controller's legs are those of the replay at full speed, to the
-    last digit."""
+    longer in its process, one process, so that the loop waits for most of them) the
+    replay's Table 1 and its controller's legs are those of the replay at full speed, to
+    the last digit."""
     from aamr_pipeline.replay.run import run_replay
 
     monkeypatch.setenv("AAMR_REPLAY_GROUND_DELAY_S", "0.3")
     run, fast = replayed[1]["pfc-stability"]
-    slow = run_replay(BUNDLED, tmp_path / "slow", CFG, load_named("controllers"), record=False)
+    slow = run_replay(
+        BUNDLED, tmp_path / "slow", CFG, load_named("controllers"), record=False, ground_processes=1
+    )
     waits = [
         pd.read_parquet(r / "replay" / "latency.parquet").wait_s for r in (run, tmp_path / "slow")
     ]
@@ -300,6 +302,37 @@ def test_replay_is_the_same_at_any_rate(replayed, tmp_path, monkeypatch):
         assert table1 == {k: slow["controllers"][name][k] for k in table1}
     a, b = (pd.read_parquet(r / "replay" / "timeseries.parquet") for r in (run, tmp_path / "slow"))
     pd.testing.assert_frame_equal(a.drop(columns="solve_s"), b.drop(columns="solve_s"))
+
+
+def test_replay_is_the_same_with_any_number_of_ground_processes(replayed, tmp_path):
+    """The ground model in three processes, each running every third update (the
+    replays above: two on two processors, one on one): every update redoes what it does
+    in one process, so the planes known at the end, Table 1 and the legs are the same to
+    the last digit; each process holds every return, so memory is theirs together."""
+    from aamr_pipeline.replay.run import run_replay
+    from aamr_pipeline.replay.worker import ground_processes
+
+    run, one = replayed[1]["pfc-stability"]
+    assert one["ground_processes"] == ground_processes()
+    three = run_replay(
+        BUNDLED,
+        tmp_path / "three",
+        CFG,
+        load_named("controllers"),
+        record=False,
+        ground_processes=3,
+    )
+    assert three["ground_processes"] == 3
+    assert three["counts"]["ground_updates"] == one["counts"]["ground_updates"]
+    for name in ("pfc-stability", "std"):
+        table1 = {k: v for k, v in one["controllers"][name].items() if not k.startswith("solve")}
+        assert table1 == {k: three["controllers"][name][k] for k in table1}
+    for table in ("planes.parquet", "timeseries.parquet"):
+        a, b = (pd.read_parquet(r / "replay" / table) for r in (run, tmp_path / "three"))
+        cols = [c for c in a.columns if c != "solve_s"]
+        pd.testing.assert_frame_equal(a[cols], b[cols])
+    per_process = one["peak_rss_mb_ground"] / one["ground_processes"]
+    assert three["peak_rss_mb_ground"] > 2.0 * per_process
 
 
 def _copy_dataset(dst):
@@ -335,6 +368,9 @@ def test_replay_of_a_bad_rate_or_controller_is_refused(tmp_path):
         run_replay(BUNDLED, tmp_path / "r", CFG, load_named("controllers"), rate=0.0)
     with pytest.raises(DataError, match="--controller"):
         run_replay(BUNDLED, tmp_path / "r", CFG, load_named("controllers"), "pid")
+    for n in (0, 9):
+        with pytest.raises(DataError, match="--ground-processes"):
+            run_replay(BUNDLED, tmp_path / "r", CFG, load_named("controllers"), ground_processes=n)
     assert not (tmp_path / "r" / "replay").exists()
 
 
@@ -362,20 +398,22 @@ def test_aamr_replay_from_the_command_line(tmp_path):
         (("--ground-period", "0"), "--ground-period"),
         (("--ground-period", "nan"), "--ground-period"),
         (("--ground-latency", "0.1"), "--ground-latency"),
+        (("--ground-processes", "0"), "--ground-processes"),
     ):
         bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "bad"), *args, check=False)
         assert bad.returncode == 2 and what in bad.stderr and "Traceback" not in bad.stderr
         assert not (tmp_path / "bad").exists()
-    # The ground model's period and latency, as a slower robot computer would have them;
-    # without the recording.
+    # The ground model's period and latency, as a slower robot computer would have them,
+    # in one process; without the recording.
     slow = tmp_path / "slow"
     aamr("replay", str(BUNDLED), "--out", str(slow), "--rate", "max", "--ground-period", "0.4",
-         "--ground-latency", "0.8", "--no-recording")  # fmt: skip
+         "--ground-latency", "0.8", "--ground-processes", "1", "--no-recording")  # fmt: skip
     assert {p.name for p in (slow / "replay").iterdir()} == files - {"recording.rrd"}
     a = json.loads((out / "replay" / "summary.json").read_text())
     b = json.loads((slow / "replay" / "summary.json").read_text())
     assert (a["ground_update_s"], a["ground_latency_s"]) == pytest.approx((0.2, 0.4))
     assert (b["ground_update_s"], b["ground_latency_s"]) == pytest.approx((0.4, 0.8))
+    assert b["ground_processes"] == 1
     assert abs(b["counts"]["ground_updates"] - a["counts"]["ground_updates"] / 2) <= 2
 
 

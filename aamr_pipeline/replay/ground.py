@@ -205,6 +205,13 @@ class OnlineGround:
         self.updates += 1
         return self._update(a, b)
 
+    def skip_update(self) -> None:
+        """What :meth:`start_update` does to what the next update redoes, the update
+        itself run elsewhere (replay.worker: another process runs this one)."""
+        if self.pending:  # as replay.worker starts one
+            self._new_lo, self._new_hi = np.inf, -np.inf
+            self.updates += 1
+
     def _update(self, a: float, b: float, chunk: int = 25):
         tc, fp = self.cfg.terrain, self.cfg.footprint
         # Planes with l - back - reach <= l_return <= l + front + reach.

@@ -56,7 +56,8 @@ from ..memory import peak_rss_mb, rss_mb
 from ..rundir import RunDir
 from .control import BodyState, online_context, online_controller
 from .online import POSE, OnlineRegistration, scan_rows, scan_span
-from .worker import GroundWorker
+from .worker import MAX_GROUND_PROCESSES, GroundWorker
+from .worker import ground_processes as worker_count
 
 # The steps timed: in the loop (registration, theta, controller) and in the ground
 # model's process, per update (ground, refit, update: the whole of it, wait: how long
@@ -141,6 +142,7 @@ class Replay:
         laser_silence_s: float = 1.0,
         with_dem: bool = False,
         ground_latency_s: float | None = None,
+        ground_processes: int | None = None,
     ):
         from ..along import pose_at
         from ..ingest.run import (
@@ -203,7 +205,9 @@ class Replay:
         self.reg_s, self.scans = 0.0, 0
         self.view = None
         self.scheduling = "normal"  # the loop's policy while it played (loop_priority)
-        self.ground = GroundWorker(self.plan, cfg, reach_m, with_dem)
+        self.ground = GroundWorker(
+            self.plan, cfg, reach_m, with_dem, worker_count(ground_processes)
+        )
         self.planes = self.ground.planes
 
     def __enter__(self) -> Replay:
@@ -456,6 +460,7 @@ class Replay:
             "peak_rss_mb_loop": peak_rss_mb(),
             "peak_rss_mb_ground": self.ground.peak_rss_mb,
             "ground_start_s": self.ground.start_s,
+            "ground_processes": self.ground.processes,
             "ground_update_s": self.due + 1e-9,
             "ground_latency_s": self.delay * T,
             "loop_scheduling": self.scheduling,
@@ -544,6 +549,7 @@ def run_replay(
     record: bool = True,
     on_live=None,
     serve=None,
+    ground_processes: int | None = None,
 ) -> dict:
     """Replay ``dataset`` into ``run_dir``/replay/; returns the summary (summary.json).
     ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served);
@@ -553,13 +559,18 @@ def run_replay(
     time the loop runs at SCHED_FIFO where allowed (loop_priority). ``on_live(url)`` is told the web
     viewer's address when it serves; ``serve(url)``, with ``live`` "web", is called once
     the outputs are in place, while the recording is still served (it returns when the
-    user is done)."""
+    user is done). ``ground_processes``: the ground model's processes (None: two on two
+    processors or more, worker.ground_processes), the same planes with any number."""
     from ..control.registry import check_names
     from .view import ReplayView, check_live
 
     check_live(live)
     if rate is not None and not rate > 0:
         raise DataError(f"--rate {rate:g}: must be positive (or max)")
+    if ground_processes is not None and not 1 <= ground_processes <= MAX_GROUND_PROCESSES:
+        raise DataError(
+            f"--ground-processes {ground_processes}: must be 1 to {MAX_GROUND_PROCESSES}"
+        )
     try:
         check_names([controller])
     except ValueError as err:
@@ -577,6 +588,7 @@ def run_replay(
         reach_m,
         with_dem=shown,
         ground_latency_s=ground_latency_s,
+        ground_processes=ground_processes,
     )
     with rp, rd.lock(), atomic_dir(root / "replay", force=True) as tmp:
         if shown:

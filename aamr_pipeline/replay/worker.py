@@ -119,9 +119,11 @@ def _lower_priority() -> None:
 
 
 def serve(fd: int) -> None:
-    """The worker's loop on the socket ``fd``: first (plan, cfg, reach_m, with_dem),
-    then ("cycle", points, l_robot, update_id | None) messages in the order the loop
-    sent them; a result per update; ("stop",) ends it."""
+    """The worker's loop on the socket ``fd``: first (plan, cfg, reach_m, with_dem,
+    index, count), then ("cycle", points, l_robot, update_id | None) messages in the
+    order the loop sent them; a result per update of its own (ids 1, 2, ...: update i is
+    process (i - 1) % count's; the others' are skipped, their bookkeeping kept, so that
+    every update redoes what it would in one process); ("stop",) ends it."""
     import signal
 
     # Ctrl-C is the loop's to handle: the worker ends when the loop says so or goes.
@@ -132,7 +134,7 @@ def serve(fd: int) -> None:
         from ..model.ground import use_compiled_kernels
         from .ground import OnlineGround
 
-        plan, cfg, reach_m, with_dem = conn.recv()
+        plan, cfg, reach_m, with_dem, index, count = conn.recv()
         ground = OnlineGround(plan, cfg, reach_m=reach_m)
         use_compiled_kernels()  # loaded before the loop starts, not in its first update
         extra_s = float(os.environ.get(DELAY_ENV) or 0.0)
@@ -148,8 +150,10 @@ def serve(fd: int) -> None:
             _, points, l_robot, update = msg
             for p in points:
                 ground.receive(p)
-            if update is not None:
+            if update is not None and (update - 1) % count == index:
                 conn.send(("done", _update(ground, update, with_dem, extra_s)))
+            elif update is not None:
+                ground.skip_update()
             ground.forget_behind(l_robot)
     except EOFError:  # the loop has gone
         pass
@@ -234,52 +238,71 @@ def _update(ground, update_id: int, with_dem: bool, extra_s: float = 0.0) -> Upd
 
 
 class GroundWorker:
-    """The loop's side of the ground model's process.
+    """The loop's side of the ground model's processes.
 
     ``receive`` keeps the returns registered in a cycle; ``send`` hands them over at the
     cycle's end with where the robot is and, if one starts, an update's id; ``result``
     is the next update's result (waiting for it if it is not in yet, and saying how long
-    it waited)."""
+    it waited). With ``processes`` > 1 every process holds all the returns and runs every
+    ``processes``-th update, so that updates in flight at once run at once; each update
+    redoes what it would in one process (the same planes, tested)."""
 
-    def __init__(self, plan, cfg: AamrConfig, reach_m: float, with_dem: bool):
+    def __init__(self, plan, cfg: AamrConfig, reach_m: float, with_dem: bool, processes: int = 1):
         from ..model.contacts import uniform_l_grid
 
-        # A fresh interpreter (the loop may hold threads; the caller's script is not
-        # imported again), talking over a socket pair.
-        mine, theirs = socket.socketpair()
+        # Fresh interpreters (the loop may hold threads; the caller's script is not
+        # imported again), each talking over a socket pair; started at once.
         a = time.perf_counter()
-        fd = theirs.fileno()
-        self._proc = subprocess.Popen(
-            [sys.executable, "-c", f"from {__name__} import serve; serve({fd})"],
-            pass_fds=(fd,),
-            stdin=subprocess.DEVNULL,
-        )
-        theirs.close()
-        self._conn = Connection(mine.detach())
-        self._conn.send((plan, cfg, reach_m, with_dem))
+        self._procs, self._conns = [], []
+        for i in range(processes):
+            mine, theirs = socket.socketpair()
+            fd = theirs.fileno()
+            self._procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-c", f"from {__name__} import serve; serve({fd})"],
+                    pass_fds=(fd,),
+                    stdin=subprocess.DEVNULL,
+                )
+            )
+            theirs.close()
+            self._conns.append(Connection(mine.detach()))
+            self._conns[-1].send((plan, cfg, reach_m, with_dem, i, processes))
         pl = plan["l"].to_numpy(float)
         self.planes = KnownPlanes(uniform_l_grid(pl[0], pl[-1], cfg.terrain.plane_step_m))
-        kind, n = self._recv()
-        if kind != "ready" or n != self.planes.l.size:  # pragma: no cover - a bug
-            raise GroundWorkerError(f"the ground model's process started wrongly ({kind}, {n})")
+        for i in range(processes):
+            kind, n = self._recv(i)
+            if kind != "ready" or n != self.planes.l.size:  # pragma: no cover - a bug
+                raise GroundWorkerError(f"the ground model's process started wrongly ({kind}, {n})")
         self.start_s = time.perf_counter() - a
+        self.processes = processes
         self._out: list[dict] = []
+        self._next = 1  # the id of the next update whose result is asked for
         self.held = 0
-        self.rss_mb = float("nan")  # the worker's, as its last update reported it
-        self.peak_rss_mb = 0.0
+        self._rss = [float("nan")] * processes  # each one's, as its last update reported
+        self._peak = [0.0] * processes
+
+    @property
+    def rss_mb(self) -> float:
+        """The processes' resident sets, as their last updates reported them."""
+        known = [r for r in self._rss if np.isfinite(r)]
+        return float(sum(known)) if known else float("nan")
+
+    @property
+    def peak_rss_mb(self) -> float:
+        """The sum of the processes' peaks (at most what they held at once)."""
+        return float(sum(self._peak))
 
     def share_fairly(self) -> bool:
-        """The worker's threads from SCHED_IDLE to the normal policy: for a loop that
-        runs at a real-time priority, which the worker cannot delay any more, so that
-        the worker shares the rest of the machine with the other normal tasks (on one
-        core with the recording, three replays each: 6-17 of 76 updates late at
-        SCHED_IDLE, 6-12 with this; the core is short of time either way, see
-        docs/replay.md). False where the system does not allow it."""
-        pid = self._proc.pid
+        """The workers' threads from SCHED_IDLE to the normal policy: for a loop that
+        runs at a real-time priority, which the workers cannot delay any more, so that
+        they share the rest of the machine with the other normal tasks (on one core
+        with the recording, three replays each: 6-17 of 76 updates late at SCHED_IDLE,
+        6-12 with this, before the view was made cheaper; docs/replay.md). False where
+        the system does not allow it."""
         try:
-            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-            for tid in tids:
-                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            for proc in self._procs:
+                for tid in (int(t) for t in os.listdir(f"/proc/{proc.pid}/task")):
+                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
         except (OSError, AttributeError, ValueError):
             return False
         return True
@@ -289,36 +312,40 @@ class GroundWorker:
             self._out.append({k: points[k] for k in ("x", "y", "z", "t", "scan")})
 
     def send(self, l_robot: float, update: int | None = None) -> None:
-        self._conn.send(("cycle", self._out, float(l_robot), update))
+        buf = pickle.dumps(("cycle", self._out, float(l_robot), update), protocol=5)
+        for conn in self._conns:
+            conn.send_bytes(buf)
         self._out = []
 
     def result(self) -> tuple[UpdateResult, float]:
         """The next update's result, applied to the planes known; the seconds waited."""
+        i = (self._next - 1) % self.processes
         a = time.perf_counter()
-        self._ready()
+        self._ready(i)
         waited = time.perf_counter() - a  # until the result is there; reading it is not
-        kind, res = self._recv()
-        if kind != "done":  # pragma: no cover - a bug
+        kind, res = self._recv(i)
+        if kind != "done" or res.id != self._next:  # pragma: no cover - a bug
             raise GroundWorkerError(f"the ground model's process answered {kind!r}")
+        self._next += 1
         if res.planes["h"].size:
             self.planes.apply(res.lo, res.planes)
         self.held = res.held
-        self.rss_mb = res.rss_mb
-        self.peak_rss_mb = max(self.peak_rss_mb, res.peak_rss_mb)
+        self._rss[i] = res.rss_mb
+        self._peak[i] = max(self._peak[i], res.peak_rss_mb)
         return res, waited
 
-    def _ready(self) -> None:
-        """Wait until the worker's next message has begun to arrive (or it has gone)."""
+    def _ready(self, i: int) -> None:
+        """Wait until process i's next message has begun to arrive (or it has gone)."""
         try:
-            self._conn.poll(None)
+            self._conns[i].poll(None)
         except (EOFError, OSError):
             pass  # _recv says how the worker went
 
-    def _recv(self):
+    def _recv(self, i: int):
         try:
-            msg = self._conn.recv()
+            msg = self._conns[i].recv()
         except (EOFError, ConnectionResetError):
-            code = self._proc.poll()
+            code = self._procs[i].poll()
             raise GroundWorkerError(
                 f"the ground model's process ended unexpectedly (exit code {code})"
             ) from None
@@ -327,13 +354,32 @@ class GroundWorker:
         return msg
 
     def close(self) -> None:
-        try:
-            self._conn.send(("stop",))
-        except (BrokenPipeError, OSError):
-            pass
-        try:
-            self._proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:  # pragma: no cover
-            self._proc.kill()
-            self._proc.wait()
-        self._conn.close()
+        for conn in self._conns:
+            try:
+                conn.send(("stop",))
+            except (BrokenPipeError, OSError):
+                pass
+        for proc in self._procs:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:  # pragma: no cover
+                proc.kill()
+                proc.wait()
+        for conn in self._conns:
+            conn.close()
+
+
+MAX_GROUND_PROCESSES = 8  # each holds every return of its window (about 300 MB)
+
+
+def ground_processes(requested: int | None = None) -> int:
+    """How many ground model processes a replay runs: ``requested``, or two where the
+    replay may use two processors or more (two updates are in flight by default), one
+    on a single processor."""
+    if requested is not None:
+        return requested
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cpus = os.cpu_count() or 1
+    return 2 if cpus >= 2 else 1
