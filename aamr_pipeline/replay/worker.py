@@ -289,7 +289,7 @@ class GroundWorker:
 
     @property
     def peak_rss_mb(self) -> float:
-        """The sum of the processes' peaks (at most what they held at once)."""
+        """The sum of the processes' peaks (no less than what they held at once)."""
         return float(sum(self._peak))
 
     def share_fairly(self) -> bool:
