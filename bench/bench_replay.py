@@ -13,6 +13,8 @@ one at --rate max, its real-time factor, peak memory and each process's resident
 the run goes on (it must not grow with the run). Each replay runs in its own process
 (peak memory is per process).
 
+The sample at --rate max also runs with the ground model in one process, the baseline of
+the two processes a replay runs on two processors (their real-time factors' ratio).
 --quick: the sample at --rate max only.
 
 Usage: python bench/bench_replay.py [--controller NAME] [--long DATASET] [--repeat N]
@@ -35,9 +37,10 @@ if sys.argv[5] == "one":  # the loop and the ground model's process on one core
 from aamr_pipeline.config import load_named
 from aamr_pipeline.replay.run import run_replay
 rate = None if sys.argv[3] == "max" else float(sys.argv[3])
+n = None if sys.argv[8] == "auto" else int(sys.argv[8])
 s = run_replay(sys.argv[1], sys.argv[2], load_named("aamr"), load_named("controllers"),
                sys.argv[4], rate=rate, record=sys.argv[7] == "record",
-               realtime=sys.argv[6] == "fifo")
+               realtime=sys.argv[6] == "fifo", ground_processes=n)
 print(json.dumps(s))
 """
 
@@ -50,8 +53,9 @@ def replay(
     cores: str = "all",
     policy: str = "fifo",
     record: str = "no",
+    processes: str = "auto",
 ) -> dict:
-    args = [str(dataset), str(run), rate, controller, cores, policy, record]
+    args = [str(dataset), str(run), rate, controller, cores, policy, record, processes]
     out = subprocess.run(
         [sys.executable, "-c", ONE, *args],
         capture_output=True,
@@ -68,7 +72,8 @@ def show(title: str, s: dict) -> None:
     print(
         f"\n{title}: {s['log_s']:.1f} s of log in {s['wall_s']:.1f} s, "
         f"real-time factor {s['real_time_factor']:.2f}, peak {s['peak_rss_mb']:.0f} MB "
-        f"(loop {s['peak_rss_mb_loop']:.0f}, ground model {s['peak_rss_mb_ground']:.0f}), "
+        f"(loop {s['peak_rss_mb_loop']:.0f}, ground model {s['peak_rss_mb_ground']:.0f} in "
+        f"{s['ground_processes']} process{'es' if s['ground_processes'] > 1 else ''}), "
         f"cycles past {lat['deadline_ms']:.0f} ms: {lat['cycles_past_deadline']} of "
         f"{lat['cycles']}, ground updates waited for: {s['counts']['updates_waited_for']} of "
         f"{s['counts']['ground_updates']}"
@@ -107,7 +112,13 @@ def main() -> None:
         print(
             f"  offline baseline (aamr run, all five controllers and the report): {offline:.1f} s"
         )
-        runs = [fast]
+        one = replay(BUNDLED, tmp / "max-1", "max", args.controller, processes="1")
+        show("bundled sample, --rate max, the ground model in one process (the baseline)", one)
+        print(
+            f"  real-time factor with {fast['ground_processes']} ground processes against one: "
+            f"{fast['real_time_factor'] / one['real_time_factor']:.2f}x"
+        )
+        runs = [fast, one]
         settings = (
             ("all", "fifo", "no", ""),
             ("one", "fifo", "no", ", the loop and the ground model on one core"),
