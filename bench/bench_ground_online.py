@@ -13,7 +13,7 @@ variant makes every cheaper choice at once. The ground model runs the local plan
 compiled kernels, as the replay's process does (model.ground.use_compiled_kernels); the
 second variant is the default on the NumPy path (the model stage's), the same planes.
 
---quick: the default and one variant, over the analysed window's first metres.
+--quick: the default on both paths (compiled, NumPy), over the analysed window's first metres.
 
 Usage: python bench/bench_ground_online.py [--period 0.2] [--quick] [--work DIR]
 """
@@ -101,7 +101,7 @@ def main() -> None:
         if args.quick:
             t_end = float(np.interp(window[0] + 3.0, plan.l, plan.t)) + 3.0
             points = points[points.t <= t_end]
-            variants = VARIANTS[:3]
+            variants = VARIANTS[:2]
         ref = None
         print(f"an update every {args.period:g} s of log, {len(points)} returns")
         print(

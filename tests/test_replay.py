@@ -276,63 +276,44 @@ def test_replay_writes_its_latency_and_recording(replayed):
     assert (reported > 50).all() and reported.max() <= s["peak_rss_mb_ground"] + 1e-9
 
 
-def test_replay_is_the_same_at_any_rate(replayed, tmp_path, monkeypatch):
+def test_replay_is_the_same_at_any_rate_and_with_any_number_of_ground_processes(
+    replayed, tmp_path, monkeypatch
+):
     """The planes an update publishes are used a fixed 0.4 s of log after it starts,
-    whatever the machine's speed: with the ground model made slow (every update 0.3 s
-    longer in its process, one process, so that the loop waits for most of them) the
-    replay's Table 1 and its controller's legs are those of the replay at full speed, to
-    the last digit."""
+    whatever the machine's speed, and every update redoes what it does in one process:
+    with the ground model made slow (every update 0.3 s longer in its process, so that
+    the loop waits for most of them) and run in three processes, each running every
+    third update (the replays above: two on two processors, one on one), the replay's
+    Table 1, its controller's legs and the planes known at the end are those of the
+    replay at full speed, to the last digit. Each process holds every return, so memory
+    is theirs together."""
     from aamr_pipeline.replay.run import run_replay
+    from aamr_pipeline.replay.worker import ground_processes
 
     monkeypatch.setenv("AAMR_REPLAY_GROUND_DELAY_S", "0.3")
     run, fast = replayed[1]["pfc-stability"]
+    assert fast["ground_processes"] == ground_processes()
     slow = run_replay(
-        BUNDLED, tmp_path / "slow", CFG, load_named("controllers"), record=False, ground_processes=1
+        BUNDLED, tmp_path / "slow", CFG, load_named("controllers"), record=False, ground_processes=3
     )
+    assert slow["ground_processes"] == 3
     waits = [
         pd.read_parquet(r / "replay" / "latency.parquet").wait_s for r in (run, tmp_path / "slow")
     ]
     n = slow["counts"]["ground_updates"]
     assert n == fast["counts"]["ground_updates"] and slow["counts"]["updates_waited_for"] > 0
-    # The loop waited for the worker: it cannot end before the worker's updates have.
-    assert slow["wall_s"] > n * 0.3 and waits[1].sum() > waits[0].sum()
+    # The loop waited for the workers: two updates in flight at most, each 0.3 s longer.
+    assert slow["wall_s"] > n * 0.3 / 2 and waits[1].sum() > waits[0].sum()
     assert slow["latency"]["wait"]["max_ms"] == pytest.approx(waits[1].max() * 1e3)
     for name in ("pfc-stability", "std"):
         table1 = {k: v for k, v in fast["controllers"][name].items() if not k.startswith("solve")}
         assert table1 == {k: slow["controllers"][name][k] for k in table1}
-    a, b = (pd.read_parquet(r / "replay" / "timeseries.parquet") for r in (run, tmp_path / "slow"))
-    pd.testing.assert_frame_equal(a.drop(columns="solve_s"), b.drop(columns="solve_s"))
-
-
-def test_replay_is_the_same_with_any_number_of_ground_processes(replayed, tmp_path):
-    """The ground model in three processes, each running every third update (the
-    replays above: two on two processors, one on one): every update redoes what it does
-    in one process, so the planes known at the end, Table 1 and the legs are the same to
-    the last digit; each process holds every return, so memory is theirs together."""
-    from aamr_pipeline.replay.run import run_replay
-    from aamr_pipeline.replay.worker import ground_processes
-
-    run, one = replayed[1]["pfc-stability"]
-    assert one["ground_processes"] == ground_processes()
-    three = run_replay(
-        BUNDLED,
-        tmp_path / "three",
-        CFG,
-        load_named("controllers"),
-        record=False,
-        ground_processes=3,
-    )
-    assert three["ground_processes"] == 3
-    assert three["counts"]["ground_updates"] == one["counts"]["ground_updates"]
-    for name in ("pfc-stability", "std"):
-        table1 = {k: v for k, v in one["controllers"][name].items() if not k.startswith("solve")}
-        assert table1 == {k: three["controllers"][name][k] for k in table1}
-    for table in ("planes.parquet", "timeseries.parquet"):
-        a, b = (pd.read_parquet(r / "replay" / table) for r in (run, tmp_path / "three"))
+    for table in ("timeseries.parquet", "planes.parquet"):
+        a, b = (pd.read_parquet(r / "replay" / table) for r in (run, tmp_path / "slow"))
         cols = [c for c in a.columns if c != "solve_s"]
         pd.testing.assert_frame_equal(a[cols], b[cols])
-    per_process = one["peak_rss_mb_ground"] / one["ground_processes"]
-    assert three["peak_rss_mb_ground"] > 2.0 * per_process
+    per_process = fast["peak_rss_mb_ground"] / fast["ground_processes"]
+    assert slow["peak_rss_mb_ground"] > 2.0 * per_process
 
 
 def _copy_dataset(dst):
