@@ -5,6 +5,11 @@ speed-up is the ratio of the two wall times, measured in this one call. Beside e
 batch: the CPU the whole machine spent meanwhile (cores busy on average), each
 dataset's task and what is left of the wall time (cluster start-up, hand-over).
 
+Then the ceiling of any 2-worker scheme on this machine: the same datasets as
+independent `aamr run --force` commands (no Dask), one at a time and then in two lanes
+at once; the ratio of those walls is what two processes gain over one when nothing is
+shared but the machine (its cores, caches and memory bandwidth).
+
 --quick: one copy of the bundled sample, analysed over a 2.5 m window.
 
 Usage: python bench/bench_batch.py [--datasets 4] [--length 3] [--quick] [--work DIR]
@@ -62,6 +67,33 @@ def batch(root: Path, out: Path, workers: int) -> float:
     return wall
 
 
+def aamr_run_lanes(datasets: list[Path], out: Path, lanes: int) -> float:
+    """Wall time of `aamr run DS --out OUT/<lane>-<k> --force` for every dataset, in
+    ``lanes`` concurrent lanes (dataset k in lane k % lanes, each lane one command after
+    the other)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    aamr = Path(sys.executable).with_name("aamr")
+    exe = str(aamr) if aamr.exists() else "aamr"
+
+    def lane(i: int) -> None:
+        for k, ds in enumerate(datasets):
+            if k % lanes == i:
+                run = out / f"{i}-{k}"
+                proc = subprocess.run(
+                    [exe, "run", str(ds), "--out", str(run), "--force"],
+                    capture_output=True,
+                    text=True,
+                )
+                if proc.returncode != 0:
+                    sys.exit(f"aamr run {ds} failed:\n{proc.stderr[-3000:]}")
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=lanes) as pool:
+        list(pool.map(lane, range(lanes)))
+    return time.perf_counter() - t0
+
+
 def busy_s(t) -> float:
     """The machine's CPU seconds not idle (psutil.cpu_times)."""
     return t.user + t.nice + t.system + getattr(t, "irq", 0.0) + getattr(t, "softirq", 0.0)
@@ -80,7 +112,15 @@ def main() -> None:
             else:
                 synth(root / f"lane-{k}", scenario="random", seed=k, length_m=args.length)
         walls = {n: batch(root, tmp / f"runs-{n}", n) for n in (1, 2)}
+        datasets = sorted(root.iterdir())  # --quick: one, so the second lane is idle
+        alone = {n: aamr_run_lanes(datasets, tmp / f"alone-{n}", n) for n in (1, 2)}
     print(f"speed-up with 2 workers: {walls[1] / walls[2]:.2f}x (ideal 2.00x on 2 cores)")
+    print(
+        f"the same {len(datasets)} datasets as independent `aamr run` commands: one at a "
+        f"time {alone[1]:.1f} s, two at a time {alone[2]:.1f} s: {alone[1] / alone[2]:.2f}x "
+        f"(two processes against one, sharing only the machine); the batch reaches "
+        f"{(walls[1] / walls[2]) / (alone[1] / alone[2]):.0%} of that"
+    )
 
 
 if __name__ == "__main__":
