@@ -90,12 +90,10 @@ def main() -> None:
     repeat = 2 if args.quick else args.repeat
     with work_dir(args.work) as tmp:
         run = tmp / "run"
-        if not (run / "report").is_dir():
-            # --quick: the ingest only, and the rows that need no more.
-            stages = (
-                ["ingest", str(BUNDLED), "--out"] if args.quick else ["run", str(BUNDLED), "--out"]
-            )
-            subprocess.run(aamr(*stages, str(run)), check=True, capture_output=True)
+        # --quick: the ingest only, and the rows that need no more (`aamr run` skips
+        # the stages a reused --work folder has up to date).
+        stages = ["ingest", str(BUNDLED), "--out"] if args.quick else ["run", str(BUNDLED), "--out"]
+        subprocess.run(aamr(*stages, str(run)), check=True, capture_output=True)
         formats = ("rosbag1",) if args.quick else ("rosbag1", "rosbag2-mcap")
         bags = {
             fmt: synth(tmp / fmt, quick=True, format=fmt, scenario="flat", length_m=2.0)

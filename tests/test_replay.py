@@ -543,7 +543,9 @@ def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path):
         pass
     ccfg = load_named("controllers")
     for realtime, want in ((True, allowed), (False, "normal")):
+        # An update every 0.8 s: the scheduling does not depend on it, the test's time does.
         s = run_replay(BUNDLED, tmp_path / str(realtime), CFG, ccfg, rate=50.0,
+                       ground_update_s=0.8, ground_latency_s=None,
                        realtime=realtime, record=False)  # fmt: skip
         assert s["loop_scheduling"] == want, realtime
     assert os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER
