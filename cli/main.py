@@ -720,7 +720,8 @@ def replay(
 
         # A line, not rich's spinner: the spinner's thread would take the interpreter's
         # lock from the loop a dozen times a second.
-        console.print(f"replaying {dataset} ({rate}x) ...")
+        pace = "as fast as it goes" if speed is None else f"at {speed:g}x real time"
+        console.print(f"replaying {dataset} {pace} ...")
         s = run_replay(
             dataset,
             out,

@@ -364,6 +364,7 @@ def test_aamr_replay_from_the_command_line(tmp_path):
     out = tmp_path / "run"
     proc = aamr("replay", str(BUNDLED), "--out", str(out), "--rate", "max")
     assert "cycles past the 20 ms deadline" in proc.stderr and "Table 1" in proc.stderr
+    assert "as fast as it goes" in proc.stderr
     files = {p.name for p in (out / "replay").iterdir()}
     assert files == {
         "latency.parquet",
