@@ -45,6 +45,7 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_synth.py
 	$(PY) bench/bench_ingest.py
 	$(PY) bench/bench_model.py
+	$(PY) bench/bench_pipeline.py
 	$(PY) bench/bench_simulate.py
 	$(PY) bench/bench_pfc_policies.py
 	$(PY) bench/bench_pfc_nmpc.py

@@ -87,6 +87,14 @@ class Result:
         return None if v is None else v * 1e3
 
 
+def cli_argv(code: Path) -> list[str]:
+    """How the tree at ``code`` starts its command line: ``python -m cli``, or, in the
+    revisions that kept the CLI inside the package, its main() from there."""
+    if (code / "cli" / "__main__.py").is_file():
+        return [sys.executable, "-m", "cli"]
+    return [sys.executable, "-c", "from aamr_pipeline.cli.main import main; main()"]
+
+
 def run_stage(code: Path, args: list[str]) -> Stage:
     """One CLI command in a fresh process with ``code`` first on the path: its wall
     time, CPU time and peak RSS (os.wait4: this child's own usage)."""
@@ -94,7 +102,7 @@ def run_stage(code: Path, args: list[str]) -> Stage:
     env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in path if p)}
     t0 = time.perf_counter()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli", *args],
+        [*cli_argv(code), *args],
         cwd=code,
         env=env,
         stdout=subprocess.DEVNULL,

@@ -23,6 +23,8 @@ BENCHES = [
     ("bench_table1.py", "sensitivity"),
     ("bench_stability_ceiling.py",),
     ("bench_ingest.py",),
+    ("bench_pipeline.py",),
+    ("bench_startup.py",),
     ("bench_replay.py",),
     ("bench_export.py",),
     ("bench_rosbag.py",),
@@ -34,7 +36,6 @@ BENCHES = [
     ("bench_table1.py", "seeds"),
     ("bench_qp.py",),
     ("bench_ground_online.py",),
-    ("bench_startup.py",),
 ]
 # Needs the `bench` extra (casadi), which `make test` does not install: its own test.
 NMPC = ("bench_pfc_nmpc.py",)

@@ -1,0 +1,120 @@
+"""The whole pipeline per kilometre: `aamr ingest`, `model`, `simulate` and `report` of
+the 1 km synthetic run (`aamr synth --scenario random --seed 1 --length 1000`, the
+dataset bench/bench_ingest.py makes under runs/bench/), each command a fresh process as
+a user runs them one after the other: wall time, CPU time (user + system), peak memory
+(the command's resident set) and each stage's share of the four commands' wall time,
+scaled to a kilometre of trajectory (the range of theta(l) in the model's manifest). Then `aamr run` of the same dataset into
+a new run directory (the four stages in one process).
+
+Beside them, in this one run and on the same dataset, a baseline revision's code
+(default BASELINE: the revision the throughput work started from), taken from this
+checkout's git history with its own configs/; --baseline none runs the new code alone.
+
+--quick: the bundled sample, the new code only.
+
+Usage: python bench/bench_pipeline.py [--length 1000] [--baseline REV|none] [--quick]
+       [--work DIR]
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench_model import Stage, baseline_tree, run_stage
+from benchkit import BUNDLED, ROOT, parser, work_dir
+
+from aamr_pipeline.rundir import RunDir
+
+BASELINE = "1cd64bf"
+STAGES = ("ingest", "model", "simulate", "report")
+
+
+@dataclass
+class Pipeline:
+    name: str
+    stages: dict[str, Stage]
+    whole: Stage  # `aamr run`
+    length_m: float
+
+    def per_km(self, seconds: float) -> float:
+        return seconds * 1000.0 / self.length_m
+
+
+def measure(name: str, code: Path, dataset: Path, runs: Path) -> Pipeline:
+    """The four commands one after the other, then `aamr run`, with the code at ``code``
+    and its own configs."""
+    robot = ["--robot-config", str(code / "configs" / "aamr.toml")]
+    controllers = ["--controllers-config", str(code / "configs" / "controllers.toml")]
+    run = runs / f"{name}-stages"
+    args = {
+        "ingest": ["ingest", str(dataset), "--out", str(run), *robot],
+        "model": ["model", str(run), *robot],
+        "simulate": ["simulate", str(run), *robot, *controllers],
+        "report": ["report", str(run)],
+    }
+    stages = {s: run_stage(code, args[s]) for s in STAGES}
+    l0, l1 = RunDir(run).manifest("model")["planes"]["l_range_m"]
+    whole = run_stage(
+        code, ["run", str(dataset), "--out", str(runs / f"{name}-run"), *robot, *controllers]
+    )
+    return Pipeline(name, stages, whole, l1 - l0)
+
+
+def report(results: list[Pipeline]) -> None:
+    for p in results:
+        total = sum(s.wall_s for s in p.stages.values())
+        cpu = sum(s.cpu_s for s in p.stages.values())
+        peak = max(p.stages.values(), key=lambda s: s.peak_mb)
+        peak_stage = next(k for k, s in p.stages.items() if s is peak)
+        print(f"{p.name}: {p.length_m:.0f} m of trajectory (the range of theta(l)); per km:")
+        for k, s in p.stages.items():
+            print(
+                f"  {k:<9} {p.per_km(s.wall_s):7.1f} s wall ({s.wall_s / total:4.0%}), "
+                f"CPU {p.per_km(s.cpu_s):7.1f} s, peak {s.peak_mb / 1024:5.2f} GB"
+            )
+        print(
+            f"  four commands {p.per_km(total):.1f} s wall, CPU {p.per_km(cpu):.1f} s, peak "
+            f"{peak.peak_mb / 1024:.2f} GB ({peak_stage}); `aamr run` "
+            f"{p.per_km(p.whole.wall_s):.1f} s wall, CPU {p.per_km(p.whole.cpu_s):.1f} s, "
+            f"peak {p.whole.peak_mb / 1024:.2f} GB"
+        )
+    if len(results) == 2:
+        old, new = results
+        four = [sum(s.wall_s for s in p.stages.values()) for p in results]
+        print(
+            f"new against old: the four commands {four[0] / four[1]:.2f}x faster, `aamr run` "
+            f"{old.whole.wall_s / new.whole.wall_s:.2f}x; per stage: "
+            + ", ".join(f"{k} {old.stages[k].wall_s / new.stages[k].wall_s:.2f}x" for k in STAGES)
+        )
+
+
+def main() -> None:
+    ap = parser(__doc__)
+    ap.add_argument("--length", type=float, default=1000.0)
+    ap.add_argument(
+        "--baseline",
+        default=None,
+        help=f"git revision to compare with (default {BASELINE}; --quick: none), or 'none'",
+    )
+    args = ap.parse_args()
+    rev = args.baseline or ("none" if args.quick else BASELINE)
+    with work_dir(args.work, None if args.quick else ROOT / "runs" / "bench") as work:
+        ds = BUNDLED if args.quick else work / f"random-{args.length:g}"
+        if not (ds / "dataset.toml").is_file():
+            sys.exit(f"{ds}: missing; run bench/bench_ingest.py first (it makes the dataset)")
+        with tempfile.TemporaryDirectory(dir=work) as tmp:
+            tmp = Path(tmp)
+            results = []
+            old = baseline_tree(rev, tmp) if rev != "none" else None
+            if old is not None:
+                results.append(measure("old", old, ds, tmp))
+            results.append(measure("new", ROOT, ds, tmp))
+    print(f"dataset {ds.name}; baseline {rev}")
+    report(results)
+
+
+if __name__ == "__main__":
+    main()
