@@ -3,8 +3,9 @@ the 1 km synthetic run (`aamr synth --scenario random --seed 1 --length 1000`, t
 dataset bench/bench_ingest.py makes under runs/bench/), each command a fresh process as
 a user runs them one after the other: wall time, CPU time (user + system), peak memory
 (the command's resident set) and each stage's share of the four commands' wall time,
-scaled to a kilometre of trajectory (the range of theta(l) in the model's manifest). Then `aamr run` of the same dataset into
-a new run directory (the four stages in one process).
+scaled to a kilometre of trajectory (the range of theta(l) in the model's manifest).
+Then `aamr run` of the same dataset into a new run directory (the four stages in one
+process).
 
 Beside them, in this one run and on the same dataset, a baseline revision's code
 (default BASELINE: the revision the throughput work started from), taken from this
@@ -18,6 +19,7 @@ Usage: python bench/bench_pipeline.py [--length 1000] [--baseline REV|none] [--q
 
 from __future__ import annotations
 
+import json
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -56,11 +58,18 @@ def measure(name: str, code: Path, dataset: Path, runs: Path) -> Pipeline:
         "report": ["report", str(run)],
     }
     stages = {s: run_stage(code, args[s]) for s in STAGES}
-    l0, l1 = RunDir(run).manifest("model")["planes"]["l_range_m"]
     whole = run_stage(
         code, ["run", str(dataset), "--out", str(runs / f"{name}-run"), *robot, *controllers]
     )
-    return Pipeline(name, stages, whole, l1 - l0)
+    return Pipeline(name, stages, whole, trajectory_m(run))
+
+
+def trajectory_m(run: Path) -> float:
+    """The range of theta(l) the model stage wrote (its manifest, read as JSON: an older
+    revision's manifest has fewer keys than this checkout's RunDir asks of one)."""
+    m = json.loads((RunDir(run).folder("model") / "manifest.json").read_text())
+    l0, l1 = m["planes"]["l_range_m"]
+    return l1 - l0
 
 
 def report(results: list[Pipeline]) -> None:
