@@ -5,10 +5,10 @@ speed-up is the ratio of the two wall times, measured in this one call. Beside e
 batch: the CPU the whole machine spent meanwhile (cores busy on average), each
 dataset's task and what is left of the wall time (cluster start-up, hand-over).
 
-Then the ceiling of any 2-worker scheme on this machine: the same datasets as
-independent `aamr run --force` commands (no Dask), one at a time and then in two lanes
-at once; the ratio of those walls is what two processes gain over one when nothing is
-shared but the machine (its cores, caches and memory bandwidth).
+Then, for comparison, the same datasets as independent `aamr run --force` commands (no
+Dask), one at a time and then in two lanes at once: the ratio of those walls is what two
+processes gain over one when they share nothing but the machine (its cores, caches and
+memory bandwidth), each command paying its own interpreter and imports.
 
 --quick: one copy of the bundled sample, analysed over a 2.5 m window.
 
