@@ -27,6 +27,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .cores import cores
 from .errors import AamrError
 from .interrupts import honour
 
@@ -307,7 +308,7 @@ def sha256_files(paths) -> list[str]:
         return [sha256_file(p) for p in paths]
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+    with ThreadPoolExecutor(max_workers=min(2, cores())) as pool:
         return list(pool.map(sha256_file, paths))
 
 

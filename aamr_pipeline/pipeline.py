@@ -16,6 +16,7 @@ address. A failing dataset is reported with its error and does not stop the othe
 from __future__ import annotations
 
 import csv
+import os
 import time
 import traceback
 from dataclasses import dataclass
@@ -23,6 +24,8 @@ from pathlib import Path
 
 from .config import AamrConfig, ControllersConfig, to_plain
 from .control.registry import CONTROLLERS
+from .cores import ENV as CORES_ENV
+from .cores import share as cores_share
 from .errors import AamrError, ConfigError, DataError
 from .io import atomic_path, sweep_stale
 from .preflight import dataset_folder
@@ -146,9 +149,14 @@ def _task(
     force: bool,
     export: bool = False,
     crs: str | None = None,
+    cores: int | None = None,
 ) -> dict:
-    """One dataset on a worker: never raises, so one failure cannot stop the batch."""
+    """One dataset on a worker: never raises, so one failure cannot stop the batch.
+    ``cores``: the worker's share of its machine, for the threads of its own work
+    (aamr_pipeline.cores), unless the worker's environment names one."""
     t0 = time.perf_counter()
+    if cores is not None:
+        os.environ.setdefault(CORES_ENV, str(cores))
     try:
         cfg = AamrConfig.model_validate(cfg_plain)
         ccfg = ControllersConfig.model_validate(ccfg_plain)
@@ -171,6 +179,28 @@ def _task(
             "error": f"{type(err).__name__}: {err}\n{traceback.format_exc()}",
             "seconds": time.perf_counter() - t0,
         }
+
+
+def _lost(dataset: Path, run: Path, err: Exception, started: float) -> dict:
+    """The row of a dataset whose task never returned: its worker process died under
+    it (killed, out of memory, crashed) as many times as the scheduler allows
+    (``distributed.scheduler.allowed-failures``), or the scheduler lost it."""
+    from distributed.scheduler import KilledWorker
+
+    if isinstance(err, KilledWorker):
+        why = (
+            "the worker process running it died (killed, out of memory or crashed) "
+            f"{err.allowed_failures + 1} time(s)"
+        )
+    else:
+        why = f"its task was lost ({type(err).__name__}: {err})"
+    return {
+        "dataset": str(dataset),
+        "run": str(run),
+        "status": "failed",
+        "error": why,
+        "seconds": time.perf_counter() - started,
+    }
 
 
 METRICS = ("dh_max_m", "roll_max_deg", "dgamma_max_deg", "beta_min_deg", "stability_increment_pct")
@@ -223,31 +253,43 @@ def run_batch(
             raise ConfigError(f"--crs / [export] crs: {err}") from None
     if scheduler:
         client = connect(scheduler, tls=tls)
-        cluster = None
+        cluster, share = None, None  # the workers' machines are theirs to share
     else:
         cluster, client = local_cluster(workers, dashboard=dashboard)
+        share = cores_share(workers)  # two workers on two cores: one core each
         if dashboard and on_dashboard:
             on_dashboard(cluster.dashboard_link)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     try:
-        futures = [
-            client.submit(
+        cfg_plain, ccfg_plain = to_plain(cfg), to_plain(ccfg)
+        of = {}  # task key -> dataset
+
+        def submit(d: Path):
+            fut = client.submit(
                 _task,
-                str(d),
-                str(out / d.name),
-                to_plain(cfg),
-                to_plain(ccfg),
-                force,
-                export,
-                crs,
+                *(str(d), str(out / d.name), cfg_plain, ccfg_plain, force, export, crs, share),
                 key=f"aamr-{d.name}",
                 pure=False,
             )
-            for d in datasets
-        ]
-        for fut in as_completed(futures):
-            res = fut.result()
+            of[fut.key] = d
+            return fut
+
+        # The batch's own cluster gets a dataset per worker and the next as one ends, so
+        # that a worker holds only the dataset it runs: one that dies (out of memory,
+        # killed) counts against that dataset alone. A running scheduler gets them all.
+        waiting = list(datasets)
+        first = len(waiting) if cluster is None else workers
+        done = as_completed([submit(d) for d in waiting[:first]])
+        waiting = waiting[first:]
+        started = time.perf_counter()
+        for fut in done:
+            if waiting:
+                done.add(submit(waiting.pop(0)))
+            try:
+                res = fut.result()
+            except Exception as err:  # noqa: BLE001 (the task itself never raises)
+                res = _lost(of[fut.key], out / of[fut.key].name, err, started)
             rows.append(res)
             if on_result:
                 on_result(res)

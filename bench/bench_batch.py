@@ -5,6 +5,13 @@ speed-up is the ratio of the two wall times, measured in this one call. Beside e
 batch: the CPU the whole machine spent meanwhile (cores busy on average), each
 dataset's task and what is left of the wall time (cluster start-up, hand-over).
 
+A worker keeps its share of the machine's cores busy with its own threads (one worker
+on two cores: both, for the model's tiles and hashing), so one worker already keeps
+more than one core busy. The speed-up is then (CPU of one worker / CPU of two) x (cores
+busy with two / cores busy with one), and the most two workers could reach at the CPU
+one spends is 2 / (cores busy with one). The bench also runs one worker held to one
+core (AAMR_CORES=1): two workers against it are the batch's scaling per core.
+
 Then, for comparison, the same datasets as independent `aamr run --force` commands (no
 Dask), one at a time and then in two lanes at once: the ratio of those walls is what two
 processes gain over one when they share nothing but the machine (its cores, caches and
@@ -39,17 +46,20 @@ def quick_copy(dest: Path) -> None:
     toml.write_text(text, encoding="utf-8")
 
 
-def batch(root: Path, out: Path, workers: int) -> float:
-    """`aamr batch ROOT --out OUT --workers N --force`; prints its figures, returns its
-    wall time."""
+def batch(root: Path, out: Path, workers: int, cores: int | None = None) -> tuple:
+    """`aamr batch ROOT --out OUT --workers N --force` (``cores``: AAMR_CORES); prints
+    its figures, returns its wall time, the machine's CPU and cores busy."""
+    import os
+
     import psutil
 
     aamr = Path(sys.executable).with_name("aamr")
     cmd = [str(aamr) if aamr.exists() else "aamr", "batch", str(root), "--out", str(out)]
     c0 = busy_s(psutil.cpu_times())
     t0 = time.perf_counter()
+    env = os.environ | ({"AAMR_CORES": str(cores)} if cores else {})
     proc = subprocess.run(
-        [*cmd, "--workers", str(workers), "--force"], capture_output=True, text=True
+        [*cmd, "--workers", str(workers), "--force"], capture_output=True, text=True, env=env
     )
     wall = time.perf_counter() - t0
     cpu = busy_s(psutil.cpu_times()) - c0
@@ -58,13 +68,14 @@ def batch(root: Path, out: Path, workers: int) -> float:
         sys.exit(f"aamr batch ({workers} workers) failed:\n{proc.stderr[-3000:]}")
     tasks = [float(r["seconds"]) for r in rows]
     rest = wall - sum(tasks) / min(workers, len(tasks))  # the tasks spread evenly
+    held = f" held to {cores} core(s)" if cores else ""
     print(
-        f"{workers} worker(s): {len(rows)} datasets in {wall:.1f} s; machine CPU "
+        f"{workers} worker(s){held}: {len(rows)} datasets in {wall:.1f} s; machine CPU "
         f"{cpu:.1f} s ({cpu / wall:.2f} cores busy on average); each dataset's task (s): "
         f"{', '.join(f'{t:.1f}' for t in tasks)}; the rest (interpreter, cluster start-up, "
         f"hand-over) {rest:.1f} s"
     )
-    return wall
+    return wall, cpu, cpu / wall
 
 
 def aamr_run_lanes(datasets: list[Path], out: Path, lanes: int) -> float:
@@ -111,10 +122,21 @@ def main() -> None:
                 quick_copy(root / f"lane-{k}")
             else:
                 synth(root / f"lane-{k}", scenario="random", seed=k, length_m=args.length)
-        walls = {n: batch(root, tmp / f"runs-{n}", n) for n in (1, 2)}
+        runs = {n: batch(root, tmp / f"runs-{n}", n) for n in (1, 2)}
+        runs["1c"] = batch(root, tmp / "runs-1c", 1, cores=1)
         datasets = sorted(root.iterdir())  # --quick: one, so the second lane is idle
         alone = {n: aamr_run_lanes(datasets, tmp / f"alone-{n}", n) for n in (1, 2)}
-    print(f"speed-up with 2 workers: {walls[1] / walls[2]:.2f}x (ideal 2.00x on 2 cores)")
+    (w1, c1, u1), (w2, c2, u2), (w1c, _, u1c) = runs[1], runs[2], runs["1c"]
+    print(
+        f"speed-up with 2 workers: {w1 / w2:.2f}x = (CPU {c1:.1f} / {c2:.1f} s) x (cores busy "
+        f"{u2:.2f} / {u1:.2f}) = {c1 / c2:.2f} x {u2 / u1:.2f}; at one worker's CPU two "
+        f"could reach at most 2 / {u1:.2f} = {2 / u1:.2f}x"
+    )
+    print(
+        f"against one worker held to one core ({w1c:.1f} s, {u1c:.2f} cores busy): "
+        f"{w1c / w2:.2f}x (ideal 2.00x on 2 cores)"
+    )
+    walls = {1: w1, 2: w2}
     print(
         f"the same {len(datasets)} datasets as independent `aamr run` commands: one at a "
         f"time {alone[1]:.1f} s, two at a time {alone[2]:.1f} s: {alone[1] / alone[2]:.2f}x "

@@ -249,6 +249,60 @@ def test_killed_batch_resumes_without_redoing_finished_work(batch_root, tmp_path
     assert not list(out.rglob(".*.tmp-*"))  # nothing half-written left behind
 
 
+def test_a_worker_killed_under_its_dataset_fails_that_dataset_alone(batch_root, tmp_path):
+    """The worker process running a dataset is killed (as the kernel's out-of-memory
+    killer does), with the scheduler allowed no retry: that dataset is listed as failed
+    with the reason, the next runs on the worker its nanny restarts, batch.csv is
+    written and the exit status is 1, with no traceback."""
+    import psutil
+
+    root = tmp_path / "root"
+    root.mkdir()
+    for name in ("lane-a", "lane-b"):
+        shutil.copytree(batch_root / name, root / name)
+    out = tmp_path / "runs"
+    env = os.environ | {"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}
+    argv = [sys.executable, "-m", "cli", "batch", str(root), "--out", str(out)]
+    proc = subprocess.Popen(
+        [*argv, "--workers", "1"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    killed = None
+    try:
+        deadline = time.time() + 120
+        while killed is None and time.time() < deadline:
+            begun = [p.name for p in out.iterdir() if p.is_dir()] if out.is_dir() else []
+            if begun:  # the first dataset's run directory: its task is running
+                workers = [
+                    c
+                    for c in psutil.Process(proc.pid).children(recursive=True)
+                    if "resource_tracker" not in " ".join(c.cmdline())
+                ]
+                assert len(workers) == 1, [c.cmdline() for c in workers]
+                workers[0].kill()
+                killed = begun[0]
+            time.sleep(0.05)
+        assert killed is not None, "no dataset started"
+        stdout, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 1, stderr
+    assert "Traceback" not in stderr
+    assert f"{killed}: failed" in stderr and "the worker process running it died" in stderr
+    rows = (out / "batch.csv").read_text().splitlines()
+    status = {r.split(",")[0]: r.split(",")[1] for r in rows[1:]}
+    other = "lane-b" if killed == "lane-a" else "lane-a"
+    assert status == {killed: "failed", other: "ok"}, rows
+    assert (out / other / "report" / "recording.rrd").is_file()
+
+
 def test_a_killed_writers_leftovers_are_swept_by_the_next_writer(tmp_path):
     """Temporary outputs name their writer (host, process): the next writer of the same
     output removes those of processes that are gone, and leaves live ones and other
@@ -274,6 +328,28 @@ def test_a_killed_writers_leftovers_are_swept_by_the_next_writer(tmp_path):
     assert live.exists() and other.exists()
     assert (out / "x").read_text() == "done"
     assert (tmp_path / "fingerprint.json").read_text() == "{}"
+
+
+def test_each_local_worker_gets_its_share_of_the_machines_cores(monkeypatch, tmp_path):
+    """AAMR_CORES narrows the cores a process's own threads may use (never past its
+    affinity); a local batch's task sets its worker's share unless the environment
+    already names one."""
+    from aamr_pipeline import cores as c
+    from aamr_pipeline.pipeline import _task
+
+    monkeypatch.setattr(c.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
+    monkeypatch.delenv(c.ENV, raising=False)
+    assert c.available() == 4 and c.cores() == 4
+    assert [c.share(n) for n in (1, 2, 3, 4, 8)] == [4, 2, 1, 1, 1]
+    for value, expect in (("1", 1), ("3", 3), ("99", 4), ("0", 4), ("-2", 4), ("two", 4)):
+        monkeypatch.setenv(c.ENV, value)
+        assert c.cores() == expect, value
+    monkeypatch.delenv(c.ENV)
+    row = _task(str(tmp_path / "no-dataset"), str(tmp_path / "run"), {}, {}, False, cores=2)
+    assert row["status"] == "failed" and c.cores() == 2  # the task ran with its share
+    monkeypatch.setenv(c.ENV, "1")  # the user's own setting is kept
+    _task(str(tmp_path / "no-dataset"), str(tmp_path / "run"), {}, {}, False, cores=2)
+    assert c.cores() == 1
 
 
 def test_the_batch_cluster_refuses_a_plain_client_and_serves_no_dashboard():

@@ -21,13 +21,13 @@ r = z - ground(x, y) (bilinear):
 
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..config import AamrConfig
+from ..cores import cores
 from ..model.ground import _bands, band_blocks, build_dem, grid_extent
 
 UNCLASSIFIED, GROUND, LOW_VEG, MEDIUM_VEG, HIGH_VEG, OBSTACLE, NOISE = 1, 2, 3, 4, 5, 6, 7
@@ -86,7 +86,7 @@ def classify(cloud, cfg: AamrConfig) -> Classes:
 
     # The tiles' grids on threads (as the model stage's); a return takes the first tile
     # (in l) with ground under it, whatever order the threads finish in.
-    workers = max(1, min(_WORKERS, len(tiles), os.cpu_count() or 1))
+    workers = max(1, min(_WORKERS, len(tiles), cores()))
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for (_, idx), (r, band, ok) in zip(
             tiles, pool.map(one, [idx for _, idx in tiles]), strict=True

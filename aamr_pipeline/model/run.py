@@ -7,7 +7,6 @@ last; a failure leaves any previous RUN/model/ as it was.
 
 from __future__ import annotations
 
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ import pyarrow as pa
 from scipy import ndimage
 
 from ..config import AamrConfig, to_plain
+from ..cores import cores
 from ..errors import DataError
 from ..io import write_ply_meshes
 from ..rundir import RunDir, StageWriter, dem_writer, stage_config
@@ -432,7 +432,7 @@ def _model_tiles(tiles, cloud: Cloud, cfg: AamrConfig, p: GroundParams, timings:
         )
         return r, own
 
-    workers = max(1, min(_WORKERS, len(tiles), os.cpu_count() or 1))
+    workers = max(1, min(_WORKERS, len(tiles), cores()))
     results = []
     with ThreadPoolExecutor(max_workers=workers) as pool:
         for k, (r, own) in enumerate(pool.map(one, tiles)):

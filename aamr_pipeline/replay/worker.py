@@ -378,8 +378,6 @@ def ground_processes(requested: int | None = None) -> int:
     on a single processor."""
     if requested is not None:
         return requested
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        cpus = os.cpu_count() or 1
-    return 2 if cpus >= 2 else 1
+    from ..cores import available
+
+    return 2 if available() >= 2 else 1
