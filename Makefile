@@ -50,6 +50,7 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_pfc_policies.py
 	$(PY) bench/bench_pfc_nmpc.py
 	$(PY) bench/bench_qp.py
+	$(PY) bench/bench_cores.py
 	$(PY) bench/bench_batch.py
 	$(PY) bench/bench_startup.py
 	$(PY) bench/bench_table1.py
