@@ -34,7 +34,6 @@ from ..robot.model import (
     tipover_angles,
 )
 from ..rundir import TIMESERIES, TRUTH_PLANES, RunDir, read_table, stage_config
-from .ceiling import stability_ceiling
 
 
 def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.0):
@@ -310,6 +309,8 @@ def series_table(name: str, ctx: Context, s: dict) -> pd.DataFrame:
 
 def ceiling_summary(plant_terrain: dict, t_grid, cfg: AamrConfig, dh_m: float) -> dict:
     """The stability ceiling (simulate.ceiling) for clearance errors up to ``dh_m``."""
+    from .ceiling import stability_ceiling  # scipy.ndimage: only when it is asked for
+
     c = stability_ceiling(plant_terrain, cfg.simulation.step_s, cfg.robot, cfg.contact, dh_m)
     return {
         "beta_min_deg": float(np.degrees(c["beta_min_rad"])),
