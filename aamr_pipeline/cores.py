@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import os
 
+from .errors import ConfigError
+
 ENV = "AAMR_CORES"
 
 
@@ -24,13 +26,18 @@ def available() -> int:
 
 
 def cores() -> int:
-    """The cores this process may keep busy: ``AAMR_CORES`` when it is a positive whole
-    number no larger than :func:`available`, else :func:`available`."""
+    """The cores this process may keep busy: :func:`available`, or ``AAMR_CORES`` when
+    it is set and smaller. A value that is no positive whole number is refused
+    (ConfigError), not ignored."""
     n = available()
     value = os.environ.get(ENV, "").strip()
-    if value.isdigit() and int(value) > 0:
-        return min(n, int(value))
-    return n
+    if not value:
+        return n
+    if not value.isdigit() or int(value) < 1:
+        raise ConfigError(
+            f"{ENV}={os.environ[ENV]!r}: not a number of cores (a whole number, 1 or more)"
+        )
+    return min(n, int(value))
 
 
 def share(workers: int) -> int:

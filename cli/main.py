@@ -67,6 +67,12 @@ def _main(
 ) -> None:
     """aamr: ingest -> model -> simulate -> report."""
     _STATE["debug"] = debug
+    from aamr_pipeline.cores import cores
+
+    try:
+        cores()  # AAMR_CORES, refused before any work when it is no number of cores
+    except AamrError as err:
+        _fail(str(err))
     if not debug:
         # Warnings of the libraries (numpy's RuntimeWarnings, above all) are no message
         # to a user: they would add lines beside the one that names a problem. The

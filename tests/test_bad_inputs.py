@@ -910,3 +910,16 @@ def test_a_truncated_truth_terrain_is_named_by_preview(small_native, tmp_path):
     proc = aamr("preview", str(ds), "--out", str(out), check=False)
     _refused(proc, str(npz))
     assert not out.exists()
+
+
+@pytest.mark.parametrize("value", ["two", "0", "-1", "1.5"])
+def test_a_core_count_that_is_no_number_is_refused_before_any_work(
+    small_native, tmp_path, monkeypatch, value
+):
+    """AAMR_CORES (the cores a command's own threads may use) that is no whole number of
+    1 or more: exit 2, one line naming it, before anything is written."""
+    monkeypatch.setenv("AAMR_CORES", value)
+    run = tmp_path / "run"
+    proc = aamr("ingest", str(small_native), "--out", str(run), check=False)
+    _refused(proc, f"AAMR_CORES={value!r}")
+    assert "not a number of cores" in proc.stderr and not run.exists()

@@ -335,15 +335,20 @@ def test_each_local_worker_gets_its_share_of_the_machines_cores(monkeypatch, tmp
     affinity); a local batch's task sets its worker's share unless the environment
     already names one."""
     from aamr_pipeline import cores as c
+    from aamr_pipeline.errors import ConfigError
     from aamr_pipeline.pipeline import _task
 
     monkeypatch.setattr(c.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
     monkeypatch.delenv(c.ENV, raising=False)
     assert c.available() == 4 and c.cores() == 4
     assert [c.share(n) for n in (1, 2, 3, 4, 8)] == [4, 2, 1, 1, 1]
-    for value, expect in (("1", 1), ("3", 3), ("99", 4), ("0", 4), ("-2", 4), ("two", 4)):
+    for value, expect in (("1", 1), ("3", 3), ("99", 4), (" 2 ", 2), ("", 4)):
         monkeypatch.setenv(c.ENV, value)
         assert c.cores() == expect, value
+    for value in ("0", "-2", "two", "1.5"):
+        monkeypatch.setenv(c.ENV, value)
+        with pytest.raises(ConfigError, match="AAMR_CORES"):
+            c.cores()
     monkeypatch.delenv(c.ENV)
     row = _task(str(tmp_path / "no-dataset"), str(tmp_path / "run"), {}, {}, False, cores=2)
     assert row["status"] == "failed" and c.cores() == 2  # the task ran with its share
