@@ -255,6 +255,7 @@ def run_batch(
         client = connect(scheduler, tls=tls)
         cluster, share = None, None  # the workers' machines are theirs to share
     else:
+        workers = min(workers, len(datasets))  # a worker more would only start and stop
         cluster, client = local_cluster(workers, dashboard=dashboard)
         share = cores_share(workers)  # two workers on two cores: one core each
         if dashboard and on_dashboard:

@@ -357,6 +357,28 @@ def test_each_local_worker_gets_its_share_of_the_machines_cores(monkeypatch, tmp
     assert c.cores() == 1
 
 
+def test_the_batch_starts_no_more_workers_than_datasets(batch_root, tmp_path, monkeypatch):
+    """--workers 8 on one dataset starts one worker process; the failing dataset is
+    still listed."""
+    from aamr_pipeline import pipeline
+    from aamr_pipeline.config import load_named
+
+    root = tmp_path / "root"
+    shutil.copytree(batch_root / "lane-c", root / "lane-c")  # its INS log is empty
+    started = []
+    real = pipeline.local_cluster
+
+    def counted(workers, **kw):
+        started.append(workers)
+        return real(workers, **kw)
+
+    monkeypatch.setattr(pipeline, "local_cluster", counted)
+    cfg, ccfg = load_named("aamr"), load_named("controllers")
+    rows = pipeline.run_batch(root, tmp_path / "runs", cfg, ccfg, workers=8)
+    assert started == [1]
+    assert [r["status"] for r in rows] == ["failed"] and "no INS records" in rows[0]["error"]
+
+
 def test_the_batch_cluster_refuses_a_plain_client_and_serves_no_dashboard():
     """The LocalCluster speaks TLS with credentials of its own: another local process
     without them cannot submit work. Nothing listens on the dashboard's port 8787."""
