@@ -674,7 +674,8 @@ def replay(
         int | None,
         typer.Option(
             help="The ground model's processes, each running every n-th update (default: "
-            "2 on two processors or more, else 1); the same planes with any number."
+            "2 where it may use two cores or more (AAMR_CORES), else 1); the same planes "
+            "with any number."
         ),
     ] = None,
     realtime: Annotated[

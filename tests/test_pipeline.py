@@ -349,7 +349,12 @@ def test_each_local_worker_gets_its_share_of_the_machines_cores(monkeypatch, tmp
         monkeypatch.setenv(c.ENV, value)
         with pytest.raises(ConfigError, match="AAMR_CORES"):
             c.cores()
+    from aamr_pipeline.replay.worker import ground_processes
+
+    monkeypatch.setenv(c.ENV, "1")  # the replay's ground model then runs in one process
+    assert ground_processes() == 1 and ground_processes(3) == 3
     monkeypatch.delenv(c.ENV)
+    assert ground_processes() == 2
     row = _task(str(tmp_path / "no-dataset"), str(tmp_path / "run"), {}, {}, False, cores=2)
     assert row["status"] == "failed" and c.cores() == 2  # the task ran with its share
     monkeypatch.setenv(c.ENV, "1")  # the user's own setting is kept

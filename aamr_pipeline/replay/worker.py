@@ -378,6 +378,6 @@ def ground_processes(requested: int | None = None) -> int:
     on a single processor."""
     if requested is not None:
         return requested
-    from ..cores import available
+    from ..cores import cores
 
-    return 2 if available() >= 2 else 1
+    return 2 if cores() >= 2 else 1
