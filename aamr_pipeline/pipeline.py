@@ -181,7 +181,7 @@ def _task(
         }
 
 
-def _lost(dataset: Path, run: Path, err: Exception, started: float) -> dict:
+def _lost(dataset: Path, run: Path, err: Exception, submitted: float) -> dict:
     """The row of a dataset whose task never returned: its worker process died under
     it (killed, out of memory, crashed) as many times as the scheduler allows
     (``distributed.scheduler.allowed-failures``), or the scheduler lost it."""
@@ -199,7 +199,7 @@ def _lost(dataset: Path, run: Path, err: Exception, started: float) -> dict:
         "run": str(run),
         "status": "failed",
         "error": why,
-        "seconds": time.perf_counter() - started,
+        "seconds": time.perf_counter() - submitted,
     }
 
 
@@ -264,7 +264,7 @@ def run_batch(
     rows = []
     try:
         cfg_plain, ccfg_plain = to_plain(cfg), to_plain(ccfg)
-        of = {}  # task key -> dataset
+        of = {}  # task key -> (dataset, when it was submitted)
 
         def submit(d: Path):
             fut = client.submit(
@@ -273,7 +273,7 @@ def run_batch(
                 key=f"aamr-{d.name}",
                 pure=False,
             )
-            of[fut.key] = d
+            of[fut.key] = (d, time.perf_counter())
             return fut
 
         # The batch's own cluster gets a dataset per worker and the next as one ends, so
@@ -283,14 +283,14 @@ def run_batch(
         first = len(waiting) if cluster is None else workers
         done = as_completed([submit(d) for d in waiting[:first]])
         waiting = waiting[first:]
-        started = time.perf_counter()
         for fut in done:
             if waiting:
                 done.add(submit(waiting.pop(0)))
             try:
                 res = fut.result()
             except Exception as err:  # noqa: BLE001 (the task itself never raises)
-                res = _lost(of[fut.key], out / of[fut.key].name, err, started)
+                d, submitted = of[fut.key]
+                res = _lost(d, out / d.name, err, submitted)
             rows.append(res)
             if on_result:
                 on_result(res)
