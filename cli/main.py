@@ -767,7 +767,13 @@ def replay(
         f"of {lat['cycles']}; ground updates {s['counts']['ground_updates']} "
         f"({s['ground_processes']} process{'es' if s['ground_processes'] > 1 else ''}), "
         f"{s['counts']['updates_waited_for']} waited for; "
-        f"real-time factor {s['real_time_factor']:.1f}; peak memory {s['peak_rss_mb']:.0f} MB"
+        f"real-time factor {s['real_time_factor']:.1f}"
+        + (
+            f" (the loop alone {s['loop_real_time_factor']:.1f})"
+            if s.get("loop_real_time_factor")
+            else ""
+        )
+        + f"; peak memory {s['peak_rss_mb']:.0f} MB"
         + ("; the loop ran at real-time priority" if s["loop_scheduling"] == "fifo" else "")
     )
     console.print(_table1(console, s["controllers"], f"Table 1 — replay of {dataset}"))

@@ -224,6 +224,11 @@ def test_replay_writes_its_latency_and_recording(replayed):
     assert s["latency"]["cycles_past_deadline"] == int((lat.cycle_s > 0.02).sum())
     assert s["real_time_factor"] > 0 and s["peak_rss_mb"] > 0
     assert s["rate"] == "max" and s["loop_scheduling"] == "normal"  # no deadline there
+    # The loop alone: the wall time less its waits for the ground model holds at least
+    # every cycle's own work, and goes faster than the replay with its waits.
+    own = s["log_s"] / s["loop_real_time_factor"]
+    assert (lat.cycle_s - lat.wait_s).sum() <= own + 1e-9 <= s["wall_s"] - lat.wait_s.sum() + 1e-9
+    assert s["loop_real_time_factor"] > s["real_time_factor"]
     assert (folder / "recording.rrd").stat().st_size > 100_000
     # The recording drawn after each cycle's work, timed apart from it: at every
     # control step (the robot) and at every update used (its grid).
@@ -549,4 +554,5 @@ def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path):
                        ground_update_s=0.8, ground_latency_s=None,
                        realtime=realtime, record=False)  # fmt: skip
         assert s["loop_scheduling"] == want, realtime
+        assert s["loop_real_time_factor"] is None  # the loop sleeps between cycles there
     assert os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER

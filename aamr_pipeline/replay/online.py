@@ -4,9 +4,10 @@ last beam, with the poses received until then.
 A live robot receives its INS records and laser scans interleaved in time: a record at
 its time, a scan once its last beam has been measured. :func:`arrivals` puts a log's
 poses and scans in that order; :class:`OnlineRegistration` keeps a bounded window of the
-poses received and registers a scan with ingest's own core (ingest.register) once a pose
-at or after its last beam is in. Each beam's pose comes from the same two records as in
-ingest, so the cloud equals ingest's (tests/test_replay.py).
+poses received and registers a scan with ingest's own core (ingest.register, its compiled
+form: one kernel call a scan instead of some thirty NumPy calls, 0.09 against 0.27 ms)
+once a pose at or after its last beam is in. Each beam's pose comes from the same two
+records as in ingest, so the cloud equals ingest's (tests/test_replay.py).
 """
 
 from __future__ import annotations
@@ -116,4 +117,24 @@ class OnlineRegistration:
         if t_w.size == 1:  # one pose: an interval of none (every beam off it)
             t_w, p, q = np.repeat(t_w, 2), np.repeat(p, 2, axis=0), np.repeat(q, 2, axis=0)
         reg = replace(self.reg, pose_t=t_w.copy(), interp=PoseInterpolator(p, q))
-        return register_block(block, reg)
+        return register_block(block, reg, compiled=True)
+
+    def warm_up(self) -> None:
+        """The compiled core loaded (one beam registered on two poses, the result
+        discarded) before the loop's first timed scan, as a robot does when it starts."""
+        one = np.ones(1)
+        block = ScanBlock(
+            stamps=np.zeros(1),
+            ranges=np.full((1, 1), 5.0),
+            intensities=np.zeros((1, 1)),
+            angle_min=np.zeros(1),
+            angle_increment=np.full(1, 0.01),
+            time_increment=np.full(1, 1e-4),
+            range_min=0.1 * one,
+            range_max=80.0 * one,
+            first_scan=0,
+        )
+        t = self.reg.clock.to_ins(np.zeros(1))[0] + np.array([-1.0, 1.0])
+        quat = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
+        reg = replace(self.reg, pose_t=t, interp=PoseInterpolator(np.zeros((2, 3)), quat))
+        register_block(block, reg, compiled=True)

@@ -203,6 +203,7 @@ class Replay:
         self.last_update = -np.inf
         self.last_scan_t = -np.inf
         self.reg_s, self.scans = 0.0, 0
+        self.tail_s = 0.0  # the wait for the last updates after the last cycle
         self.view = None
         self.scheduling = "normal"  # the loop's policy while it played (loop_priority)
         self.ground = GroundWorker(
@@ -301,8 +302,10 @@ class Replay:
         self.reg_s, self.scans = 0.0, 0
 
     def warm_up(self) -> None:
-        """The controller's compiled kernels loaded (a PFC step on flat ground, its
-        result discarded) before the loop starts, as a robot does when it starts."""
+        """The registration's and the controller's compiled kernels loaded (a beam
+        registered, a PFC step on flat ground, their results discarded) before the loop
+        starts, as a robot does when it starts."""
+        self.online.warm_up()
         if not hasattr(self.ctrl, "start"):
             return
         ctx, d0 = self.ctx, self.d[0]
@@ -411,11 +414,13 @@ class Replay:
         while j < self.K:
             run_cycle(j)
             j += 1
+        tail = time.perf_counter()
         for _ in self.jobs:  # the updates in progress, to their end (planes.parquet)
             self.ground.result()
         if self.arrived:  # and the returns after it
             self.ground.send(self.l_at(t0 + j * T), self.tally["ground_updates"] + 1)
             self.ground.result()
+        self.tail_s = time.perf_counter() - tail
         self.tally["late_poses"] = self.online.late_poses
         return time.perf_counter() - wall0
 
@@ -456,6 +461,7 @@ class Replay:
             "log_s": span,
             "wall_s": wall,
             "real_time_factor": span / wall if wall > 0 else None,
+            "loop_real_time_factor": loop_rtf(span, wall, lat, self.tail_s, rate),
             "peak_rss_mb": peak_rss_mb() + self.ground.peak_rss_mb,
             "peak_rss_mb_loop": peak_rss_mb(),
             "peak_rss_mb_ground": self.ground.peak_rss_mb,
@@ -627,8 +633,23 @@ def summary_markdown(s: dict) -> str:
         f"dgamma max {c['dgamma_max_deg']:.2f} deg, beta min {c['beta_min_deg']:.2f} deg\n\n"
         f"| step | median ms | p99 ms | max ms |\n|---|---|---|---|\n{rows}\n\n"
         f"cycles past the {lat['deadline_ms']:.0f} ms deadline: {lat['cycles_past_deadline']} "
-        f"of {lat['cycles']}; real-time factor {s['real_time_factor']:.1f}\n"
+        f"of {lat['cycles']}; real-time factor {s['real_time_factor']:.1f}"
+        + (
+            f" (the loop alone {s['loop_real_time_factor']:.1f})"
+            if s.get("loop_real_time_factor")
+            else ""
+        )
+        + "\n"
     )
+
+
+def loop_rtf(log_s: float, wall_s: float, lat: pd.DataFrame, tail_s: float, rate) -> float | None:
+    """At ``--rate max``: the real-time factor of the loop's own work, its waits for
+    the ground model taken out (those in the cycles and the last updates' after them):
+    how fast the replay would go with a ground model that never kept it waiting. None
+    at a finite rate (the loop sleeps between cycles there)."""
+    own = wall_s - float(lat["wait_s"].sum()) - tail_s if len(lat) else 0.0
+    return log_s / own if rate is None and own > 0 else None
 
 
 def latency_summary(lat: pd.DataFrame, T: float) -> dict:
