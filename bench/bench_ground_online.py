@@ -46,6 +46,11 @@ VARIANTS = [
     ("one band per grid (fit_band_lines 0)", {"fit_band_lines": 0}, {}, 1.0),
     ("corridor +-2.5 m (4)", {"corridor_half_width_m": 2.5}, {}, 1.0),
     ("reach 0.5 m (1)", {}, {}, 0.5),
+    ("band groups of 60 lines (120)", {"fit_band_lines": 60}, {}, 1.0),
+    ("band groups of 240 lines (120)", {"fit_band_lines": 240}, {}, 1.0),
+    ("levelling planes sigma 2 cells (3)", {}, {"level_sigma_cells": 2.0}, 1.0),
+    ("fit planes sigma 0.75 cells (1)", {"fit_sigma_cells": 0.75}, {}, 1.0),
+    ("opening window 0.25 m (0.40)", {"opening_window_m": 0.25}, {}, 1.0),
     (
         "all of the above at once",
         {

@@ -71,7 +71,13 @@ def show(title: str, s: dict) -> None:
     lat = s["latency"]
     print(
         f"\n{title}: {s['log_s']:.1f} s of log in {s['wall_s']:.1f} s, "
-        f"real-time factor {s['real_time_factor']:.2f}, peak {s['peak_rss_mb']:.0f} MB "
+        f"real-time factor {s['real_time_factor']:.2f}"
+        + (
+            f" (the loop alone {s['loop_real_time_factor']:.1f})"
+            if s.get("loop_real_time_factor")
+            else ""
+        )
+        + f", peak {s['peak_rss_mb']:.0f} MB "
         f"(loop {s['peak_rss_mb_loop']:.0f}, ground model {s['peak_rss_mb_ground']:.0f} in "
         f"{s['ground_processes']} process{'es' if s['ground_processes'] > 1 else ''}), "
         f"cycles past {lat['deadline_ms']:.0f} ms: {lat['cycles_past_deadline']} of "
