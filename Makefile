@@ -55,6 +55,7 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_startup.py
 	$(PY) bench/bench_table1.py
 	$(PY) bench/bench_stability_ceiling.py
+	$(PY) bench/bench_plane_noise.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check aamr_pipeline cli tests bench

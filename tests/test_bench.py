@@ -36,6 +36,7 @@ BENCHES = [
     ("bench_table1.py", "seeds"),
     ("bench_qp.py",),
     ("bench_ground_online.py",),
+    ("bench_plane_noise.py",),
     ("bench_cores.py",),
 ]
 # Needs the `bench` extra (casadi), which `make test` does not install: its own test.
