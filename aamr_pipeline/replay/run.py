@@ -173,7 +173,9 @@ class Replay:
         self.u = np.zeros((K, 2))
         self.d[0] = np.asarray(cfg.robot.d0_m, dtype=float)
         self.plant = {k: np.full(K, np.nan) for k in ("h", "roll", "pitch")}
-        self.coincident: list[list[int]] = [[] for _ in range(K)]
+        # The PFC's coincident points (step offsets) of every step, -1 past the last: a
+        # row of int32 a step (68 bytes; a list of ints a step had been 120).
+        self.coincident = np.full((K, ccfg.pfc.max_points + 1), -1, dtype=np.int32)
         self.body = BodyState(T, cfg.contact)
         self.online = OnlineRegistration(self.reg)
         horizon = max(ccfg.pfc.horizon_orientation_s, ccfg.pfc.horizon_stability_s)
@@ -350,7 +352,13 @@ class Replay:
         u[k] = (np.clip(d[k] + T * cmd, r.stroke_min_m, r.stroke_max_m) - d[k]) / T
         pts = getattr(self.ctrl, "coincident", None)
         if pts:
-            self.coincident[k] = [int(v) for v in pts[-1]]
+            self.coincident[k, : pts[-1].size] = pts[-1]
+            pts.clear()  # kept here: the PFC's own list of every step's grew with the run
+
+    def coincident_at(self, k: int) -> np.ndarray:
+        """The coincident points (step offsets) of step k (none off the PFC)."""
+        row = self.coincident[k]
+        return row[row >= 0].astype(np.int64)
 
     def _show(self, k: int, t_c: float, q_k, pv, latency: dict) -> None:
         from ..robot.model import pose, relative_roll
@@ -362,8 +370,8 @@ class Replay:
         xy = np.interp(pv["l"][ahead], ctx.l, ctx.x), np.interp(pv["l"][ahead], ctx.l, ctx.y)
         strip = np.column_stack([xy[0], xy[1], pv["h"][ahead]])
         cp = None
-        if self.coincident[k]:
-            idx = np.minimum(k + np.asarray(self.coincident[k]), self.K - 1)
+        if (n := self.coincident_at(k)).size:
+            idx = np.minimum(k + n, self.K - 1)
             hh = np.interp(ctx.l[idx], pv["l"], pv["h"])
             cp = np.column_stack([ctx.x[idx], ctx.y[idx], hh])
         self.view.step(
@@ -448,7 +456,11 @@ class Replay:
                 **ev,
                 "cost": ev[f"cost_{objective}"],
                 "solve_s": steps.controller_s.to_numpy() if name == self.name else np.zeros(K),
-                "coincident": self.coincident if name == self.name else [[] for _ in range(K)],
+                "coincident": (
+                    [self.coincident_at(k).tolist() for k in range(K)]
+                    if name == self.name
+                    else [[] for _ in range(K)]
+                ),
             }
         span = (lat.t.iloc[-1] - lat.t.iloc[0] + T) if len(lat) else 0.0
         summary = {
