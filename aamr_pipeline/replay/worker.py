@@ -61,26 +61,43 @@ class KnownPlanes:
         self.h, self.roll, self.pitch = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
         self.valid = np.zeros(n, dtype=bool)
         self.observed_at = np.full(n, np.nan)
+        self._env = None  # (lo, patch, valid indices from lo, their envelope): enveloped_at
 
     def apply(self, lo: int, values: dict[str, np.ndarray]) -> None:
         """The planes [lo, lo + len) as an update left them."""
         for name in PLANE_COLUMNS:
             v = values[name]
             getattr(self, name)[lo : lo + v.size] = v
+        self._env = None
 
     def enveloped_at(self, lo: int, hi: int, patch_m: float) -> dict[str, np.ndarray]:
         """The valid planes with index in [lo, hi) as the tyres pass them on
-        (along.enveloped_planes on that stretch: l, h, roll, pitch, observed_at)."""
-        ok = np.flatnonzero(self.valid[lo:hi]) + lo
-        l = self.l[ok]
-        vals = np.column_stack([self.h[ok], self.roll[ok], self.pitch[ok]])
-        env = enveloped(l, vals, patch_m) if ok.size else vals
+        (along.enveloped_planes on that stretch: l, h, roll, pitch, observed_at).
+
+        The envelope is taken once, from ``lo`` over every valid plane known ahead, and
+        reused while no update changes the planes and ``lo`` does not go back (a cycle
+        between two updates slices it): a tyre's patch is a few centimetres, so on the
+        stretch a caller samples (its window less the patch at either end) the values
+        are those of the envelope of [lo, hi) alone, to rounding."""
+        env = self._env
+        if env is None or env[1] != patch_m or lo < env[0]:
+            ok = np.flatnonzero(self.valid[lo:]) + lo
+            vals = np.column_stack([self.h[ok], self.roll[ok], self.pitch[ok]])
+            env = self._env = (
+                lo,
+                patch_m,
+                ok,
+                enveloped(self.l[ok], vals, patch_m) if ok.size else vals,
+            )
+        ok, values = env[2], env[3]
+        a, b = np.searchsorted(ok, lo), np.searchsorted(ok, hi)
+        idx = ok[a:b]
         return {
-            "l": l,
-            "h": env[:, 0],
-            "roll": env[:, 1],
-            "pitch": env[:, 2],
-            "observed_at": self.observed_at[ok],
+            "l": self.l[idx],
+            "h": values[a:b, 0],
+            "roll": values[a:b, 1],
+            "pitch": values[a:b, 2],
+            "observed_at": self.observed_at[idx],
         }
 
 
