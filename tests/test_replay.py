@@ -129,6 +129,47 @@ def test_a_late_pose_is_dropped_and_counted():
         np.testing.assert_array_equal(a.points[c], b.points[c])
 
 
+def test_the_planes_known_are_enveloped_once_an_update_and_sliced_at_each_cycle():
+    """KnownPlanes.enveloped_at slices an envelope taken once per update: on the stretch
+    a cycle samples (its window less a patch at either end) it equals the envelope of
+    the window's valid planes alone to rounding, as the robot moves on and as updates
+    change the planes (one with a gap of invalid planes)."""
+    from aamr_pipeline.replay.worker import KnownPlanes
+    from aamr_pipeline.robot.contact import enveloped
+
+    patch = 0.08
+    l = np.arange(0.0, 12.0, 0.02)
+    known = KnownPlanes(l)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for update in range(4):
+        n = 150 + 100 * update  # the planes known reach further at each update
+        values = {
+            "h": 0.05 * np.sin(l[:n] * (1 + update)),
+            "roll": 0.02 * rng.standard_normal(n),
+            "pitch": 0.01 * np.cos(3 * l[:n]) + 0.001 * update,
+            "valid": np.ones(n, dtype=bool),
+            "observed_at": l[:n] / 1.5,
+        }
+        if update == 2:
+            values["valid"][200:230] = False  # a gap the window spans
+        known.apply(0, values)
+        for lo in range(25 * update, 25 * update + 25, 3):  # the cycles until the next
+            hi = min(lo + 120, n + 10)
+            got = known.enveloped_at(lo, hi, patch)
+            ok = np.flatnonzero(known.valid[lo:hi]) + lo
+            want = enveloped(
+                l[ok], np.column_stack([known.h[ok], known.roll[ok], known.pitch[ok]]), patch
+            )
+            np.testing.assert_array_equal(got["l"], l[ok])
+            np.testing.assert_array_equal(got["observed_at"], known.observed_at[ok])
+            inner = (l[ok] >= l[ok][0] + patch) & (l[ok] <= l[ok][-1] - patch)
+            for i, c in enumerate(("h", "roll", "pitch")):
+                np.testing.assert_allclose(got[c][inner], want[inner, i], rtol=0, atol=1e-15)
+            checked += int(inner.sum())
+    assert checked > 3000
+
+
 # ---------------------------------------------------------------------- the whole loop
 REPLAY_CONTROLLERS = ("pfc-stability", "pfc-orientation")
 
