@@ -710,6 +710,7 @@ def replay(
 
     from aamr_pipeline.config import load_named
     from aamr_pipeline.replay.run import REPORTED, run_replay
+    from aamr_pipeline.replay.worker import check_ground_processes
 
     speed = _replay_rate(rate)
     try:
@@ -719,6 +720,7 @@ def replay(
     live = "web" if web else ("view" if view else None)
     console = Console(stderr=True)
     try:
+        check_ground_processes(ground_processes)
         cfg = load_named("aamr", robot_config)
         ccfg = load_named("controllers", controllers_config)
 

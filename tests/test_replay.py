@@ -430,6 +430,7 @@ def test_aamr_replay_from_the_command_line(tmp_path):
     ):
         bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "bad"), *args, check=False)
         assert bad.returncode == 2 and what in bad.stderr and "Traceback" not in bad.stderr
+        assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr
         assert not (tmp_path / "bad").exists()
     # The ground model's period and latency, as a slower robot computer would have them,
     # in one process; without the recording.

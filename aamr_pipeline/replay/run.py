@@ -56,7 +56,7 @@ from ..memory import peak_rss_mb, rss_mb
 from ..rundir import RunDir
 from .control import BodyState, online_context, online_controller
 from .online import POSE, OnlineRegistration, scan_rows, scan_span
-from .worker import MAX_GROUND_PROCESSES, GroundWorker
+from .worker import GroundWorker, check_ground_processes
 from .worker import ground_processes as worker_count
 
 # The steps timed: in the loop (registration, theta, controller) and in the ground
@@ -585,10 +585,7 @@ def run_replay(
     check_live(live)
     if rate is not None and not rate > 0:
         raise DataError(f"--rate {rate:g}: must be positive (or max)")
-    if ground_processes is not None and not 1 <= ground_processes <= MAX_GROUND_PROCESSES:
-        raise DataError(
-            f"--ground-processes {ground_processes}: must be 1 to {MAX_GROUND_PROCESSES}"
-        )
+    check_ground_processes(ground_processes)
     try:
         check_names([controller])
     except ValueError as err:

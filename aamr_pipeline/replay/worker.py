@@ -389,6 +389,14 @@ class GroundWorker:
 MAX_GROUND_PROCESSES = 8  # each holds every return of its window (about 300 MB)
 
 
+def check_ground_processes(requested: int | None) -> None:
+    """A count of ground processes asked for is 1 to :data:`MAX_GROUND_PROCESSES`."""
+    if requested is not None and not 1 <= requested <= MAX_GROUND_PROCESSES:
+        from ..errors import DataError
+
+        raise DataError(f"--ground-processes {requested}: must be 1 to {MAX_GROUND_PROCESSES}")
+
+
 def ground_processes(requested: int | None = None) -> int:
     """How many ground model processes a replay runs: ``requested``, or two where the
     replay may use two processors or more (two updates are in flight by default), one
