@@ -387,6 +387,41 @@ def test_replay_goes_on_when_the_laser_stops_for_a_second(tmp_path):
     assert np.isfinite([c["roll_max_deg"], c["beta_min_deg"]]).all()
 
 
+def test_a_replay_that_fails_while_it_plays_leaves_the_earlier_outputs_as_they_were(
+    replayed, tmp_path
+):
+    """The laser's first scans missing, the robot reaches the analysed window with no
+    ground known around it: one message naming the laser file, l and t, while the loop
+    plays (its recording begun). An earlier replay's folder stays byte-identical, and a
+    run directory the failed replay made is not left behind."""
+    import hashlib
+    import shutil
+
+    from aamr_pipeline.errors import DataError
+    from aamr_pipeline.replay.run import run_replay
+
+    ds = _copy_dataset(tmp_path / "ds")
+    scans = pd.read_parquet(ds / "scans.parquet")
+    scans.iloc[int(0.6 * len(scans)) :].reset_index(drop=True).to_parquet(ds / "scans.parquet")
+    run = tmp_path / "run"
+    shutil.copytree(replayed[1]["pfc-stability"][0], run)
+
+    def digest(folder):
+        return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.iterdir()}
+
+    before = digest(run / "replay")
+    for target in (run, tmp_path / "new" / "run"):
+        with pytest.raises(
+            DataError, match=r"scans\.parquet: no ground is known around the robot at l = "
+        ):
+            run_replay(ds, target, CFG, load_named("controllers"), rate=None)
+    assert digest(run / "replay") == before
+    assert sorted(p.name for p in run.iterdir()) == sorted(
+        p.name for p in replayed[1]["pfc-stability"][0].iterdir()
+    )
+    assert not (tmp_path / "new").exists()
+
+
 def test_replay_of_a_bad_rate_or_controller_is_refused(tmp_path):
     from aamr_pipeline.errors import DataError
     from aamr_pipeline.replay.run import run_replay

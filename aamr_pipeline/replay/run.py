@@ -591,34 +591,34 @@ def run_replay(
     except ValueError as err:
         raise DataError(f"--controller: {err}") from None
     dataset, root = Path(dataset), Path(run_dir)
-    rd = RunDir(root)
-    root.mkdir(parents=True, exist_ok=True)
     shown = bool(record or live)
-    rp = Replay(
-        dataset,
-        cfg,
-        ccfg,
-        controller,
-        ground_update_s,
-        reach_m,
-        with_dem=shown,
-        ground_latency_s=ground_latency_s,
-        ground_processes=ground_processes,
-    )
-    with rp, rd.lock(), atomic_dir(root / "replay", force=True) as tmp:
-        if shown:
-            rp.view = ReplayView(
-                tmp / "recording.rrd", controller, live, cfg.robot.width_m, float(rp.plan.t.iloc[0])
-            )
-            if live == "web" and on_live is not None:
-                on_live(rp.view.web_url)
-        wall = rp.play(rate, realtime)
-        summary, tables = rp.results(wall, rate)
-        for name, df in tables.items():
-            write_parquet(tmp / name, df)
-        write_json(tmp / "summary.json", summary)
-        if rp.view is not None:
-            rp.view.close(summary_markdown(summary), disconnect=live != "web")
+    # The run directory made if need be and locked; one this replay made is removed if
+    # it fails (a file in its place refused with one message).
+    with RunDir(root).transaction():
+        rp = Replay(
+            dataset,
+            cfg,
+            ccfg,
+            controller,
+            ground_update_s,
+            reach_m,
+            with_dem=shown,
+            ground_latency_s=ground_latency_s,
+            ground_processes=ground_processes,
+        )
+        with rp, atomic_dir(root / "replay", force=True) as tmp:
+            if shown:
+                t0 = float(rp.plan.t.iloc[0])
+                rp.view = ReplayView(tmp / "recording.rrd", controller, live, cfg.robot.width_m, t0)
+                if live == "web" and on_live is not None:
+                    on_live(rp.view.web_url)
+            wall = rp.play(rate, realtime)
+            summary, tables = rp.results(wall, rate)
+            for name, df in tables.items():
+                write_parquet(tmp / name, df)
+            write_json(tmp / "summary.json", summary)
+            if rp.view is not None:
+                rp.view.close(summary_markdown(summary), disconnect=live != "web")
     if live == "web":
         try:
             if serve is not None:
