@@ -29,7 +29,7 @@ from aamr_pipeline.robot.model import (
     tipover_angles_planar,
     wrench,
 )
-from aamr_pipeline.simulate.run import evaluate
+from aamr_pipeline.simulate.run import evaluate, evaluate_chunks
 
 ROBOT = load_named("aamr").robot
 CONTACT = load_named("aamr").contact
@@ -131,6 +131,40 @@ def test_constant_speed_turn_gives_the_centripetal_force():
     assert ev["orthonormal_error"] < 1e-12
     # Leaning outwards in a left turn: the right (outer) tip-over angle shrinks.
     assert np.all(ev["gamma2"][mid] < ev["gamma1"][mid])
+
+
+@given(st.sampled_from([1, 2, 37, 250, 1000]), st.integers(0, 2**31 - 1))
+@settings(max_examples=12, deadline=None)
+def test_an_evaluation_chunk_by_chunk_is_the_whole_runs(chunk, seed):
+    """simulate.evaluate_chunks (a long replay's Table 1 in bounded memory): the contact
+    modes carried from chunk to chunk, every step's figures equal the whole run's
+    evaluation to rounding, on a curving path over rough ground with moving legs; a
+    chunk of any size, down to one step."""
+    from aamr_pipeline.robot.contact import path_derivatives
+
+    rng = np.random.default_rng(seed)
+    n, T = 600, 0.02
+    s = np.arange(n) * T * 1.5
+    yaw = 0.3 * np.sin(s / 4.0)
+    x, y = np.cumsum(np.cos(yaw)) * T * 1.5, np.cumsum(np.sin(yaw)) * T * 1.5
+    rough = lambda a: a * np.convolve(rng.standard_normal(n + 20), np.ones(21) / 21, "valid")  # noqa: E731
+    tr = {"x": x, "y": y, "yaw": yaw, "h": rough(0.05), "roll": rough(0.2), "pitch": rough(0.1)}
+    d1, d2 = 0.6 + rough(0.05), 0.6 + rough(0.05)
+    whole = evaluate(tr, d1, d2, ROBOT, CONTACT, T)
+    path = path_derivatives(x, y, yaw, T, CONTACT.path_window_s)
+    got = list(evaluate_chunks(tr, d1, d2, ROBOT, CONTACT, T, path=path, chunk=chunk))
+    ends = [(a, b) for a, b, _ in got]
+    assert ends[0][0] == 0 and ends[-1][1] == n
+    assert all(b0 == a1 for (_, b0), (a1, _) in zip(ends, ends[1:], strict=False))
+    assert all(b - a <= chunk + 1 for a, b in ends) and len(ends) >= n // chunk - 1
+    for key, want in whole.items():
+        if key == "orthonormal_error":
+            continue
+        joined = np.concatenate([ev[key] for _, _, ev in got])
+        if key == "cost_stability":  # (dgamma / beta)^2: beta's rounding near 0 blows up
+            ok = np.abs(whole["beta"]) > 1e-3
+            joined, want = joined[ok], want[ok]
+        np.testing.assert_allclose(joined, want, rtol=1e-9, atol=1e-9, err_msg=key)
 
 
 def test_balanced_configuration_at_rest_is_the_static_one():

@@ -433,35 +433,62 @@ class Replay:
         return time.perf_counter() - wall0
 
     # ------------------------------------------------------------------ results
-    def results(self, wall: float, rate) -> tuple[dict, dict[str, pd.DataFrame]]:
-        from ..simulate.run import evaluate, series_table, summarise
+    def results(self, wall: float, rate, folder: Path) -> tuple[dict, dict[str, pd.DataFrame]]:
+        """The summary and the tables of the replay; timeseries.parquet is written into
+        ``folder`` a chunk of steps at a time (simulate.evaluate_chunks), so that a long
+        run's evaluation does not hold every step's figures at once."""
+        from types import SimpleNamespace
+
+        from ..io import ChunkedParquetWriter
+        from ..rundir import TIMESERIES, conform
+        from ..simulate.run import evaluate_chunks, series_table, summarise
 
         cfg, ccfg, K, T, ctx = self.cfg, self.ccfg, self.K, self.T, self.ctx
         robot = cfg.robot
         plant = {"x": ctx.x, "y": ctx.y, "yaw": ctx.yaw, **self.plant}
         lat = self.rows.frame()
         steps = lat[lat.step >= 0]
-        series = {}
+        series = {}  # Table 1's columns of every step (summarise), not the whole table
         d0 = np.tile(np.asarray(robot.d0_m, float), (K, 1))
-        for name, dd, uu in ((self.name, self.d, self.u), ("std", d0, np.zeros((K, 2)))):
-            ev = evaluate(plant, dd[:, 0], dd[:, 1], robot, cfg.contact, T, ccfg.pfc.height_scale_m)
-            objective = (
-                "orientation" if name.endswith("orientation") or name == "std" else "stability"
-            )
-            series[name] = {
-                "d1": dd[:, 0],
-                "d2": dd[:, 1],
-                "u1": uu[:, 0],
-                "u2": uu[:, 1],
-                **ev,
-                "cost": ev[f"cost_{objective}"],
-                "solve_s": steps.controller_s.to_numpy() if name == self.name else np.zeros(K),
-                "coincident": (
-                    [self.coincident_at(k).tolist() for k in range(K)]
-                    if name == self.name
-                    else [[] for _ in range(K)]
-                ),
-            }
+        with ChunkedParquetWriter(folder / "timeseries.parquet", TIMESERIES) as out:
+            for name, dd, uu in ((self.name, self.d, self.u), ("std", d0, np.zeros((K, 2)))):
+                objective = (
+                    "orientation" if name.endswith("orientation") or name == "std" else "stability"
+                )
+                solve = steps.controller_s.to_numpy() if name == self.name else np.zeros(K)
+                kept: dict[str, list] = {c: [] for c in ("h", "roll", "dgamma", "beta")}
+                for a, b, ev in evaluate_chunks(
+                    plant,
+                    dd[:, 0],
+                    dd[:, 1],
+                    robot,
+                    cfg.contact,
+                    T,
+                    ccfg.pfc.height_scale_m,
+                    ctx.path_terms,
+                ):
+                    rows = {
+                        "d1": dd[a:b, 0],
+                        "d2": dd[a:b, 1],
+                        "u1": uu[a:b, 0],
+                        "u2": uu[a:b, 1],
+                        **ev,
+                        "cost": ev[f"cost_{objective}"],
+                        "solve_s": solve[a:b],
+                        "coincident": [
+                            self.coincident_at(k).tolist() if name == self.name else []
+                            for k in range(a, b)
+                        ],
+                    }
+                    at = SimpleNamespace(t=ctx.t[a:b], l=ctx.l[a:b])
+                    out.write(conform(series_table(name, at, rows), TIMESERIES))
+                    for c, v in kept.items():
+                        v.append(ev[c])
+                series[name] = {c: np.concatenate(v) for c, v in kept.items()} | {
+                    "u1": uu[:, 0],
+                    "u2": uu[:, 1],
+                    "solve_s": solve,
+                }
         span = (lat.t.iloc[-1] - lat.t.iloc[0] + T) if len(lat) else 0.0
         summary = {
             "dataset": str(self.src.ds.toml.parent),
@@ -487,9 +514,6 @@ class Replay:
         g = self.planes
         tables = {
             "latency.parquet": lat,
-            "timeseries.parquet": pd.concat(
-                [series_table(n, ctx, s) for n, s in series.items()], ignore_index=True
-            ),
             "planes.parquet": pd.DataFrame(
                 {
                     "l": g.l,
@@ -613,7 +637,7 @@ def run_replay(
                 if live == "web" and on_live is not None:
                     on_live(rp.view.web_url)
             wall = rp.play(rate, realtime)
-            summary, tables = rp.results(wall, rate)
+            summary, tables = rp.results(wall, rate, tmp)
             for name, df in tables.items():
                 write_parquet(tmp / name, df)
             write_json(tmp / "summary.json", summary)

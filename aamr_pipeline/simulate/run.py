@@ -43,6 +43,46 @@ def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.
     eq 25 and eq 26 per step, the clearance error divided by ``height_scale_m`` as the
     PFC weighs it. The pose is the body's reference point (x, y, z) and its ZYX angles;
     c1, c2 are where the left and right legs end (E^I)."""
+    return _evaluate(terrain, d1, d2, robot, contact, dt, height_scale_m)[0]
+
+
+def evaluate_chunks(
+    terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.0, path=None, chunk=4096
+):
+    """:func:`evaluate` ``chunk`` steps at a time, so that its temporaries stay bounded
+    on a long run: yields (a, b, the evaluation of steps [a, b)). Each chunk is
+    evaluated from the contact modes' state one step before it (robot.contact.
+    mode_state of the chunk before) over two steps after it, so that every step has the
+    central differences of the whole run's evaluation; ``path``: the path's derivatives
+    at every step (robot.contact.path_derivatives of the whole run, which a chunk
+    cannot compute at its ends). The values are the whole run's to rounding."""
+    from ..robot.contact import mode_state
+
+    K = len(d1)
+    bounds = [*range(0, K, max(int(chunk), 1)), K]
+    if len(bounds) > 2 and K - bounds[-2] == 1:
+        # A last step alone would be two rows with the one before it, where the modes'
+        # accelerations are no central differences (robot.contact.follow): it joins
+        # the chunk before.
+        del bounds[-2]
+    state = None
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        lo, hi = max(a - 1, 0), min(b + 2, K)
+        rows = slice(lo, hi)
+        tr = {k: np.asarray(v)[rows] for k, v in terrain.items()}
+        p = None if path is None else tuple(np.asarray(v)[rows] for v in path)
+        ev, body = _evaluate(
+            tr, d1[rows], d2[rows], robot, contact, dt, height_scale_m, state if a else None, p
+        )
+        keep = slice(a - lo, b - lo)
+        yield a, b, {k: v[keep] if isinstance(v, np.ndarray) else v for k, v in ev.items()}
+        state = mode_state(body["modes"], tr, b - 1 - lo, dt)
+
+
+def _evaluate(terrain, d1, d2, robot, contact, dt, height_scale_m, state0=None, path=None):
+    """:func:`evaluate` from the contact modes' state ``state0`` at the first step (None:
+    at rest on the terrain) with the path's derivatives ``path`` (None: of these steps);
+    returns it and the body's motion (robot.contact.body_motion)."""
     L = robot.width_m
     tr = terrain
     body = terrain_motion(
@@ -55,6 +95,8 @@ def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.
         dt,
         robot.inertia_kg_m2,
         contact,
+        state0,
+        path,
     )
     p, R, a, omega, omega_dot = robot_motion(body["body"], d1, d2, L)
     f_r, eta_r = motion_wrench(R, a, omega, omega_dot, robot.mass_kg, robot.inertia_kg_m2)
@@ -67,7 +109,7 @@ def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.
         "c2": np.column_stack([np.zeros_like(d2), np.full_like(d2, -L / 2), -d2]),
     }
     ends = {k: p + np.einsum("nij,nj->ni", R, v) for k, v in legs.items()}
-    return {
+    out = {
         "h": h,
         "x": p[:, 0],
         "y": p[:, 1],
@@ -84,6 +126,7 @@ def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.
         "cost_stability": dh**2 + (dg / np.where(np.abs(beta) > 1e-6, beta, 1e-6)) ** 2,
         "orthonormal_error": float(np.abs(R @ np.transpose(R, (0, 2, 1)) - np.eye(3)).max()),
     }
+    return out, body["body"]
 
 
 def closed_loop(ctrl, ctx: Context, robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
