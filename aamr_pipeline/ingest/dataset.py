@@ -61,7 +61,12 @@ class LaserSource(_Model):
 
 
 class AnalysisSpec(_Model):
+    """What is analysed: the origin of the travelled distance l, the window of l, and
+    whether the dataset is a reproduction of the paper's experiment (the bundled sample):
+    only then are Table 1's results set beside the paper's."""
+
     l_origin_time_s: float | None = None
+    compare_with_paper: bool = False
     window_l_m: list[float] | None = Field(None, min_length=2, max_length=2)
 
     @model_validator(mode="after")
