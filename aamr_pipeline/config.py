@@ -58,11 +58,16 @@ class _Model(BaseModel):
 
 # --------------------------------------------------------------------------- vehicle
 class VehicleConfig(_Model):
-    name: str = "APM Laurel"
+    """The logging vehicle's size: `aamr synth` drives it; ingest checks with it that no
+    return hits the vehicle itself (where dataset.toml states it; the defaults are a
+    mid-size field vehicle's, Laurel's, and ingest does not check with them)."""
+
+    name: str = "unknown"
     wheelbase_m: float = Field(1.83, gt=0.1, le=10.0)
     track_m: float = Field(1.22, gt=0.1, le=10.0)
     wheel_radius_m: float = Field(0.29, gt=0.01, le=2.0)
     wheel_width_m: float = Field(0.20, gt=0.0, le=2.0)
+    height_m: float = Field(1.5, gt=0.05, le=10.0)
 
     def wheels_xy_m(self) -> list[list[float]]:
         """Wheel centres in the vehicle frame (FL, FR, RL, RR)."""
@@ -71,9 +76,16 @@ class VehicleConfig(_Model):
 
 
 class InsConfig(_Model):
-    model: str = "Applanix POS LV 220"
+    """The pose source on the vehicle. ``lever_arm_m`` (where it reports its position, in
+    the vehicle frame) has no default: every rig states its own (ingest refuses a dataset
+    that does not; ``[0, 0, 0]`` for odometry of the vehicle frame itself).
+    ``boresight_rpy_deg`` rotates its attitude into the vehicle frame (an IMU mounted
+    rotated); unstated it is zero, and ingest says so in its warnings. The remaining
+    fields are the error model of `aamr synth`."""
+
+    model: str = "unknown"
     rate_hz: float = Field(100.0, gt=0.0, le=2000.0)
-    lever_arm_m: Offset3 = [-0.30, 0.0, 1.10]
+    lever_arm_m: Offset3 | None = None
     boresight_rpy_deg: Angles3 = [0.0, 0.0, 0.0]
     position_drift_sigma_m: Vec3 = [0.02, 0.02, 0.03]
     position_drift_tau_s: float = Field(100.0, gt=0.0)
@@ -84,37 +96,52 @@ class InsConfig(_Model):
 
 
 class LaserConfig(_Model):
-    model: str = "SICK LMS 291"
-    mount_xyz_m: Offset3 = [1.20, 0.0, 1.46]
-    mount_rpy_deg: Angles3 = [0.0, 20.0, 0.0]
+    """The 2D laser on the vehicle.
+
+    ``mount_xyz_m`` / ``mount_rpy_deg`` (T_vehicle_laser; ZYX roll, pitch, yaw, pitch > 0
+    looks down; roll 180 is upside down) have no default: every rig states its own.
+    ``interlace`` (mirror sweeps merged into one scan: the LMS 291's 0.5 deg mode is 2,
+    its 0.25 deg mode 4; 1 for nearly every other scanner) is a property of the sensor,
+    with ``mirror_hz`` timing the sweeps. A beam whose range is 0, not finite or beyond
+    range_max is no echo; ``no_return_value_m`` names one more value a sensor writes for
+    none, and ``no_return_at_range_max`` says that the sensor writes range_max itself
+    for none. ``fov_deg`` and ``resolution_deg`` (its sign the scan's direction) are the
+    geometry `aamr synth` simulates; ingest reads each scan's own from its messages.
+    """
+
+    model: str = "unknown"
+    mount_xyz_m: Offset3 | None = None
+    mount_rpy_deg: Angles3 | None = None
     fov_deg: float = Field(180.0, gt=0.0, le=360.0)
-    resolution_deg: float = Field(1.0, gt=0.0, le=10.0)
+    resolution_deg: float = Field(1.0, ge=-10.0, le=10.0)
+    interlace: int = Field(1, ge=1, le=8)
     mirror_hz: float = Field(75.0, gt=0.0, le=1000.0)
     range_min_m: float = Field(0.10, ge=0.0, le=10.0)
     range_max_m: float = Field(80.0, gt=0.0, le=1000.0)
-    no_return_value_m: float = Field(81.83, gt=0.0)
+    no_return_value_m: float | None = Field(None, gt=0.0)
+    no_return_at_range_max: bool = False
     range_resolution_m: float = Field(0.01, ge=0.0, le=1.0)
     range_noise_sigma_m: float = Field(0.01, ge=0.0, le=1.0)
     dropout_probability: float = Field(0.005, ge=0.0, le=1.0)
-    time_offset_s: float = Field(0.020, ge=-10.0, le=10.0)
+    time_offset_s: float = Field(0.0, ge=-10.0, le=10.0)
 
     @model_validator(mode="after")
     def _check(self) -> LaserConfig:
-        n = self.fov_deg / self.resolution_deg
-        if abs(n - round(n)) > 1e-6:
-            raise ValueError("fov_deg must be a whole multiple of resolution_deg")
+        if abs(self.resolution_deg) < 1e-4:
+            raise ValueError("resolution_deg must not be 0 (its sign is the scan's direction)")
         if self.range_max_m <= self.range_min_m:
             raise ValueError("range_max_m must be greater than range_min_m")
         return self
 
     @property
     def n_beams(self) -> int:
-        return int(round(self.fov_deg / self.resolution_deg)) + 1
-
-    @property
-    def interlace(self) -> int:
-        """Mirror sweeps merged into one scan: 1 at 1 deg, 2 at 0.5 deg, 4 at 0.25 deg."""
-        return max(1, int(round(1.0 / self.resolution_deg)))
+        """Beams over the field of view: every whole step of the resolution, both ends
+        included where the view is a whole number of steps (a 360 deg scanner's last
+        beam is not its first again)."""
+        steps = self.fov_deg / abs(self.resolution_deg)
+        n = int(math.floor(steps + 1e-6))
+        full_turn = self.fov_deg >= 360.0 - 1e-9
+        return n if full_turn else n + 1
 
 
 class VehicleSensorsConfig(_Model):
@@ -236,22 +263,33 @@ class TerrainConfig(_Model):
 
 class SimulationConfig(_Model):
     step_s: float = Field(0.02, ge=0.001, le=1.0)
-    window_l_m: Vec2 = [0.0, 13.4]
+    # The analysed window of l where neither the command nor dataset.toml sets one; unset,
+    # the model takes the longest stretch of l whose ground it knows.
+    window_l_m: Vec2 | None = None
 
     @model_validator(mode="after")
     def _check(self) -> SimulationConfig:
-        if self.window_l_m[1] <= self.window_l_m[0]:
+        if self.window_l_m is not None and self.window_l_m[1] <= self.window_l_m[0]:
             raise ValueError("window_l_m must be [start, end] with end > start")
         return self
 
 
 class IngestConfig(_Model):
-    max_pose_gap_s: float = Field(0.05, gt=0.0, le=60.0)
+    # Two pose records further apart than this many of the source's own nominal
+    # intervals (the median one) are a gap: no beam between them is registered...
+    max_pose_gap_intervals: float = Field(5.0, ge=1.0, le=1000.0)
+    # ...or, where set, further apart than this many seconds, whatever the source.
+    max_pose_gap_s: float | None = Field(None, gt=0.0, le=60.0)
+    # A vehicle tilted beyond this for most of the run has its attitude in another frame.
+    max_tilt_deg: float = Field(45.0, gt=0.0, le=90.0)
     max_dropped_share: float = Field(0.02, ge=0.0, le=1.0)
     chunk_scans: int = Field(2000, ge=1, le=1_000_000)
     l_smoothing_s: float = Field(0.5, ge=0.0, le=60.0)
     # A ground vehicle's INS: faster between two records is a position jump, refused.
     max_speed_m_s: float = Field(50.0, gt=0.0, le=1000.0)
+    # A laser that looks down at the ground for fewer of its returns than this share
+    # (beams more than 2 deg below the vehicle's horizontal) has no ground to model.
+    min_down_share: float = Field(0.01, ge=0.0, le=1.0)
     # ... and turning faster than this between two records is an attitude jump, refused.
     max_rate_deg_s: float = Field(360.0, gt=0.0, le=100000.0)
     # The registration core compiled (numba) instead of NumPy: 3 times faster, but

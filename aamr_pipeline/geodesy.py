@@ -151,3 +151,26 @@ class ProjectedFrame:
     def to_enu(self, e, n, h):
         """ENU (x, y, z) of projected points with ellipsoidal heights ``h``."""
         return self.enu_of_geodetic(*self.geodetic(e, n), h)
+
+
+# EGM96 heights (EPSG:5773) on WGS 84 to WGS 84 ellipsoidal heights (EPSG:4979).
+GEOID_FROM, GEOID_TO = "EPSG:4326+5773", "EPSG:4979"
+
+
+def msl_to_ellipsoidal(lat_deg, lon_deg, h_msl):
+    """(ellipsoidal heights, how) of heights above mean sea level, through the EGM96
+    geoid where PROJ's data holds its grid; (None, why not) where it does not (PROJ then
+    offers only a "ballpark" transformation that leaves heights unchanged, which is
+    never taken)."""
+    from pyproj.transformer import TransformerGroup
+
+    group = TransformerGroup(GEOID_FROM, GEOID_TO, always_xy=True)
+    exact = [t for t in group.transformers if "ballpark" not in t.description.lower()]
+    if not exact:
+        return None, (
+            "PROJ's data has no EGM96 geoid grid (us_nga_egm96_15.tif; "
+            "pyproj.datadir.get_data_dir() or PROJ_DATA)"
+        )
+    t = exact[0]
+    _, _, h = t.transform(np.asarray(lon_deg), np.asarray(lat_deg), np.asarray(h_msl))
+    return np.asarray(h, dtype=float), t.description

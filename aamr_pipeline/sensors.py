@@ -34,10 +34,12 @@ def scan_geometry(cfg: LaserConfig) -> dict[str, float]:
     """LaserScan header values for a configured sensor (radians, seconds)."""
     period = 1.0 / cfg.mirror_hz
     inc = np.radians(cfg.resolution_deg)
+    # A negative resolution sweeps the other way: from +fov/2 down.
+    half = np.radians(cfg.fov_deg) / 2
     return {
-        "angle_min": -np.radians(cfg.fov_deg) / 2,
+        "angle_min": -half if inc > 0 else half,
         "angle_increment": float(inc),
-        "time_increment": float(period * cfg.resolution_deg / 360.0),
+        "time_increment": float(period * abs(cfg.resolution_deg) / 360.0),
         "scan_period_s": float(period * cfg.interlace),
         "mirror_period_s": float(period),
         "n_beams": cfg.n_beams,

@@ -238,6 +238,81 @@ def synth(
     Console(stderr=True).print(_synth_table(out, summary))
 
 
+def _triple(option: str, text: str | None) -> tuple[float, float, float] | None:
+    """'X,Y,Z' as three finite numbers, or None; a bad one fails naming ``option``."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        _fail(f"{option}: expected three numbers 'X,Y,Z', got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+@app.command(rich_help_panel="Data")
+def init(
+    dataset: Annotated[Path, typer.Argument(help="Folder holding the log (a ROS bag).")],
+    laser_topic: Annotated[str | None, typer.Option(help="The LaserScan topic.")] = None,
+    pose_topic: Annotated[
+        str | None, typer.Option(help="The pose topic (Odometry or PoseStamped).")
+    ] = None,
+    fix_topic: Annotated[str | None, typer.Option(help="The NavSatFix topic.")] = None,
+    imu_topic: Annotated[str | None, typer.Option(help="The Imu topic.")] = None,
+    mount_xyz: Annotated[
+        str | None,
+        typer.Option(help="The laser's position on the vehicle 'X,Y,Z' (m; x forward, y left, "
+                     "z up from the ground)."),
+    ] = None,
+    mount_rpy: Annotated[
+        str | None,
+        typer.Option(help="The laser's orientation 'R,P,Y' (deg, ZYX; pitch > 0 looks down)."),
+    ] = None,
+    lever_arm: Annotated[
+        str | None,
+        typer.Option(help="Where the pose source reports its position 'X,Y,Z' (m, vehicle frame)."),
+    ] = None,
+    print_only: Annotated[
+        bool, typer.Option("--print", help="Print dataset.toml; write nothing.")
+    ] = False,
+    force: Annotated[bool, typer.Option(help="Replace an existing dataset.toml.")] = False,
+) -> None:
+    """Look at a folder's log and write its dataset.toml (what the data states, and what
+    it does not marked)."""
+    xyz, rpy, lever = (
+        _triple("--mount-xyz", mount_xyz),
+        _triple("--mount-rpy", mount_rpy),
+        _triple("--lever-arm", lever_arm),
+    )
+    toml = dataset / "dataset.toml"
+    if toml.exists() and not (force or print_only):
+        _fail(f"{toml}: already exists (use --force to replace it, --print to see the new one)")
+    from aamr_pipeline.ingest.init import init_dataset
+    from aamr_pipeline.io import write_text
+
+    try:
+        text, found, choice = init_dataset(
+            dataset, laser_topic, pose_topic, fix_topic, imu_topic, xyz, rpy, lever
+        )
+    except AamrError as err:
+        _fail(str(err))
+    err = typer.echo
+    err(f"{found.path}:", err=True)
+    for t in found.topics.values():
+        err(f"  {t.line()}", err=True)
+    for m in choice.messages:
+        err(f"note: {m}", err=True)
+    for (section, key), why in choice.missing.items():
+        err(f"not stated: {section}.{key}: {why}", err=True)
+    if print_only:
+        typer.echo(text, nl=False)
+        return
+    write_text(toml, text)
+    err(f"wrote {toml}", err=True)
+
+
 @app.command(rich_help_panel="Data")
 def preview(
     dataset: Annotated[Path, typer.Argument(help="Synthetic dataset folder (with truth/).")],

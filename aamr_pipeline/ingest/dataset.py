@@ -40,12 +40,23 @@ class TimeSpec(_Model):
     leap_seconds_s: float = Field(18.0, ge=0.0, le=100.0)
 
 
+TimeBase = Literal["gps_sow", "unix"]
+# The time base a source's stamps are in when dataset.toml does not say: a ROS bag's
+# header stamps are UNIX (or simulated) seconds, an Applanix log's GPS seconds of week.
+DEFAULT_TIME_BASE = {"rosbag": "unix", "native": "gps_sow", "sbet": "gps_sow", "pospac": "gps_sow"}
+
+
 class InsSource(_Model):
+    """The pose source. ``altitude``: the datum of a GNSS source's heights (ROS
+    NavSatFix): "ellipsoidal" (WGS 84, as sensor_msgs defines it) or "msl" (above mean
+    sea level, as many receivers write it; converted with the geoid of pyproj's data)."""
+
     format: Literal[("auto", *INS_FORMATS)] = "auto"  # type: ignore[valid-type]
     path: str
-    time_base: Literal["gps_sow", "unix"] = "gps_sow"
+    time_base: TimeBase | None = None
     position: Literal["geodetic", "local_enu"] = "geodetic"
     attitude: Literal["ned_frd", "enu_flu"] = "ned_frd"
+    altitude: Literal["ellipsoidal", "msl"] | None = None
     # ROS bags: an Odometry/PoseStamped topic, or a NavSatFix topic plus an Imu topic.
     topic: str | None = None
     fix_topic: str | None = None
@@ -53,10 +64,13 @@ class InsSource(_Model):
 
 
 class LaserSource(_Model):
+    """The laser source. ``interlace`` here is the older place of
+    ``[sensors.laser] interlace`` (a property of the sensor); either may state it."""
+
     format: Literal[("auto", *LASER_FORMATS)] = "auto"  # type: ignore[valid-type]
     path: str
-    time_base: Literal["gps_sow", "unix"] = "unix"
-    interlace: int = Field(1, ge=1, le=8)
+    time_base: TimeBase | None = None
+    interlace: int | None = Field(None, ge=1, le=8)
     topic: str | None = None
 
 
@@ -87,19 +101,37 @@ class DatasetSpec(_Model):
 
     @model_validator(mode="after")
     def _check(self) -> DatasetSpec:
-        # Where the file states the laser's resolution, the interlace of its scans must
-        # be the one that resolution is swept in (1 deg: 1, 0.5 deg: 2, 0.25 deg: 4): a
-        # wrong one times every beam a whole mirror sweep off.
-        stated = "laser" in self.sensors.model_fields_set and (
-            "resolution_deg" in self.sensors.laser.model_fields_set
-        )
-        if stated and self.laser.interlace != self.sensors.laser.interlace:
+        # The interlace stated twice must be stated once: a wrong one times every beam a
+        # whole mirror sweep off.
+        if (
+            self.laser.interlace is not None
+            and self.stated("laser", "interlace")
+            and self.laser.interlace != self.sensors.laser.interlace
+        ):
             raise ValueError(
                 f"laser.interlace {self.laser.interlace} does not match "
-                f"sensors.laser.resolution_deg {self.sensors.laser.resolution_deg:g} (swept "
-                f"in {self.sensors.laser.interlace} interlaced mirror sweeps)"
+                f"sensors.laser.interlace {self.sensors.laser.interlace}"
             )
         return self
+
+    def stated(self, sensor: str, key: str) -> bool:
+        """Whether ``[sensors.<sensor>] <key>`` is written in the file (not a default)."""
+        return sensor in self.sensors.model_fields_set and (
+            key in getattr(self.sensors, sensor).model_fields_set
+        )
+
+    @property
+    def interlace(self) -> int:
+        """Mirror sweeps merged into one scan ([sensors.laser] or [laser] interlace)."""
+        if self.stated("laser", "interlace") or self.laser.interlace is None:
+            return self.sensors.laser.interlace
+        return self.laser.interlace
+
+    def time_base(self, which: str, fmt: str) -> tuple[str, bool]:
+        """(time base of the ``which`` ("ins" / "laser") source read as ``fmt``, whether
+        dataset.toml states it)."""
+        tb = getattr(self, which).time_base
+        return (tb, True) if tb is not None else (DEFAULT_TIME_BASE.get(fmt, "unix"), False)
 
 
 class Dataset:

@@ -78,7 +78,14 @@ def _select(ins: InsRecords, idx: np.ndarray) -> InsRecords:
     ):
         v = getattr(ins, name)
         fields[name] = None if v is None else v[idx]
-    return InsRecords(kind=ins.kind, source=ins.source, **fields)
+    return InsRecords(
+        kind=ins.kind,
+        source=ins.source,
+        att_t=ins.att_t,
+        att_quat_xyzw=ins.att_quat_xyzw,
+        att_source=ins.att_source,
+        **fields,
+    )
 
 
 def order_records(ins: InsRecords, warnings: list[str]) -> InsRecords:
@@ -171,3 +178,85 @@ def travelled_distance(
             )
         l = l - np.interp(l_origin_time, t, l)
     return l
+
+
+def nominal_interval(t: np.ndarray) -> float:
+    """A source's own record interval: the median of its intervals (s)."""
+    dt = np.diff(np.asarray(t, dtype=float))
+    dt = dt[dt > 0]
+    return float(np.median(dt)) if dt.size else 0.0
+
+
+@dataclass(frozen=True)
+class GapRule:
+    """When two consecutive records are too far apart to interpolate between: more than
+    ``intervals`` times the source's own nominal interval, or more than ``absolute_s``
+    where that is set ([ingest] max_pose_gap_intervals, max_pose_gap_s)."""
+
+    intervals: float
+    absolute_s: float | None = None
+
+    def limit_s(self, t: np.ndarray) -> float:
+        if self.absolute_s is not None:
+            return float(self.absolute_s)
+        return self.intervals * nominal_interval(t)
+
+    def describe(self, sources: list[tuple[str, np.ndarray]]) -> str:
+        if self.absolute_s is not None:
+            return f"[ingest] max_pose_gap_s = {self.absolute_s:g} s"
+        parts = ", ".join(f"{name} {nominal_interval(t) * 1e3:.1f} ms" for name, t in sources)
+        return (
+            f"[ingest] max_pose_gap_intervals = {self.intervals:g} x the source's nominal "
+            f"interval ({parts})"
+        )
+
+
+def _outside_gaps(t_src: np.ndarray, limit_s: float, tq: np.ndarray) -> np.ndarray:
+    """Which of ``tq`` lie within ``t_src``'s span and not strictly inside one of its
+    gaps (intervals longer than ``limit_s``)."""
+    inside = (tq >= t_src[0]) & (tq <= t_src[-1])
+    i = np.clip(np.searchsorted(t_src, tq, side="right") - 1, 0, t_src.size - 2)
+    gap = (t_src[i + 1] - t_src[i]) > limit_s
+    on_knot = (tq == t_src[i]) | (tq == t_src[i + 1])
+    return inside & ~(gap & ~on_knot)
+
+
+def combine_rates(ins: InsRecords, rule: GapRule) -> tuple[InsRecords, float, str]:
+    """Positions and an attitude of their own rate on one time line, and the pose gap
+    limit of that line with its description.
+
+    Each source is interpolated at its own rate: the line holds both sources' times
+    within both spans, the positions interpolated linearly between their own records,
+    the attitude slerped between its own (both exact restrictions of each source's own
+    interpolation). A time inside a gap of either source is left out, so that a gap of
+    either is a gap of the line, longer than the smaller of the two limits."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    if ins.att_t is None:
+        limit = rule.limit_s(ins.t)
+        return ins, limit, rule.describe([(ins.source, ins.t)])
+    ta, qa = ins.att_t, ins.att_quat_xyzw
+    if ta.size < 2:
+        raise DataError(f"{ins.att_source}: fewer than two attitude records")
+    lim_p, lim_a = rule.limit_s(ins.t), rule.limit_s(ta)
+    t = np.union1d(ins.t, ta)
+    keep = _outside_gaps(ins.t, lim_p, t) & _outside_gaps(ta, lim_a, t)
+    t = t[keep]
+    if t.size < 2:
+        raise DataError(
+            f"{ins.source}: the positions and the attitude ({ins.att_source}) share no "
+            f"time span ([{ins.t[0]:.3f}, {ins.t[-1]:.3f}] s against [{ta[0]:.3f}, "
+            f"{ta[-1]:.3f}] s)"
+        )
+    quat = Slerp(ta, Rotation.from_quat(qa))(t).as_quat()
+    merged = InsRecords(
+        t=t,
+        kind=ins.kind,
+        source=f"{ins.source}+{ins.att_source}",
+        lat_deg=np.interp(t, ins.t, ins.lat_deg),
+        lon_deg=np.interp(t, ins.t, ins.lon_deg),
+        h_m=np.interp(t, ins.t, ins.h_m),
+        quat_xyzw=quat,
+    )
+    what = rule.describe([("positions", ins.t), ("attitude", ta)])
+    return merged, min(lim_p, lim_a), what

@@ -5,7 +5,7 @@ counted, never extrapolated."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -32,8 +32,11 @@ def beam_times(
     )
 
 
-def sanitise_ranges(ranges, range_min, range_max, no_return_value: float | None):
-    """Valid-range mask and a reason code per beam (-1 = valid; index into RANGE_REASONS)."""
+def sanitise_ranges(
+    ranges, range_min, range_max, no_return_value: float | None, at_max: bool = False
+):
+    """Valid-range mask and a reason code per beam (-1 = valid; index into RANGE_REASONS).
+    ``at_max``: a range of range_max itself is no echo (a sensor that writes it for none)."""
     r = np.asarray(ranges, dtype=float)
     rmin = np.asarray(range_min, dtype=float)[:, None]
     rmax = np.asarray(range_max, dtype=float)[:, None]
@@ -43,6 +46,8 @@ def sanitise_ranges(ranges, range_min, range_max, no_return_value: float | None)
     reason[finite & (r <= 0)] = 1
     if no_return_value is not None:
         reason[(reason < 0) & np.isclose(r, no_return_value, rtol=0, atol=1e-4)] = 2
+    if at_max:
+        reason[(reason < 0) & (r >= rmax)] = 2
     reason[(reason < 0) & (r > rmax)] = 3  # range_max itself is a valid range (LaserScan)
     reason[(reason < 0) & (r < rmin)] = 4
     return reason < 0, reason
@@ -240,6 +245,8 @@ class Registration:
     mirror_period_s: float = 0.0
     max_pose_gap_s: float = 0.05
     no_return_value_m: float | None = None
+    no_return_at_range_max: bool = False
+    range_min_m: float | None = None  # a floor on the scans' own range_min (dataset.toml)
 
     @classmethod
     def of(cls, pose_t, position, quat, mount_xyz_m, mount_rpy_deg, clock, **kw) -> Registration:
@@ -276,6 +283,8 @@ def register_block(block: ScanBlock, reg: Registration, compiled: bool = False) 
     counted; nothing is extrapolated. ``compiled``: in one pass over the beams
     (ingest.register_kernels, numba); else with NumPy over whole arrays, the reference
     the compiled core is tested against."""
+    if reg.range_min_m is not None:
+        block = replace(block, range_min=np.maximum(block.range_min, reg.range_min_m))
     if compiled:
         return _register_compiled(block, reg)
     s, b = block.ranges.shape
@@ -288,7 +297,11 @@ def register_block(block: ScanBlock, reg: Registration, compiled: bool = False) 
     )
     bearing = block.angle_min[:, None] + block.angle_increment[:, None] * np.arange(b)
     ok_r, why_r = sanitise_ranges(
-        block.ranges, block.range_min, block.range_max, reg.no_return_value_m
+        block.ranges,
+        block.range_min,
+        block.range_max,
+        reg.no_return_value_m,
+        reg.no_return_at_range_max,
     )
     dropped = {name: int(np.count_nonzero(why_r == k)) for k, name in enumerate(RANGE_REASONS)}
     idx, frac, why_t = locate_scans(reg.pose_t, tb, reg.max_pose_gap_s)
@@ -355,6 +368,7 @@ def _register_compiled(block: ScanBlock, reg: Registration) -> RegisteredBlock:
         per_scan(block.range_min),
         per_scan(block.range_max),
         np.nan if reg.no_return_value_m is None else float(reg.no_return_value_m),
+        bool(reg.no_return_at_range_max),
         int(reg.interlace),
         float(reg.mirror_period_s),
         reg.pose_t,

@@ -29,6 +29,7 @@ def register(
     range_min,
     range_max,
     no_return,
+    no_return_at_max,
     interlace,
     mirror_s,
     pose_t,
@@ -57,7 +58,8 @@ def register(
     """Register the beams of a block (S scans of B beams): the usable ones go to the
     out_ arrays (ingest.register.POINT_COLUMNS), in scan-major order; the others are
     counted in ``counts`` by reason (ingest.register.RANGE_REASONS, then TIME_REASONS).
-    ``no_return`` is NaN when the source has no such value. ``gap`` gets the pose times
+    ``no_return`` is NaN when the source has no such value; ``no_return_at_max``: a
+    range of range_max itself is no echo. ``gap`` gets the pose times
     around the first pose gap met (NaN if none), ``span`` the first and last beam time.
     Returns the number of usable beams."""
     n_scans, n_beams = ranges.shape
@@ -92,7 +94,9 @@ def register(
             if r <= 0:
                 counts[1] += 1
                 continue
-            if not math.isnan(no_return) and abs(r - no_return) <= 1e-4:
+            if (not math.isnan(no_return) and abs(r - no_return) <= 1e-4) or (
+                no_return_at_max and r >= range_max[s]
+            ):
                 counts[2] += 1
                 continue
             if r > range_max[s]:

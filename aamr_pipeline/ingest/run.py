@@ -20,14 +20,17 @@ import pyarrow as pa
 
 from ..config import AamrConfig, IngestConfig, to_plain
 from ..errors import DataError
+from ..frames import matrix_from_quat
 from ..geodesy import EnuOrigin
 from ..io import ChunkedParquetWriter, PlyPointWriter, input_record
 from ..rundir import POINTS, STAGES, RunDir, StageWriter, stage_config
 from ..timebase import SECONDS_PER_WEEK
 from .dataset import Dataset
 from .poses import (
+    GapRule,
     PoseTable,
     check_ins,
+    combine_rates,
     default_origin,
     order_records,
     travelled_distance,
@@ -69,13 +72,18 @@ class IngestOptions:
 
 @dataclass(frozen=True)
 class Sources:
-    """A dataset's INS and laser sources with the formats they are read in."""
+    """A dataset's INS and laser sources with the formats and time bases they are read
+    in, and the defaults taken where dataset.toml says nothing (one line each, for the
+    manifest's warnings)."""
 
     ds: Dataset
     ins_path: Path
     laser_path: Path
     ins_format: str
     laser_format: str
+    ins_base: str = "gps_sow"
+    laser_base: str = "unix"
+    defaults: tuple[str, ...] = ()
 
     @property
     def spec(self):
@@ -98,13 +106,81 @@ def open_sources(dataset_dir: Path | str, opts: IngestOptions) -> Sources:
     laser_path = ds.source(ds.spec.laser.path, "laser")
     ins_fmt = opts.ins_format or ds.spec.ins.format
     laser_fmt = opts.laser_format or ds.spec.laser.format
+    ins_fmt = guess_format(ins_path) if ins_fmt == "auto" else ins_fmt
+    laser_fmt = guess_format(laser_path) if laser_fmt == "auto" else laser_fmt
+    defaults = []
+    bases = {}
+    for which, fmt in (("ins", ins_fmt), ("laser", laser_fmt)):
+        bases[which], stated = ds.spec.time_base(which, fmt)
+        if not stated:
+            defaults.append(
+                f"{ds.toml}: {which}.time_base not stated: taken as {bases[which]!r} "
+                f"(the {fmt} format's own)"
+            )
     return Sources(
         ds,
         ins_path,
         laser_path,
-        guess_format(ins_path) if ins_fmt == "auto" else ins_fmt,
-        guess_format(laser_path) if laser_fmt == "auto" else laser_fmt,
+        ins_fmt,
+        laser_fmt,
+        bases["ins"],
+        bases["laser"],
+        tuple(defaults),
     )
+
+
+# What a rig must state, as no log says it: the key, what it is, the `aamr init` option.
+RIG_KEYS = (
+    (
+        "laser",
+        "mount_xyz_m",
+        "the laser's position on the vehicle (m; vehicle frame: x "
+        "forward, y left, z up from the ground under the wheels)",
+        "--mount-xyz X,Y,Z",
+    ),
+    (
+        "laser",
+        "mount_rpy_deg",
+        "the laser's orientation on the vehicle (deg, ZYX roll, pitch, yaw; pitch > 0 looks down)",
+        "--mount-rpy R,P,Y",
+    ),
+    (
+        "ins",
+        "lever_arm_m",
+        "where the pose source reports its position, in the vehicle "
+        "frame (m; [0, 0, 0] for odometry of the vehicle frame itself)",
+        "--lever-arm X,Y,Z",
+    ),
+)
+
+
+def check_rig(src: Sources) -> list[str]:
+    """Refuse a dataset whose rig is unstated (the mount and the lever arm, which no log
+    carries); the defaults it does take, one line each."""
+    spec = src.spec
+    for sensor, key, what, option in RIG_KEYS:
+        if getattr(getattr(spec.sensors, sensor), key) is None:
+            raise DataError(
+                f"{src.ds.toml}: sensors.{sensor}.{key} is not stated: {what}; no log "
+                f"carries it: state it in the file (or `aamr init {option}`)"
+            )
+    notes = []
+    if not spec.stated("laser", "time_offset_s"):
+        notes.append(
+            f"{src.ds.toml}: sensors.laser.time_offset_s not stated: the laser's clock is "
+            "taken as the pose source's (offset 0 s)"
+        )
+    if not spec.stated("ins", "boresight_rpy_deg"):
+        notes.append(
+            f"{src.ds.toml}: sensors.ins.boresight_rpy_deg not stated: the pose source's "
+            "attitude is taken as the vehicle's (no rotation)"
+        )
+    if spec.interlace > 1 and not spec.stated("laser", "mirror_hz"):
+        raise DataError(
+            f"{src.ds.toml}: sensors.laser.mirror_hz is not stated: an interlaced laser "
+            f"(interlace {spec.interlace}) times its sweeps by its mirror's rate"
+        )
+    return notes
 
 
 def ingest_config(cfg: AamrConfig, opts: IngestOptions | None = None) -> dict:
@@ -119,6 +195,9 @@ class Navigation:
     poses: PoseTable
     origin: EnuOrigin | None
     warnings: list[str]
+    max_gap_s: float = 0.05  # a longer interval between two poses is a gap
+    gap_rule: str = ""  # where that limit comes from, for messages
+    heights: str = "ellipsoidal"  # the datum of the positions' heights
 
 
 def unwrap_week(t: np.ndarray, warnings: list[str], source: str) -> np.ndarray:
@@ -157,27 +236,90 @@ def check_motion(poses: PoseTable, source: Path, icfg: IngestConfig) -> None:
             )
 
 
+def check_attitude(poses: PoseTable, src: Sources, icfg: IngestConfig) -> None:
+    """Refuse a vehicle tilted beyond ``max_tilt_deg`` for most of the run: the pose
+    source's attitude is then in another frame than the vehicle's ENU/FLU one."""
+    R = matrix_from_quat(poses.quat)
+    tilt = np.degrees(np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0)))
+    share = float(np.mean(tilt > icfg.max_tilt_deg))
+    if share > 0.5:
+        roll, pitch, _ = poses.euler()
+        raise DataError(
+            f"{src.ins_path}: the vehicle is tilted more than {icfg.max_tilt_deg:g} deg "
+            f"in {share:.0%} of its poses (median roll {np.degrees(np.median(roll)):.1f}, "
+            f"pitch {np.degrees(np.median(pitch)):.1f} deg): the attitude is not in the "
+            "vehicle's frame (ENU world, FLU body: REP 103 / REP 145); state the pose "
+            f"source's rotation on the vehicle as sensors.ins.boresight_rpy_deg in "
+            f"{src.ds.toml} ([ingest] max_tilt_deg)"
+        )
+
+
+def check_heights(ins, src: Sources, warnings: list[str]):
+    """A GNSS source's heights as WGS 84 ellipsoidal heights: taken so where
+    dataset.toml says nothing (a warning), converted from mean sea level with the
+    geoid of PROJ's data where it says "msl" (kept, with a warning, where PROJ has none)."""
+    if ins.kind != "geodetic_enu":
+        return ins, "ellipsoidal"
+    datum = src.spec.ins.altitude
+    if datum is None:
+        warnings.append(
+            f"{src.ds.toml}: ins.altitude not stated: the fixes' altitudes are taken as "
+            "WGS 84 ellipsoidal heights (as sensor_msgs/NavSatFix defines them); many "
+            'receivers write heights above mean sea level: then state altitude = "msl"'
+        )
+        return ins, "ellipsoidal"
+    if datum == "ellipsoidal":
+        return ins, "ellipsoidal"
+    from ..geodesy import msl_to_ellipsoidal
+
+    h, how = msl_to_ellipsoidal(ins.lat_deg, ins.lon_deg, ins.h_m)
+    if h is None:
+        warnings.append(
+            f'{src.ds.toml}: ins.altitude = "msl": {how}; heights are kept above mean '
+            "sea level (the cloud's z and the exports' heights are then not ellipsoidal)"
+        )
+        return ins, "msl"
+    ins.h_m = h
+    return ins, f"ellipsoidal (from msl, {how})"
+
+
 def read_navigation(src: Sources, icfg: IngestConfig | None = None) -> Navigation:
-    """INS records -> checked, ordered vehicle poses in ENU (no position jumps)."""
-    warnings: list[str] = []
+    """INS records -> checked, ordered vehicle poses in ENU (no position jumps, no
+    vehicle on its side), each source at its own rate, and its pose gap limit."""
+    icfg = icfg or IngestConfig()
+    warnings: list[str] = list(src.defaults)
+    warnings += check_rig(src)
     ins = read_ins(src.ins_path, src.spec.ins, src.ins_format)
     check_ins(ins)
-    if src.spec.ins.time_base == "gps_sow":
+    if src.ins_base == "gps_sow":
         ins.t = unwrap_week(ins.t, warnings, str(src.ins_path))
     ins = order_records(ins, warnings)
+    ins, heights = check_heights(ins, src, warnings)
+    rule = GapRule(icfg.max_pose_gap_intervals, icfg.max_pose_gap_s)
+    ins, gap_s, gap_rule = combine_rates(ins, rule)
+    gap_rule = f"{gap_rule}: {gap_s * 1e3:.1f} ms"
     spec = src.spec
-    origin = spec.frame.enu_origin.origin() if spec.frame.enu_origin else default_origin(ins)
+    if spec.frame.enu_origin:
+        origin = spec.frame.enu_origin.origin()
+    else:
+        origin = default_origin(ins)
+        if origin is not None:
+            warnings.append(
+                f"{src.ds.toml}: frame.enu_origin not stated: the first fix "
+                f"({origin.lat_deg:.7f}, {origin.lon_deg:.7f}, {origin.h_m:.2f} m)"
+            )
     poses = vehicle_poses(ins, spec.sensors.ins, origin)
-    check_motion(poses, src.ins_path, icfg or IngestConfig())
-    return Navigation(poses, origin, warnings)
+    check_motion(poses, src.ins_path, icfg)
+    check_attitude(poses, src, icfg)
+    return Navigation(poses, origin, warnings, gap_s, gap_rule, heights)
 
 
 def registration(src: Sources, nav: Navigation, icfg: IngestConfig, opts) -> Registration:
     """The laser's mount, clock and limits, bound to the vehicle's poses."""
     spec, lc = src.spec, src.spec.sensors.laser
     clock = LaserClock(
-        laser_base=spec.laser.time_base,
-        ins_base=spec.ins.time_base,
+        laser_base=src.laser_base,
+        ins_base=src.ins_base,
         gps_week=spec.time.gps_week,
         leap_s=spec.time.leap_seconds_s,
         offset_s=lc.time_offset_s if opts.time_offset_s is None else opts.time_offset_s,
@@ -192,10 +334,12 @@ def registration(src: Sources, nav: Navigation, icfg: IngestConfig, opts) -> Reg
         lc.mount_xyz_m,
         lc.mount_rpy_deg,
         clock,
-        interlace=spec.laser.interlace,
+        interlace=spec.interlace,
         mirror_period_s=1.0 / lc.mirror_hz,
-        max_pose_gap_s=icfg.max_pose_gap_s,
+        max_pose_gap_s=nav.max_gap_s,
         no_return_value_m=lc.no_return_value_m,
+        no_return_at_range_max=lc.no_return_at_range_max,
+        range_min_m=lc.range_min_m if spec.stated("laser", "range_min_m") else None,
     )
 
 
@@ -212,6 +356,24 @@ class Tally:
     t_span: list[float] = field(default_factory=lambda: [np.inf, -np.inf])
     first_gap: tuple[float, float] | None = None
     core_s: float = 0.0
+    looking_down: int = 0
+    on_vehicle: int = 0
+
+    def look(self, r, reg: Registration, box: np.ndarray | None) -> None:
+        """Count the block's returns whose beam descends below the vehicle's horizontal
+        (more than 2 deg: it can meet the ground) and those that lie on the vehicle
+        itself (inside ``box``, its extent in the vehicle frame, where stated)."""
+        b = r.points["bearing"].astype(float)
+        cb, sb = np.cos(b), np.sin(b)
+        dz = cb * reg.R_vl[2, 0] + sb * reg.R_vl[2, 1]
+        self.looking_down += int(np.count_nonzero(dz < -np.sin(np.radians(2.0))))
+        if box is not None:
+            rr = r.points["range"].astype(float)
+            pv = reg.t_vl + rr[:, None] * (
+                cb[:, None] * reg.R_vl[:, 0] + sb[:, None] * reg.R_vl[:, 1]
+            )
+            inside = np.all((pv >= box[0]) & (pv <= box[1]), axis=1)
+            self.on_vehicle += int(np.count_nonzero(inside))
 
     def add(self, scans: int, r) -> None:
         self.scans += scans
@@ -223,7 +385,14 @@ class Tally:
         self.first_gap = self.first_gap or r.first_gap
 
 
-def register_scans(src: Sources, reg: Registration, icfg: IngestConfig, out: StageWriter, progress):
+def register_scans(
+    src: Sources,
+    reg: Registration,
+    icfg: IngestConfig,
+    out: StageWriter,
+    progress,
+    gap_rule: str = "",
+):
     """Every block of scans registered and written to points.parquet and cloud.ply;
     the outcome checked before the cloud is complete. A block is written on a second
     thread while the next one is read and registered (pyarrow's writer and the file
@@ -252,6 +421,7 @@ def register_scans(src: Sources, reg: Registration, icfg: IngestConfig, out: Sta
                 r = register_block(block, reg, compiled=icfg.compiled_core)
                 tally.core_s += time.perf_counter() - t0
                 tally.add(len(block), r)
+                tally.look(r, reg, vehicle_box(src))
                 pending.append(writer.submit(write, pw, r.points))
                 while len(pending) > 2:
                     pending.pop(0).result()
@@ -259,7 +429,7 @@ def register_scans(src: Sources, reg: Registration, icfg: IngestConfig, out: Sta
                     progress(tally.scans)
             for f in pending:
                 f.result()
-            check_outcome(src, reg.pose_t, tally, icfg.max_dropped_share)
+            check_outcome(src, reg.pose_t, tally, icfg.max_dropped_share, gap_rule)
         ply.close()
     except BaseException:
         ply.abort()
@@ -267,7 +437,47 @@ def register_scans(src: Sources, reg: Registration, icfg: IngestConfig, out: Sta
     return tally
 
 
-def check_outcome(src: Sources, t_ins, tally: Tally, max_share: float) -> None:
+def vehicle_box(src: Sources) -> np.ndarray | None:
+    """The vehicle's extent in its own frame ([[x, y, z] min, max]) where dataset.toml
+    states its size ([sensors.vehicle] wheelbase_m, track_m), else None; from 5 cm
+    above the ground, where no return on the ground falls."""
+    spec = src.spec
+    if not (spec.stated("vehicle", "wheelbase_m") and spec.stated("vehicle", "track_m")):
+        return None
+    v = spec.sensors.vehicle
+    hx = v.wheelbase_m / 2 + v.wheel_radius_m
+    hy = v.track_m / 2 + v.wheel_width_m / 2
+    return np.array([[-hx, -hy, 0.05], [hx, hy, v.height_m]])
+
+
+def look_notes(src: Sources, tally: Tally, icfg: IngestConfig) -> list[str]:
+    """Warnings on what the laser sees: returns on the vehicle itself, a laser that
+    hardly looks down (the model refuses it), a size not stated."""
+    notes = []
+    n = max(tally.points, 1)
+    key = f"sensors.laser.mount_rpy_deg in {src.ds.toml}"
+    if tally.looking_down < icfg.min_down_share * n:
+        notes.append(
+            f"{src.laser_path}: {tally.looking_down} of {tally.points} returns "
+            f"({tally.looking_down / n:.1%}) come from beams below the vehicle's horizontal: "
+            f"the laser does not look down at the ground (check {key}); the model "
+            "refuses such a cloud"
+        )
+    if vehicle_box(src) is None:
+        notes.append(
+            f"{src.ds.toml}: sensors.vehicle wheelbase_m / track_m not stated: returns "
+            "on the vehicle itself are not looked for"
+        )
+    elif tally.on_vehicle > 0.001 * n:
+        notes.append(
+            f"{src.laser_path}: {tally.on_vehicle} returns ({tally.on_vehicle / n:.1%}) lie "
+            "on the vehicle itself (within its [sensors.vehicle] size): state "
+            f"sensors.laser.range_min_m in {src.ds.toml} to drop them"
+        )
+    return notes
+
+
+def check_outcome(src: Sources, t_ins, tally: Tally, max_share: float, gap_rule: str = "") -> None:
     """Fail loudly when the data cannot give a trustworthy cloud."""
     laser, ins, counts, n_beams = src.laser_path, src.ins_path, tally.dropped, tally.beams
     t_laser = tally.t_span
@@ -292,7 +502,8 @@ def check_outcome(src: Sources, t_ins, tally: Tally, max_share: float) -> None:
         raise DataError(
             f"{ins}: {share:.1%} of the laser beams have no INS pose to interpolate "
             f"(outside the INS span: {counts['outside_span']}, inside INS gaps: "
-            f"{counts['pose_gap']}; limit {max_share:.1%}){where}"
+            f"{counts['pose_gap']}; a gap is longer than {gap_rule or 'the gap limit'}; "
+            f"[ingest] max_dropped_share = {max_share:g}){where}"
         )
     if tally.points == 0:
         raise DataError(f"{laser}: no laser return could be registered")
@@ -398,7 +609,7 @@ def _ingest_sources(src: Sources, run_dir, cfg: AamrConfig, opts, progress, t0: 
     reg = registration(src, nav, cfg.ingest, opts)
     with RunDir(run_dir).writer("ingest") as out:
         t1 = time.perf_counter()
-        tally = register_scans(src, reg, cfg.ingest, out, progress)
+        tally = register_scans(src, reg, cfg.ingest, out, progress, nav.gap_rule)
         timings |= {"laser_s": time.perf_counter() - t1, "core_s": tally.core_s}
         out.table("trajectory.parquet", trajectory_table(nav, src, cfg.ingest))
         total = time.perf_counter() - t0
@@ -410,7 +621,10 @@ def _ingest_sources(src: Sources, run_dir, cfg: AamrConfig, opts, progress, t0: 
             "dropped": tally.dropped,
             "dropped_for_timing_share": (tally.dropped["outside_span"] + tally.dropped["pose_gap"])
             / max(tally.beams, 1),
+            "returns_looking_down": tally.looking_down,
+            "returns_on_vehicle": tally.on_vehicle,
         }
+        nav.warnings.extend(look_notes(src, tally, cfg.ingest))
         return out.finish(
             records.result(),
             ingest_config(cfg, opts),
@@ -419,6 +633,11 @@ def _ingest_sources(src: Sources, run_dir, cfg: AamrConfig, opts, progress, t0: 
             nav.warnings,
             **provenance(src, nav, reg),
             ins_span_s=[float(nav.poses.t[0]), float(nav.poses.t[-1])],
+            poses={
+                "max_gap_s": nav.max_gap_s,
+                "gap_rule": nav.gap_rule,
+                "heights": nav.heights,
+            },
             laser_span_s=tally.t_span,
             throughput={
                 "core_points_per_s": tally.points / tally.core_s if tally.core_s > 0 else None,

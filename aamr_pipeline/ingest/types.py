@@ -24,6 +24,9 @@ class InsRecords:
       - "local_enu": position_enu (N, 3) in the dataset's ENU frame and quat_xyzw (FLU
         body in that ENU frame) — ROS Odometry / PoseStamped.
     The position is the INS reference point's (the lever arm is applied later).
+    att_t, att_quat_xyzw: an attitude source of its own rate beside the positions (a ROS
+    Imu beside a NavSatFix), quat_xyzw then None until ingest.poses.combine_rates puts
+    both on one time line.
     """
 
     t: np.ndarray
@@ -37,6 +40,9 @@ class InsRecords:
     heading: np.ndarray | None = None
     quat_xyzw: np.ndarray | None = None
     position_enu: np.ndarray | None = None
+    att_t: np.ndarray | None = None
+    att_quat_xyzw: np.ndarray | None = None
+    att_source: str | None = None
 
     def __len__(self) -> int:
         return int(self.t.size)

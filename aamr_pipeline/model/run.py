@@ -211,10 +211,46 @@ def plan_tiles(cloud: Cloud, cfg: AamrConfig, cell_m: float) -> list[tuple[_Tile
     return tiles
 
 
-def analysed_window(run: RunDir, cfg: AamrConfig, window) -> tuple[float, float]:
-    """The window: the caller's, else the dataset's (dataset.toml), else the config's."""
+def analysed_window(run: RunDir, cfg: AamrConfig, window) -> tuple[float, float] | None:
+    """The window: the caller's, else the dataset's (dataset.toml), else the config's;
+    None where none sets one (then :func:`known_stretch`)."""
     ds = run.verified("ingest").get("dataset_spec", {}).get("analysis", {}).get("window_l_m")
-    return tuple(window or ds or cfg.simulation.window_l_m)
+    win = window or ds or cfg.simulation.window_l_m
+    return None if win is None else tuple(win)
+
+
+def known_stretch(planes: pd.DataFrame, cloud: Cloud) -> tuple[float, float]:
+    """The longest stretch of l whose planes are all valid: the analysed window where
+    nothing sets one."""
+    l, ok = planes.l.to_numpy(), planes.valid.to_numpy().astype(bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+    runs = [(a, b - 1) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - 1 > a]
+    if not runs:
+        raise DataError(
+            f"{cloud.source}: the ground under the footprint is known nowhere along the "
+            "trajectory (no stretch of valid planes to analyse)"
+        )
+    a, b = max(runs, key=lambda r: l[r[1]] - l[r[0]])
+    return float(l[a]), float(l[b])
+
+
+def check_sees_ground(run: RunDir, cfg: AamrConfig) -> None:
+    """Refuse a cloud whose laser never looks down at the ground (a horizontal laser sees
+    walls, not ground): fewer than [ingest] min_down_share of its returns come from beams
+    below the vehicle's horizontal (ingest counts them)."""
+    man = run.verified("ingest")
+    counts = man.get("counts", {})
+    down, n = counts.get("returns_looking_down"), counts.get("points", 0)
+    if down is None or n == 0 or down >= cfg.ingest.min_down_share * n:
+        return
+    mount = man.get("extrinsics", {}).get("T_vehicle_laser", {}).get("rpy_deg")
+    toml = man.get("inputs", {}).get("dataset/dataset.toml", {}).get("path", "dataset.toml")
+    raise DataError(
+        f"{run.path('ingest/points.parquet')}: the laser never sees the ground: {down} of "
+        f"{n} returns ({down / n:.1%}) come from beams below the vehicle's horizontal "
+        f"(sensors.laser.mount_rpy_deg {mount} in {toml}); a push-broom laser must look "
+        "down at the ground ahead"
+    )
 
 
 def check_window(planes: pd.DataFrame, win, cloud: Cloud, step_m: float) -> None:
@@ -225,7 +261,7 @@ def check_window(planes: pd.DataFrame, win, cloud: Cloud, step_m: float) -> None
         raise DataError(
             f"{cloud.source.with_name('trajectory.parquet')}: the trajectory covers l in "
             f"[{l_traj[0]:.2f}, {l_traj[-1]:.2f}] m, not the analysed window "
-            f"[{win[0]:g}, {win[1]:g}] m"
+            f"[{win[0]:g}, {win[1]:g}] m (--window, or [analysis] window_l_m in dataset.toml)"
         )
     missing = _missing_ranges(planes.l[in_win].to_numpy(), planes.valid[in_win].to_numpy())
     if missing:
@@ -329,6 +365,7 @@ def run_model(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     inputs = run.input_records("model")
+    check_sees_ground(run, cfg)
     timings["verify_s"] = time.perf_counter() - t0
     cloud = read_cloud(run)
     timings["read_s"] = time.perf_counter() - t0
@@ -353,9 +390,19 @@ def run_model(
             planes = pd.concat([q.planes for q in parts], ignore_index=True)
             planes, gaps = bridge(planes, parts, cfg)
             win = analysed_window(run, cfg, window)
+            if win is None:
+                win = known_stretch(planes, cloud)
+                warnings_win = [
+                    f"analysed window not set (--window, [analysis] window_l_m in "
+                    f"dataset.toml, [simulation] window_l_m): the longest stretch of known "
+                    f"ground, l in [{win[0]:.2f}, {win[1]:.2f}] m"
+                ]
+            else:
+                warnings_win = []
             check_window(planes, win, cloud, cfg.terrain.plane_step_m)
             contacts = contacts_table(planes, parts, len(cfg.footprint.wheels_xy_m))
             mesh, warnings = mesh_summary(parts, cfg.terrain)
+            warnings = warnings_win + warnings
             t1 = time.perf_counter()
             write_outputs(out, parts, planes, contacts)
             for f in written:

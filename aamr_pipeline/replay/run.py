@@ -161,7 +161,14 @@ class Replay:
         self.plan = trajectory_table(self.nav, src, cfg.ingest).to_pandas()
         self._plan_t = self.plan["t"].to_numpy(float)
         self._plan_l = self.plan["l"].to_numpy(float)
-        self.window = tuple(src.spec.analysis.window_l_m or cfg.simulation.window_l_m)
+        win = src.spec.analysis.window_l_m or cfg.simulation.window_l_m
+        if win is None:
+            raise DataError(
+                f"{src.ds.toml}: analysis.window_l_m is not set: the replay runs the robot "
+                "over a window of l that it cannot know before the log has played (set it "
+                "there or as [simulation] window_l_m)"
+            )
+        self.window = tuple(win)
         self.cfg, self.ccfg, self.name = cfg, ccfg, controller
         self.T = T = cfg.simulation.step_s
         self.t_steps = time_grid(self.plan, self.window, T)

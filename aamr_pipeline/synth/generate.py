@@ -115,14 +115,28 @@ def run_synth(
     return summary
 
 
+def no_return_range(lc) -> float:
+    """What the simulated laser writes for a beam with no echo: its no-return value,
+    else range_max where it writes that, else infinity (REP 117)."""
+    if lc.no_return_value_m is not None:
+        return float(lc.no_return_value_m)
+    return float(lc.range_max_m) if lc.no_return_at_range_max else np.inf
+
+
 def _with_resolution(
     sensors: VehicleSensorsConfig, resolution_deg: float | None
 ) -> VehicleSensorsConfig:
-    """``sensors`` with the laser's angular resolution replaced (validated), if given."""
+    """``sensors`` with the laser's angular resolution replaced (validated), if given,
+    and the interlace of the LMS 291's modes at it (0.5 deg: two mirror sweeps)."""
     if resolution_deg is None:
         return sensors
+    interlace = max(1, int(round(1.0 / abs(resolution_deg))))
     sensors = sensors.model_copy(
-        update={"laser": sensors.laser.model_copy(update={"resolution_deg": resolution_deg})}
+        update={
+            "laser": sensors.laser.model_copy(
+                update={"resolution_deg": resolution_deg, "interlace": interlace}
+            )
+        }
     )
     type(sensors.laser).model_validate(sensors.laser.model_dump())
     return sensors
@@ -436,7 +450,7 @@ def _measure(lc, noise, hits, t_hit, kind, origins, dirs, rng_noise, tally: _Las
         tally.noise_sq += float(np.sum((meas[hit] - t_hit[hit]) ** 2))
         tally.n_noise += int(hit.sum())
         true_pts[drop] = np.nan
-    meas = np.where(hit, meas, lc.no_return_value_m)
+    meas = np.where(hit, meas, no_return_range(lc))
     intensity = _intensity(kind, dirs, hits.normal, t_hit, rng_noise if noise else None)
     return meas, intensity, true_pts
 
@@ -707,7 +721,6 @@ def _write_dataset_toml(
             "format": "native",
             "path": "scans.parquet",
             "time_base": "unix",
-            "interlace": sensors.laser.interlace,
         },
         "analysis": {
             "l_origin_time_s": poses["l_origin_t"],

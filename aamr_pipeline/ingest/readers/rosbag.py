@@ -25,7 +25,6 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from ...errors import DataError
 from ..dataset import InsSource, LaserSource
@@ -376,10 +375,11 @@ def read_ins_rosbag(path: Path, spec: InsSource) -> InsRecords:
     With ``spec.topic`` (or ``spec.position = "local_enu"`` and no topics named): an
     Odometry/PoseStamped topic -> kind "local_enu", position_enu (N, 3) m in the dataset's
     ENU frame, quat_xyzw (N, 4) the FLU body in that frame. Otherwise NavSatFix
-    (``spec.fix_topic``) + Imu (``spec.imu_topic``) -> kind "geodetic_enu" at the fix
-    times: lat_deg, lon_deg, h_m and the IMU orientation slerped to each fix (FLU body
-    in the local ENU frame); fixes outside the IMU's time span are dropped. Unnamed
-    topics are the unique topic of the needed type. t: header stamps, float64 s.
+    (``spec.fix_topic``) + Imu (``spec.imu_topic``) -> kind "geodetic_enu": lat_deg,
+    lon_deg, h_m at the fix times and the IMU orientation (FLU body in the local ENU
+    frame) at its own, each at its own rate (``att_t``, ``att_quat_xyzw``: the
+    IMU's; ingest.poses.combine_rates interpolates both). Unnamed topics are the unique
+    topic of the needed type. t: header stamps, float64 s.
     """
     path = Path(path)
     with _open(path) as reader:
@@ -467,19 +467,16 @@ def _read_fix_imu(reader, path: Path, fix_topic: str | None, imu_topic: str | No
             f"{path}: no {fix_topic} fix lies within the {imu_topic} time span "
             f"[{ti[0]:.9f}, {ti[-1]:.9f}] s"
         )
-    tq = t_fix[inside]
-    if ti.size == 1:
-        quat = np.repeat(qi, tq.size, axis=0)
-    else:
-        quat = Slerp(ti, Rotation.from_quat(qi))(tq).as_quat()
     return InsRecords(
-        t=tq,
+        t=np.asarray(t_fix, dtype=np.float64),
         kind="geodetic_enu",
-        source=f"{path}:{fix_topic}+{imu_topic}",
-        lat_deg=np.asarray(lat, dtype=np.float64)[inside],
-        lon_deg=np.asarray(lon, dtype=np.float64)[inside],
-        h_m=np.asarray(h, dtype=np.float64)[inside],
-        quat_xyzw=quat,
+        source=f"{path}:{fix_topic}",
+        lat_deg=np.asarray(lat, dtype=np.float64),
+        lon_deg=np.asarray(lon, dtype=np.float64),
+        h_m=np.asarray(h, dtype=np.float64),
+        att_t=ti,
+        att_quat_xyzw=qi,
+        att_source=f"{path}:{imu_topic}",
     )
 
 
