@@ -7,23 +7,45 @@ SBET (``sbet_*.out``): no header, records of 17 little-endian float64 (136 bytes
 | 0 | time | GPS seconds of week |
 | 1, 2 | latitude, longitude | rad (WGS84) |
 | 3 | altitude | m, ellipsoidal |
-| 4-6 | x, y, z velocity | m/s, wander frame |
-| 7, 8 | roll, pitch | rad, NED/FRD against the local level |
-| 9 | platform heading | rad, clockwise from the wander frame's x axis |
+| 4-6 | x, y, z velocity | m/s, wander frame (x, y level, z up) |
+| 7, 8 | roll, pitch | rad, FRD body against the local level |
+| 9 | platform heading | rad, clockwise (seen from above) from the wander frame's x axis |
 | 10 | wander angle | rad |
-| 11-13 | x, y, z body acceleration | m/s^2 |
-| 14-16 | x, y, z body angular rate | rad/s |
+| 11-13 | x, y, z body acceleration | m/s^2, FRD body, gravity excluded |
+| 14-16 | x, y, z body angular rate | rad/s, FRD body |
 
-True heading = platform heading - wander angle. This is the relation the SBET record
-definition in NAVO's CHARTS/PFM lidar tools (``FilePOSOutput.h``) states, and the
-"heading = yaw - wander angle" of wander-azimuth mechanisations. PDAL's readers.sbet only
-names the two fields (Azimuth, formerly PlatformHeading, and WanderAngle) and passes them
-through unchanged. POS LV runs north-slaved for land vehicles, so the wander angle is
-normally 0, but the reader does not rely on that. The frame of the velocities
-follows from the heading relation: the wander frame is the local-level NED frame turned
-about down so that its x axis points at azimuth -wander; with wander angle 0 it is north,
-east, down. The velocities, accelerations and rates are not read: the registration
-uses positions and attitude only.
+The wander frame is the local-level north, west, up frame turned by the wander angle
+alpha about up (counter-clockwise seen from above): its x axis points at azimuth -alpha
+(clockwise from true north), its y axis 90 degrees to the left of x, z up. With alpha = 0
+the velocities are north, west, up. Hence
+
+    true heading = platform heading - wander angle
+    v_north =  v_x cos(alpha) - v_y sin(alpha)
+    v_east  = -v_x sin(alpha) - v_y cos(alpha)
+    v_down  = -v_z
+
+(:func:`wander_to_ned`, :func:`ned_to_wander`). Sources: the heading relation is the one
+NAVO's CHARTS/PFM lidar tools (``FilePOSOutput.h``) state and the "heading = yaw - wander
+angle" of wander-azimuth mechanisations; PDAL's readers.sbet only names the fields
+(XVelocity..., Azimuth, formerly PlatformHeading, WanderAngle) and passes them through.
+The frame of the velocities is what a real POS file shows (PDAL's test file
+``test/data/sbet/2-points.sbet``, two records 5 ms apart near Tijuana / San Diego,
+wander angle -1.26 deg): its positions,
+differenced, give north -2.321, east +0.291, up -0.031 m/s; its stored x, y, z are
+-2.334, -0.333, -0.031 m/s, i.e. x north, y west, z up, and the rotation that best maps
+one onto the other puts x at azimuth +0.98 deg, next to the +1.26 deg (= -alpha) of the
+definition above (+alpha would leave 0.09 m/s unexplained, alpha = 0 0.04 m/s, -alpha
+0.02 m/s, the size of that file's along-track mismatch between the two). Its body
+accelerations have no gravity in them (z -0.30 and -0.16 m/s^2), its z body rate (0.072
+rad/s) is the platform heading's rate: FRD body. Course over ground against heading does
+not settle the heading relation there: the vehicle turns at 4.1 deg/s and its velocity is
+2.7 deg left of its heading within the wander frame, whatever the wander angle is; the
+heading relation rests on the heading and the velocities sharing the wander frame. The
+wander angle changed by -1.27e-8 rad between the two records (a wander-azimuth frame's
+-dlon sin(lat) is -1.5e-10 rad): it is a variable to be read per record, not a law to
+be assumed. The registration uses positions and
+attitude only, so :func:`read_sbet` does not return the velocities; :func:`sbet_velocity_ned`
+turns a file's records into NED velocities.
 
 POSPac ASCII export (``File > Export > Custom Output``): free-text title and option lines
 (``Key: value``), then ONE header line of column names separated by commas (names may
@@ -37,6 +59,15 @@ from the units line (deg or rad for angles, sec for time, m for height); without
 angles are in degrees. A file whose options say the heading is a grid heading, or whose
 time is not GPS time, is refused: neither can be turned into the dataset's time base
 and true heading without more information.
+
+The export's velocities are EAST/NORTH/UP VELOCITY by name and its HEADING is the true
+heading (option ``Heading: True``; ``Grid`` is refused, see above): POSPac applies the
+wander angle before it writes, and none of its standard columns carries one. If a header
+has a WANDER ANGLE column (as a text dump of an SBET, e.g. PDAL's, does) the heading is
+taken from a PLATFORM HEADING or AZIMUTH column as platform heading - wander angle. A
+column named HEADING or TRUE HEADING is the true heading whether or not a wander angle is
+present; AZIMUTH without a wander angle is too, and PLATFORM HEADING without one is
+refused.
 
 Both readers return InsRecords of kind "geodetic_ned": t in GPS seconds of week, lat/lon
 in degrees, h in metres (ellipsoidal), roll/pitch/heading in radians (NED frame, FRD
@@ -87,6 +118,31 @@ def _wrap_2pi(a: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------- SBET
+def wander_to_ned(vx, vy, vz, wander) -> np.ndarray:
+    """(N, 3) north, east, down from SBET x, y, z (wander frame, z up) and the wander
+    angle alpha (rad): the wander frame's x axis is at azimuth -alpha."""
+    c, s = np.cos(wander), np.sin(wander)
+    vx, vy, vz = (np.asarray(v, dtype=np.float64) for v in (vx, vy, vz))
+    return np.column_stack([vx * c - vy * s, -vx * s - vy * c, -vz])
+
+
+def ned_to_wander(v_ned, wander) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """SBET x, y, z velocities (wander frame, z up) from (N, 3) north, east, down and the
+    wander angle alpha (rad); the inverse of :func:`wander_to_ned`."""
+    v_ned = np.asarray(v_ned, dtype=np.float64)
+    c, s = np.cos(wander), np.sin(wander)
+    vn, ve, vd = v_ned[:, 0], v_ned[:, 1], v_ned[:, 2]
+    return vn * c - ve * s, -vn * s - ve * c, -vd
+
+
+def sbet_velocity_ned(path: Path) -> np.ndarray:
+    """(N, 3) north, east, down velocities (m/s) of an SBET file's records."""
+    rec = np.fromfile(Path(path), dtype=SBET_DTYPE)
+    return wander_to_ned(
+        rec["x_velocity"], rec["y_velocity"], rec["z_velocity"], rec["wander_angle"]
+    )
+
+
 def read_sbet(path: Path) -> InsRecords:
     """INS records from an Applanix SBET file (layout in the module docstring).
 
@@ -175,6 +231,9 @@ POSPAC_COLUMNS: dict[str, tuple[str, ...]] = {
     "PITCH": ("PITCH",),
     "HEADING": ("HEADING", "TRUE HEADING", "AZIMUTH"),
 }
+# A heading measured from the wander frame's x axis, and the wander angle (SBET dumps).
+PLATFORM_HEADING_NAMES = ("PLATFORM HEADING", "PLATFORMHEADING", "AZIMUTH")
+WANDER_NAMES = ("WANDER ANGLE", "WANDERANGLE", "WANDER")
 # Other names POSPac writes; they help tell the header from the title lines.
 _OTHER_NAMES = {
     "DISTANCE",
@@ -195,6 +254,8 @@ _OTHER_NAMES = {
     "X ACCELERATION",
     "Y ACCELERATION",
     "Z ACCELERATION",
+    *PLATFORM_HEADING_NAMES,
+    *WANDER_NAMES,
 }
 _KNOWN_NAMES = {a for aliases in POSPAC_COLUMNS.values() for a in aliases} | _OTHER_NAMES
 _TIME_NAMES = set(POSPAC_COLUMNS["TIME"])
@@ -345,12 +406,37 @@ def _pospac_units(path: Path, lines: list[str], start: int, n_cols: int):
     return None, i
 
 
+def _first(header: list[str], aliases) -> int | None:
+    return next((header.index(a) for a in aliases if a in header), None)
+
+
 def _pospac_columns(path: Path, header: list[str], line_no: int) -> dict[str, int]:
     """The column of each needed quantity. First alias wins over later ones, then the
-    first occurrence of that alias: "ELLIPSOID HEIGHT" is preferred to a bare "HEIGHT"."""
+    first occurrence of that alias: "ELLIPSOID HEIGHT" is preferred to a bare "HEIGHT".
+
+    The heading: a true heading column (HEADING, TRUE HEADING) if there is one; else,
+    with a wander angle column, a platform heading (key "PLATFORM HEADING", with
+    "WANDER ANGLE"); else AZIMUTH as the true heading."""
     col: dict[str, int] = {}
+    wander = _first(header, WANDER_NAMES)
+    true_heading = _first(header, ("HEADING", "TRUE HEADING"))
+    platform = _first(header, PLATFORM_HEADING_NAMES)
     for key, aliases in POSPAC_COLUMNS.items():
-        idx = next((header.index(a) for a in aliases if a in header), None)
+        if key == "HEADING":
+            if true_heading is not None:
+                col[key] = true_heading
+                continue
+            if platform is not None and wander is not None:
+                col["PLATFORM HEADING"], col["WANDER ANGLE"] = platform, wander
+                continue
+            if platform is not None and header[platform] != "AZIMUTH":
+                raise DataError(
+                    f"{path}: the header on line {line_no} has a platform heading "
+                    f"({header[platform]}) but no wander angle column "
+                    f"({', '.join(WANDER_NAMES)}): the true heading is platform heading - "
+                    "wander angle"
+                )
+        idx = _first(header, aliases)
         if idx is None:
             raise DataError(
                 f"{path}: no {key} column in the header on line {line_no} "
@@ -365,7 +451,8 @@ def read_pospac(path: Path) -> InsRecords:
 
     Returns kind "geodetic_ned": t (GPS s of week), lat_deg/lon_deg (deg), h_m (m,
     ellipsoidal), roll/pitch/heading (rad, NED/FRD, heading clockwise from true north,
-    [0, 2 pi)), converted by the units line.
+    [0, 2 pi)), converted by the units line; a platform heading is turned into the true
+    heading with the file's wander angle.
     """
     path = Path(path)
     try:
@@ -392,6 +479,10 @@ def read_pospac(path: Path) -> InsRecords:
 
     _unit(path, units, col["TIME"], "TIME", "time")
     _unit(path, units, col["ELLIPSOID HEIGHT"], "ELLIPSOID HEIGHT", "length")
+    if "HEADING" in col:
+        heading = angle("HEADING")
+    else:  # true heading = platform heading - wander angle
+        heading = angle("PLATFORM HEADING") - angle("WANDER ANGLE")
     return InsRecords(
         t=np.ascontiguousarray(values[:, col["TIME"]]),
         kind="geodetic_ned",
@@ -401,5 +492,5 @@ def read_pospac(path: Path) -> InsRecords:
         h_m=np.ascontiguousarray(values[:, col["ELLIPSOID HEIGHT"]]),
         roll=np.ascontiguousarray(angle("ROLL")),
         pitch=np.ascontiguousarray(angle("PITCH")),
-        heading=_wrap_2pi(angle("HEADING")),
+        heading=_wrap_2pi(heading),
     )

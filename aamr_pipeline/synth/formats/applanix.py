@@ -1,13 +1,19 @@
 """The native INS log rewritten as an Applanix POS LV product: a binary SBET or a POSPac
 MMS ASCII export (layouts: :mod:`aamr_pipeline.ingest.readers.applanix`).
 
-SBET (``sbet.out``): 17 little-endian float64 per record. Angles in radians; wander
-angle 0, so the platform heading is the true heading and the x, y, z velocities are
-north, east, down. The body accelerations (m/s^2, FRD body) are specific force, as an
-accelerometer reads it (-9.81 on z at rest; whether POSPac removes gravity is not stated
-in the sources at hand), and the body angular rates (rad/s, FRD) are finite differences
-of the logged velocities and attitudes: plausible, not what an IMU measured (nothing in
-this pipeline reads them).
+SBET (``sbet.out``): 17 little-endian float64 per record, as Applanix defines them (the
+reader's docstring has the frames). Angles in radians. The wander angle is that of a
+wander-azimuth mechanisation: it starts at ``SYNTH_WANDER_ANGLE0_DEG`` and then follows
+d(alpha) = -sin(lat) d(lon), so the wander frame does not turn about the vertical
+relative to the Earth (over a few hundred metres it stays within microradians of the
+start; a real POS LV's starts wherever its alignment put it, e.g. -1.26 deg in PDAL's
+test file). The x, y, z velocities are the native north, east, down ones turned into
+that frame (x at azimuth -alpha, y to its left, z up); the platform heading is true
+heading + wander angle, in [0, 2 pi). The body accelerations (m/s^2, FRD body) are the
+kinematic acceleration without gravity, as the real file's are (its z is -0.30 m/s^2,
+not -9.8), and the body angular rates (rad/s, FRD) are finite differences of the logged
+velocities and attitudes: plausible, not what an IMU measured (nothing in this pipeline
+reads them).
 
 POSPac (``pospac.txt``): title and option lines, one comma-separated header line of
 POSPac's column names (``TIME, DISTANCE, EASTING, NORTHING, ELLIPSOID HEIGHT, LATITUDE,
@@ -29,11 +35,11 @@ from pyproj import Transformer
 
 from ...errors import ConfigError, DataError
 from ...frames import euler_to_matrix
-from ...ingest.readers.applanix import SBET_DTYPE
+from ...ingest.readers.applanix import SBET_DTYPE, ned_to_wander
 from ...ingest.readers.native import read_native_columns
 from ...io import atomic_path
 
-GRAVITY_M_S2 = 9.80665  # normal gravity, enough for plausible specific force
+SYNTH_WANDER_ANGLE0_DEG = 25.0  # the synthetic SBET's wander angle at its first record
 FORMATS = {"sbet": "sbet.out", "pospac": "pospac.txt"}
 
 
@@ -56,6 +62,18 @@ def _body_rates(roll, pitch, heading, t):
     return p, q, r
 
 
+def wander_azimuth_angle(lat_deg: np.ndarray, lon_deg: np.ndarray, alpha0: float) -> np.ndarray:
+    """Wander angle (rad) along a track: ``alpha0`` at the first point, then
+    d(alpha) = -sin(lat) d(lon) (trapezoidal), wrapped to [-pi, pi)."""
+    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
+    if lat.size < 2:
+        d = np.zeros_like(lat)
+    else:
+        step = -0.5 * (np.sin(lat[1:]) + np.sin(lat[:-1])) * np.diff(np.unwrap(lon))
+        d = np.concatenate([[0.0], np.cumsum(step)])
+    return (alpha0 + d + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def write_sbet(cols: dict[str, np.ndarray], path: Path) -> int:
     """Write ``cols`` (native INS columns) as an SBET at ``path``; returns the record count."""
     t = cols["time_sow_s"]
@@ -63,23 +81,26 @@ def write_sbet(cols: dict[str, np.ndarray], path: Path) -> int:
     pitch = np.radians(cols["pitch_deg"])
     heading = np.radians(cols["heading_deg"])
     v_ned = np.column_stack([cols["vel_north_m_s"], cols["vel_east_m_s"], cols["vel_down_m_s"]])
-    # Specific force in the FRD body: R_nb^T (a - g), g pointing down in NED.
-    f_ned = _gradient(v_ned, t) - np.array([0.0, 0.0, GRAVITY_M_S2])
+    wander = wander_azimuth_angle(
+        cols["lat_deg"], cols["lon_deg"], np.radians(SYNTH_WANDER_ANGLE0_DEG)
+    )
+    vx, vy, vz = ned_to_wander(v_ned, wander)
+    # Acceleration (gravity excluded) in the FRD body: R_nb^T a.
     R_nb = euler_to_matrix(roll, pitch, heading)  # ZYX: NED <- FRD with yaw = heading
-    f_body = np.einsum("nji,nj->ni", R_nb, f_ned)
+    f_body = np.einsum("nji,nj->ni", R_nb, _gradient(v_ned, t))
     p, q, r = _body_rates(roll, pitch, heading, t)
     rec = np.zeros(t.size, dtype=SBET_DTYPE)
     rec["time"] = t
     rec["latitude"] = np.radians(cols["lat_deg"])
     rec["longitude"] = np.radians(cols["lon_deg"])
     rec["altitude"] = cols["alt_m"]
-    rec["x_velocity"] = v_ned[:, 0]
-    rec["y_velocity"] = v_ned[:, 1]
-    rec["z_velocity"] = v_ned[:, 2]
+    rec["x_velocity"] = vx
+    rec["y_velocity"] = vy
+    rec["z_velocity"] = vz
     rec["roll"] = roll
     rec["pitch"] = pitch
-    rec["platform_heading"] = heading  # = true heading + wander angle, and the wander is 0
-    rec["wander_angle"] = 0.0
+    rec["platform_heading"] = np.mod(heading + wander, 2.0 * np.pi)
+    rec["wander_angle"] = wander
     rec["x_body_accel"] = f_body[:, 0]
     rec["y_body_accel"] = f_body[:, 1]
     rec["z_body_accel"] = f_body[:, 2]
