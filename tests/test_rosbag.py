@@ -18,6 +18,7 @@ from aamr_pipeline.ingest.dataset import InsSource, LaserSource
 from aamr_pipeline.ingest.readers.rosbag import decode_bulk, iter_scans_rosbag, read_ins_rosbag
 from aamr_pipeline.synth.formats.rosbag import split_stamp, write_rosbag_sources
 from aamr_pipeline.timebase import gps_sow_to_unix
+from tests.conftest import aamr
 
 KINDS = [(1, "sqlite3"), (2, "sqlite3"), (2, "mcap")]
 KIND_IDS = ["ros1", "ros2-sqlite3", "ros2-mcap"]
@@ -303,9 +304,13 @@ def test_empty_topic_and_bad_bag(tmp_path):
 
     junk = tmp_path / "junk.bag"
     junk.write_bytes(b"this is not a bag\n")
-    with pytest.raises(DataError, match="cannot open") as err:
+    with pytest.raises(DataError, match="not a ROS bag") as err:
         read_ins_rosbag(junk, InsSource(format="rosbag", path="x"))
     assert str(junk) in str(err.value) and "\n" not in str(err.value)
+    assert "'this is not a bag'" in str(err.value)
+    junk.write_bytes(b"")
+    with pytest.raises(DataError, match="not a ROS bag: the file is empty"):
+        read_ins_rosbag(junk, InsSource(format="rosbag", path="x"))
     with pytest.raises(DataError, match="does not exist"):
         read_ins_rosbag(tmp_path / "nothing.bag", InsSource(format="rosbag", path="x"))
 
@@ -456,7 +461,7 @@ def _rechunked(src: Path, dst: Path, threshold: int, compression: str | None) ->
     return dst
 
 
-@pytest.mark.parametrize("compression", [None, "LZ4"])
+@pytest.mark.parametrize("compression", [None, "BZ2", "LZ4"])
 def test_ros1_messages_read_from_the_chunks_are_rosbags_own(bags, tmp_path, compression):
     """A ROS1 bag's messages are read a chunk at a time (records gathered with NumPy):
     byte for byte rosbags' own, in its order, over many chunks; when a chunk's records
@@ -565,3 +570,156 @@ def test_sqlite3_bags_are_read_through_rosbags(bags):
         with pytest.raises(StopIteration) as end:
             next(rb._chunk_raws(reader, conns))
         assert end.value.value is False
+
+
+# ------------------------------------------------------------- ROS 1 bags through `aamr`
+# As a user runs it: `aamr synth --format rosbag1`, the bag rewritten or damaged, then
+# `aamr ingest`.
+
+
+@pytest.fixture(scope="module")
+def ros1_dataset(tmp_path_factory) -> Path:
+    ds = tmp_path_factory.mktemp("ros1") / "ds"
+    aamr(
+        "synth", str(ds), "--scenario", "flat", "--length", "0.5", "--noise", "0",
+        "--format", "rosbag1",
+    )  # fmt: skip
+    assert (ds / "run.bag").is_file()
+    return ds
+
+
+@pytest.fixture(scope="module")
+def ros1_ingested(ros1_dataset, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ros1-run") / "run"
+    aamr("ingest", str(ros1_dataset), "--out", str(out))
+    return out / "ingest"
+
+
+def _with_bag(ros1_dataset: Path, tmp_path: Path, bag: bytes | None = None) -> Path:
+    """A copy of the dataset's dataset.toml, beside ``bag`` as its run.bag (if given)."""
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "dataset.toml").write_bytes((ros1_dataset / "dataset.toml").read_bytes())
+    if bag is not None:
+        (ds / "run.bag").write_bytes(bag)
+    return ds
+
+
+def _refused_line(proc) -> str:
+    """The one line `aamr` printed when it refused its input with exit status 2."""
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("compression", ["BZ2", "LZ4"])
+def test_a_ros1_bag_of_compressed_chunks_gives_the_same_cloud(
+    ros1_dataset, ros1_ingested, tmp_path, compression
+):
+    """A ROS 1 bag whose chunks are bz2 or lz4 compressed (as `rosbag record --bz2/--lz4`
+    writes them) ingests to the cloud and trajectory of the uncompressed bag."""
+    ds = _with_bag(ros1_dataset, tmp_path)
+    _rechunked(ros1_dataset / "run.bag", ds / "run.bag", 200_000, compression)
+    data = (ds / "run.bag").read_bytes()
+    assert data.count(f"compression={compression.lower()}".encode()) > 3  # several chunks
+    assert len(data) < 0.8 * (ros1_dataset / "run.bag").stat().st_size
+    out = tmp_path / "run"
+    aamr("ingest", str(ds), "--out", str(out))
+    for name in ("points.parquet", "trajectory.parquet"):
+        got = pq.read_table(out / "ingest" / name)
+        want = pq.read_table(ros1_ingested / name)
+        assert got.num_rows > 0 and got.equals(want), name
+
+
+_OLD_V12 = (  # an indexed V1.2 bag begins so: its file header record, padded to 4 kB
+    b"#ROSRECORD V1.2\n"
+    + (30).to_bytes(4, "little")
+    + (18).to_bytes(4, "little")
+    + b"index_pos="
+    + (280_763).to_bytes(8, "little")
+    + (4).to_bytes(4, "little")
+    + b"op=\x03"
+    + (4066).to_bytes(4, "little")
+    + b" " * 4066
+)
+
+
+@pytest.mark.parametrize(
+    ("magic", "fragments"),
+    [
+        (b"#ROSRECORD V1.2\n", ("version 1.2", "#ROSRECORD V1.2", "`rosbag reindex run.bag`")),
+        (b"#ROSRECORD V1.1\n", ("version 1.1", "#ROSRECORD V1.1", "`rosbag fix run.bag")),
+        (b"#ROSBAG V3.0\n", ("version 3.0", "#ROSBAG V3.0", "reads version 2.0")),
+    ],
+    ids=["v1.2", "v1.1", "v3.0"],
+)
+def test_an_old_ros1_bag_version_is_refused_in_one_line(ros1_dataset, tmp_path, magic, fragments):
+    """A bag of ROS 1's formats before 2.0 (or after it) was 'cannot open as a ROS bag:
+    AnyReaderError: File magic is invalid.': one line naming the version found, that
+    rosbags (and rosbags-convert) read 2.0 only, and how to rewrite the bag as 2.0."""
+    ds = _with_bag(ros1_dataset, tmp_path, magic + _OLD_V12[16:])
+    line = _refused_line(aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False))
+    for f in (str(ds / "run.bag"), "rosbags-convert", *fragments):
+        assert f in line, line
+    assert "magic" not in line
+    assert not (tmp_path / "run").exists()
+
+
+def _index_pos(bag: bytes) -> tuple[int, int]:
+    """(where the bag header's index_pos value lies, the index's offset) of a ROS 1 bag."""
+    at = bag.index(b"index_pos=", 0, 200) + len(b"index_pos=")
+    return at, int.from_bytes(bag[at : at + 8], "little")
+
+
+@pytest.mark.parametrize("cut", ["index-cut", "no-index", "unindexed", "entry-size"])
+def test_a_ros1_bag_whose_index_rosbags_cannot_read(ros1_dataset, tmp_path, cut):
+    """A version 2.0 bag with its index cut short or missing (a copy stopped early, a
+    recorder killed before it wrote the index) or with index records of another entry
+    size (CCNYRoboticsLab/scan_tools' demo bags): one line saying so and the fix,
+    `rosbag reindex`, not 'AssertionError'."""
+    bag = bytearray((ros1_dataset / "run.bag").read_bytes())
+    at, index = _index_pos(bag)
+    assert 0 < index < len(bag)
+    if cut == "index-cut":
+        bag = bag[: index + (len(bag) - index) // 2]
+    elif cut == "no-index":
+        bag = bag[:index]
+    elif cut == "unindexed":  # as the recorder leaves it until it closes the bag
+        bag = bag[:index]
+        bag[at : at + 8] = bytes(8)
+    else:  # the first index data record's length: 20 bytes an entry instead of 12
+        from rosbags.rosbag1 import Reader
+
+        with Reader(ros1_dataset / "run.bag") as reader:
+            chunk = min(reader.chunks.values(), key=lambda c: c.datapos)
+        start = chunk.datapos + chunk.datasize  # the chunk's first index data record
+        assert int.from_bytes(bag[start : start + 4], "little") == 47
+        count_at = bag.index(b"count=", start, start + 51) + len(b"count=")
+        count = int.from_bytes(bag[count_at : count_at + 4], "little")
+        size_at = start + 4 + 47
+        assert int.from_bytes(bag[size_at : size_at + 4], "little") == 12 * count
+        bag[size_at : size_at + 4] = (20 * count).to_bytes(4, "little")
+    ds = _with_bag(ros1_dataset, tmp_path, bytes(bag))
+    line = _refused_line(aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False))
+    for f in (str(ds / "run.bag"), "#ROSBAG V2.0", "`rosbag reindex run.bag`"):
+        assert f in line, line
+    if cut == "unindexed":
+        assert "without its index" in line, line
+    else:
+        assert "whose index rosbags cannot read" in line, line
+    if cut == "entry-size":
+        assert f"an index record of {count} entries is {20 * count} bytes long" in line, line
+    assert "AssertionError" not in line
+
+
+def test_a_file_that_is_no_bag_and_a_bag_not_named_bag(ros1_dataset, tmp_path):
+    """A run.bag that is no ROS bag says so; a ROS 1 bag named otherwise than *.bag
+    (which rosbags reads as ROS 2 by its name) says to rename it."""
+    ds = _with_bag(ros1_dataset, tmp_path, b"PAR1 not a bag at all")
+    line = _refused_line(aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False))
+    assert f"{ds / 'run.bag'}: not a ROS bag" in line and "'PAR1 not a bag at all'" in line
+    moved = tmp_path / "moved.dat"
+    moved.write_bytes((ros1_dataset / "run.bag").read_bytes())
+    with pytest.raises(DataError, match="not named \\*.bag.*rename it to moved.bag"):
+        read_ins_rosbag(moved, InsSource(format="rosbag", path="x"))
