@@ -481,12 +481,22 @@ def decide(
             gv = np.asarray(g, dtype=float)
             if np.linalg.norm(gv) > 0 and gv[2] < 0.9 * np.linalg.norm(gv):
                 axis = "xyz"[int(np.argmax(np.abs(gv)))]
+                # The rotation that takes the measured specific force (up, at rest) to
+                # the vehicle's z: its roll and pitch (the yaw is not in gravity).
+                roll = math.degrees(math.atan2(gv[1], gv[2]))
+                pitch = math.degrees(math.atan2(-gv[0], math.hypot(gv[1], gv[2])))
                 c.messages.append(
                     f"{imu.name}: the IMU measures gravity on its {axis} axis "
                     f"(mean acceleration {g} m/s^2), not on z: its frame ({imu.frame_id}) is "
                     "rotated on the vehicle; state its rotation as sensors.ins."
-                    "boresight_rpy_deg"
+                    f"boresight_rpy_deg (from gravity: about [{roll:.1f}, {pitch:.1f}, yaw], "
+                    "the yaw unknown)"
                 )
+                c.missing[("sensors.ins", "boresight_rpy_deg")] = (
+                    f"the IMU measures gravity on its {axis} axis: from gravity about "
+                    f"[{roll:.1f}, {pitch:.1f}, yaw] (yaw unknown); check and state it"
+                )
+                c.values.pop(("sensors.ins", "boresight_rpy_deg"), None)
         fix = found.topics[c.values[("ins", "fix_topic")]]
         first = fix.details.get("first_fix")
         if first is not None:
