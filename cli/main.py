@@ -309,6 +309,12 @@ def init(
     if print_only:
         typer.echo(text, nl=False)
         return
+    if toml.is_file():
+        # The file replaced stays readable at the end of the new one, as comments.
+        old = toml.read_text(encoding="utf-8", errors="replace")
+        text += "\n# The dataset.toml this one replaced (aamr init --force):\n" + "".join(
+            f"# {line}\n" for line in old.splitlines()
+        )
     write_text(toml, text)
     err(f"wrote {toml}", err=True)
 

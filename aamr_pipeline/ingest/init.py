@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..timebase import GPS_EPOCH_UNIX_S, SECONDS_PER_WEEK
+from ..timebase import GPS_EPOCH_UNIX_S, SECONDS_PER_WEEK, leap_seconds_at
 from .formats import FORMATS
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
@@ -31,8 +31,22 @@ TF_TYPE = "tf2_msgs/msg/TFMessage"
 SAMPLE_SCANS = 200
 # /tf messages read for the laser's mount (its static part is in the first ones).
 TF_MESSAGES = 2000
-# GPS - UTC since 2017-01-01 (the last leap second so far).
-LEAP_S = 18.0
+
+
+def _week(c: "Choice", t0: float, what: str) -> None:
+    """[time] gps_week and leap_seconds_s at a UNIX stamp."""
+    leap = leap_seconds_at(t0)
+    week = int((t0 - GPS_EPOCH_UNIX_S + leap) // SECONDS_PER_WEEK)
+    c.set("time", "gps_week", week, f"read: the week of {what}")
+    c.set("time", "leap_seconds_s", leap, "read: GPS - UTC at that date")
+
+
+def _fov(d: dict) -> float:
+    """The field of view of a scan's beams: (n - 1) steps, or a whole turn when n steps
+    make one (a 360 deg scanner's last beam is not its first again)."""
+    inc = abs(d["angle_increment_deg"])
+    span = (d["beams"] - 1) * inc
+    return 360.0 if span + inc >= 360.0 - 1e-3 else round(span, 4)
 
 
 @dataclass
@@ -379,9 +393,7 @@ def decide(
     )
     c.set("ins", "time_base", "unix", "the bag's header stamps")
     if epoch:
-        week = int((t0 - GPS_EPOCH_UNIX_S + LEAP_S) // SECONDS_PER_WEEK)
-        c.set("time", "gps_week", week, "of the first scan's stamp (for GPS-time exports)")
-        c.set("time", "leap_seconds_s", LEAP_S, "assumption: GPS - UTC since 2017")
+        _week(c, t0, "the first scan's stamp (for GPS-time exports)")
     # The laser as its messages describe it.
     if d:
         inc = d["angle_increment_deg"]
@@ -391,8 +403,7 @@ def decide(
             inc,
             "read: angle_increment (its sign the scan's direction)",
         )
-        fov = abs(d["angle_max_deg"] - d["angle_min_deg"]) + abs(inc)
-        c.set("sensors.laser", "fov_deg", round(min(fov, 360.0), 4), "read: angle_min..max")
+        c.set("sensors.laser", "fov_deg", _fov(d), "read: the beams' span")
         c.set("sensors.laser", "range_min_m", d["range_min_m"], "read: range_min")
         c.set("sensors.laser", "range_max_m", d["range_max_m"], "read: range_max")
         c.set(
@@ -549,8 +560,8 @@ def render(c: Choice, found: Found, root: Path) -> str:
     ]
     lines += [f"#   {t.line()}" for t in found.topics.values()]
     rel = found.path.relative_to(root).as_posix()
-    c.set("ins", "path", rel)
-    c.set("laser", "path", rel)
+    c.values.setdefault(("ins", "path"), rel)
+    c.values.setdefault(("laser", "path"), rel)
     c.set("dataset", "name", root.resolve().name)
     for section in SECTIONS:
         keys = [k for s, k in c.values if s == section]
@@ -568,6 +579,138 @@ def render(c: Choice, found: Found, root: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _file_source(path: Path, kind: str) -> TopicInfo:
+    """An INS file (SBET, POSPac, native) or a native scan table, described as a topic."""
+    if kind == "scans":
+        from .readers.native import iter_native_scans
+
+        stamps, first = [], None
+        for block in iter_native_scans(path, 2000):
+            stamps.append(block.stamps)
+            first = first or block
+        t = TopicInfo(path.name, "scans (native)", int(sum(s.size for s in stamps)))
+        _timing(t, np.concatenate(stamps) if stamps else np.empty(0))
+        if first is not None:
+            n = first.ranges.shape[1]
+            a0, inc = float(first.angle_min[0]), float(first.angle_increment[0])
+            r = first.ranges[:SAMPLE_SCANS]
+            t.details.update(
+                beams=n,
+                angle_min_deg=round(math.degrees(a0), 5),
+                angle_max_deg=round(math.degrees(a0 + inc * (n - 1)), 5),
+                angle_increment_deg=round(math.degrees(inc), 6),
+                time_increment_s=float(first.time_increment[0]),
+                range_min_m=float(first.range_min[0]),
+                range_max_m=float(first.range_max[0]),
+                no_return={
+                    "zero": int(np.count_nonzero(r == 0)),
+                    "inf": int(np.count_nonzero(np.isinf(r))),
+                    "nan": int(np.count_nonzero(np.isnan(r))),
+                    "range_max": int(np.count_nonzero(r == first.range_max[0])),
+                    "beams": int(r.size),
+                },
+                intensities=_intensities(list(first.intensities[:SAMPLE_SCANS])),
+            )
+        return t
+    from .dataset import InsSource
+    from .sources import read_ins
+
+    spec = InsSource(format=kind, path=path.name)
+    if kind == "native":
+        import pandas as pd
+
+        cols = set(pd.read_csv(path, nrows=1).columns) if path.suffix == ".csv" else set()
+        if kind == "native" and "x_m" in cols:
+            spec = InsSource(format=kind, path=path.name, position="local_enu", attitude="enu_flu")
+    ins = read_ins(path, spec, kind)
+    t = TopicInfo(path.name, f"INS ({kind})", len(ins))
+    _timing(t, ins.t)
+    t.details["spec"] = spec
+    if ins.lat_deg is not None:
+        t.details["first_fix"] = (float(ins.lat_deg[0]), float(ins.lon_deg[0]), float(ins.h_m[0]))
+    return t
+
+
+def _kind(path: Path) -> str | None:
+    """The kind of a log file: rosbag, sbet, pospac, native INS, native scans."""
+    if path.is_dir() or path.suffix.lower() in FORMATS["rosbag"].suffixes:
+        return "rosbag"
+    suffix = path.suffix.lower()
+    for name in ("sbet", "pospac"):
+        if suffix in FORMATS[name].suffixes:
+            return name
+    if suffix in (".parquet", ".pq"):
+        import pyarrow.parquet as pq
+
+        try:
+            names = pq.ParquetFile(path).schema_arrow.names
+        except Exception:  # noqa: BLE001 - not a table: not a log
+            return None
+        return "scans" if "ranges" in names else "native"
+    return "native" if suffix == ".csv" else None
+
+
+def _files_dataset(root: Path, logs: list[Path], found: Found | None, c: Choice | None):
+    """The choice for logs that are files (an INS file, native scans) beside or instead
+    of a bag: a bag's LaserScan with an SBET / POSPac / native INS, or native files."""
+    kinds = {p: _kind(p) for p in logs}
+    ins_files = [p for p, k in kinds.items() if k in ("sbet", "pospac", "native")]
+    scan_files = [p for p, k in kinds.items() if k == "scans"]
+    if len(ins_files) != 1:
+        listed = ", ".join(p.name for p in ins_files) or "none"
+        raise DataError(
+            f"{root}: {len(ins_files)} pose logs (SBET, POSPac or native INS: {listed}); "
+            "`aamr init` needs one pose source in the folder"
+        )
+    ins_path = ins_files[0]
+    ins = _file_source(ins_path, kinds[ins_path])
+    laser_found = found
+    if found is None:
+        if len(scan_files) != 1:
+            raise DataError(
+                f"{root}: {len(scan_files)} laser scan tables (native scans.parquet) and no "
+                "ROS bag: `aamr init` needs one laser log in the folder"
+            )
+        laser = _file_source(scan_files[0], "scans")
+        laser_found = Found(scan_files[0], "native")
+        laser_found.topics[laser.name] = laser
+        c = Choice()
+        c.set("laser", "format", "native")
+        c.set("laser", "path", scan_files[0].relative_to(root).as_posix())
+    else:
+        laser = found.topics[c.values[("laser", "topic")]]
+    laser_found.topics[ins.name] = ins
+    spec = ins.details.pop("spec")
+    c.set("ins", "format", kinds[ins_path])
+    c.set("ins", "path", ins_path.relative_to(root).as_posix())
+    if spec.position != "geodetic":
+        c.set("ins", "position", spec.position)
+        c.set("ins", "attitude", spec.attitude)
+    sow = kinds[ins_path] in ("sbet", "pospac") or (ins.first_stamp or 0) < SECONDS_PER_WEEK
+    c.set(
+        "ins",
+        "time_base",
+        "gps_sow" if sow else "unix",
+        "GPS seconds of week (the format's own)" if sow else "read: UNIX stamps",
+    )
+    t0 = laser.first_stamp or 0.0
+    c.set(
+        "laser",
+        "time_base",
+        "unix" if t0 > 1e9 else "gps_sow",
+        "read: UNIX stamps"
+        if t0 > 1e9
+        else "assumption: stamps below 1e9 s are GPS seconds of week",
+    )
+    if t0 > 1e9:
+        _week(c, t0, "the first scan's UNIX stamp")
+    first = ins.details.get("first_fix")
+    if first is not None:
+        for key, v in zip(("lat_deg", "lon_deg", "h_m"), first, strict=True):
+            c.set("frame.enu_origin", key, float(v), f"read: the first record of {ins.name}")
+    return laser_found, c, laser, ins
+
+
 def init_dataset(
     root: Path | str,
     laser_topic: str | None = None,
@@ -578,25 +721,75 @@ def init_dataset(
     mount_rpy=None,
     lever_arm=None,
 ) -> tuple[str, Found, Choice]:
-    """(dataset.toml's text, what the log holds, what was chosen) for the folder."""
+    """(dataset.toml's text, what the logs hold, what was chosen) for the folder: a ROS
+    bag with a LaserScan and a pose source; a bag's LaserScan with an SBET, POSPac or
+    native INS log beside it; or native files (ins.csv, scans.parquet)."""
     root = Path(root)
     if not root.is_dir():
         raise DataError(f"{root}: not a folder (a dataset is a folder of logs)")
-    logs = find_logs(root)
-    bags = [p for p in logs if p.suffix.lower() in FORMATS["rosbag"].suffixes or p.is_dir()]
-    if not bags:
-        others = ", ".join(p.name for p in logs) or "none"
+    logs = [p for p in find_logs(root) if _kind(p) is not None]
+    bags = [p for p in logs if _kind(p) == "rosbag"]
+    if not logs:
         raise DataError(
-            f"{root}: no ROS bag (.bag, .mcap, a ROS 2 bag folder) found (logs found: "
-            f"{others}); `aamr init` reads a bag's topics; write dataset.toml by hand for "
-            "other logs (docs/data-formats.md)"
+            f"{root}: no log found (a ROS bag, an SBET or POSPac file, native ins.csv / "
+            "scans.parquet)"
         )
     if len(bags) > 1:
         raise DataError(
             f"{root}: {len(bags)} ROS bags ({', '.join(p.name for p in bags)}); keep one in "
             "the folder"
         )
-    found = inspect_bag(bags[0])
-    c, laser, pose = choose(found, laser_topic, pose_topic, fix_topic, imu_topic)
-    decide(found, c, laser, pose, mount_xyz, mount_rpy, lever_arm)
+    others = [p for p in logs if p not in bags]
+    if bags:
+        found = inspect_bag(bags[0])
+        has_pose = any(t.msgtype in (*POSE_TYPES, NAVSAT_FIX) for t in found.topics.values())
+        if has_pose or not others or pose_topic or fix_topic:
+            c, laser, pose = choose(found, laser_topic, pose_topic, fix_topic, imu_topic)
+            decide(found, c, laser, pose, mount_xyz, mount_rpy, lever_arm)
+            return render(c, found, root), found, c
+        scans = [n for n, t in found.topics.items() if t.msgtype == LASER_SCAN]
+        c = Choice()
+        c.set(
+            "laser",
+            "topic",
+            laser_topic or _one(scans, "sensor_msgs/LaserScan", "--laser-topic", found.path),
+        )
+        c.set("laser", "format", "rosbag")
+        c.set("laser", "path", found.path.relative_to(root).as_posix())
+        found, c, laser, ins = _files_dataset(root, others, found, c)
+    else:
+        found, c, laser, ins = _files_dataset(root, others, None, None)
+    _rig(c, found, laser, mount_xyz, mount_rpy, lever_arm, ins)
     return render(c, found, root), found, c
+
+
+def _rig(c: Choice, found: Found, laser: TopicInfo, mount_xyz, mount_rpy, lever_arm, ins):
+    """The laser's geometry and the rig's values for logs with no transforms."""
+    d = laser.details
+    if d:
+        inc = d["angle_increment_deg"]
+        c.set("sensors.laser", "resolution_deg", inc, "read: angle_increment")
+        c.set("sensors.laser", "fov_deg", _fov(d), "read: the beams' span")
+        c.set(
+            "sensors.laser",
+            "interlace",
+            1,
+            "assumption: one sweep a scan (the LMS 291's 0.5/0.25 deg modes are 2/4)",
+        )
+    if mount_xyz is not None and mount_rpy is not None:
+        c.set("sensors.laser", "mount_xyz_m", list(mount_xyz), "given to aamr init")
+        c.set("sensors.laser", "mount_rpy_deg", list(mount_rpy), "given to aamr init")
+    else:
+        why = (
+            "no log states it: give --mount-xyz X,Y,Z --mount-rpy R,P,Y (vehicle frame: "
+            "x forward, y left, z up from the ground; ZYX deg, pitch > 0 looks down)"
+        )
+        c.missing[("sensors.laser", "mount_xyz_m")] = why
+        c.missing[("sensors.laser", "mount_rpy_deg")] = why
+    c.set("sensors.laser", "time_offset_s", 0.0, "assumption: the laser's clock is the INS's")
+    if lever_arm is not None:
+        c.set("sensors.ins", "lever_arm_m", list(lever_arm), "given to aamr init")
+    else:
+        c.missing[("sensors.ins", "lever_arm_m")] = (
+            f"where {ins.name} reports its position in the vehicle frame: give --lever-arm X,Y,Z"
+        )

@@ -358,12 +358,17 @@ class Tally:
     core_s: float = 0.0
     looking_down: int = 0
     on_vehicle: int = 0
+    intensity_span: list[float] = field(default_factory=lambda: [np.inf, -np.inf])
 
     def look(self, r, reg: Registration, box: np.ndarray | None) -> None:
         """Count the block's returns whose beam descends below the vehicle's horizontal
         (more than 2 deg: it can meet the ground) and those that lie on the vehicle
         itself (inside ``box``, its extent in the vehicle frame, where stated)."""
         b = r.points["bearing"].astype(float)
+        if b.size:
+            q = r.points["intensity"]
+            lo, hi = self.intensity_span
+            self.intensity_span = [min(lo, float(q.min())), max(hi, float(q.max()))]
         cb, sb = np.cos(b), np.sin(b)
         dz = cb * reg.R_vl[2, 0] + sb * reg.R_vl[2, 1]
         self.looking_down += int(np.count_nonzero(dz < -np.sin(np.radians(2.0))))
@@ -455,6 +460,13 @@ def look_notes(src: Sources, tally: Tally, icfg: IngestConfig) -> list[str]:
     hardly looks down (the model refuses it), a size not stated."""
     notes = []
     n = max(tally.points, 1)
+    lo, hi = tally.intensity_span
+    if tally.points and lo == hi:
+        what = "none (0 throughout)" if lo == 0 else f"{lo:g} throughout"
+        notes.append(
+            f"{src.laser_path}: the returns carry no intensity ({what}): the cloud's and "
+            "the exports' intensity says nothing"
+        )
     key = f"sensors.laser.mount_rpy_deg in {src.ds.toml}"
     if tally.looking_down < icfg.min_down_share * n:
         notes.append(
@@ -623,6 +635,9 @@ def _ingest_sources(src: Sources, run_dir, cfg: AamrConfig, opts, progress, t0: 
             / max(tally.beams, 1),
             "returns_looking_down": tally.looking_down,
             "returns_on_vehicle": tally.on_vehicle,
+            "intensity_range": [float(v) for v in tally.intensity_span]
+            if tally.points
+            else None,
         }
         nav.warnings.extend(look_notes(src, tally, cfg.ingest))
         return out.finish(
