@@ -76,6 +76,16 @@ def _native_R(ins: pd.DataFrame) -> np.ndarray:
     return euler_to_matrix(r, p, y)
 
 
+def test_the_claim_to_reproduce_the_paper_is_carried_into_the_bag_dataset():
+    from aamr_pipeline.synth.formats.rosbag import _analysis_table
+
+    for claim in (True, False):
+        doc = {"analysis": {"compare_with_paper": claim, "window_l_m": [0.0, 13.4]}}
+        got = _analysis_table(Path("ds"), doc, lambda t: t)
+        assert got == {"compare_with_paper": claim, "window_l_m": [0.0, 13.4]}
+    assert "compare_with_paper" not in _analysis_table(Path("ds"), {"analysis": {}}, None)
+
+
 def test_split_stamp_round_trip():
     t = np.array([1314194400.48, 1314194400.0, 1314194400.9999999999, 0.5, 1.7e9 + 1e-9])
     sec, nsec = split_stamp(t)
@@ -105,6 +115,7 @@ def test_tables(bags, native_data, version, storage):
     }
     an = native_data["doc"]["analysis"]
     assert tables["analysis"]["window_l_m"] == an["window_l_m"]
+    assert tables["analysis"]["compare_with_paper"] is an["compare_with_paper"] is False
     assert tables["analysis"]["l_origin_time_s"] == pytest.approx(
         float(_unix(native_data, an["l_origin_time_s"])), abs=1e-8
     )

@@ -307,3 +307,11 @@ def test_bundled_sample_is_what_the_generator_makes(tmp_path):
                 assert close.mean() > 0.9999, (name, col)
             else:
                 assert (np.asarray(a) == np.asarray(b)).mean() > 0.9999, (name, col)
+
+
+def test_only_the_papers_scenarios_claim_to_reproduce_it(soergel_exact, flat_exact):
+    from aamr_pipeline.ingest.dataset import Dataset
+
+    assert Dataset(soergel_exact).spec.analysis.compare_with_paper is True
+    assert Dataset(flat_exact).spec.analysis.compare_with_paper is False
+    assert "compare_with_paper = false" in (flat_exact / "dataset.toml").read_text()

@@ -28,6 +28,7 @@ from ..io import ChunkedParquetWriter, atomic_dir, save_npz, write_json, write_p
 from ..model.contacts import first_seen_grid, observed_at, uniform_l_grid, wheel_first_seen
 from ..sensors import beam_bearings, beam_directions, beam_time_offsets, scan_geometry
 from ..timebase import gps_sow_to_unix, gps_week_of_unix, unix_to_gps_sow
+from .choices import PAPER_SCENARIOS
 from .formats.convert import convert_in_place
 from .ins import ins_records
 from .laser import GROUND, LABELS, MISS, VEGETATION, Scene
@@ -711,6 +712,7 @@ def _write_dataset_toml(
         },
         "analysis": {
             "l_origin_time_s": poses["l_origin_t"],
+            "compare_with_paper": opts.scenario in PAPER_SCENARIOS,
             "window_l_m": [0.0, opts.window_m],
         },
         "sensors": to_plain(sensors),

@@ -437,7 +437,8 @@ def _laser_table(name: str, doc: dict) -> dict[str, Any]:
 
 
 def _analysis_table(native_dir: Path, doc: dict, ins_to_unix) -> dict[str, Any]:
-    """The native [analysis] table with its l origin time on the bag's UNIX clock."""
+    """The native [analysis] table with its l origin time on the bag's UNIX clock (and
+    its claim to reproduce the paper's experiment, unchanged)."""
     analysis: dict[str, Any] = {}
     native_analysis = doc.get("analysis", {})
     if "l_origin_time_s" in native_analysis:
@@ -447,6 +448,8 @@ def _analysis_table(native_dir: Path, doc: dict, ins_to_unix) -> dict[str, Any]:
                 f"{native_dir / 'dataset.toml'}: [analysis] l_origin_time_s is not finite"
             )
         analysis["l_origin_time_s"] = t0
+    if "compare_with_paper" in native_analysis:
+        analysis["compare_with_paper"] = bool(native_analysis["compare_with_paper"])
     if "window_l_m" in native_analysis:
         analysis["window_l_m"] = [float(x) for x in native_analysis["window_l_m"]]
     return analysis
