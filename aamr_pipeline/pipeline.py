@@ -103,8 +103,14 @@ def run_pipeline(
 
             funcs["export"] = lambda: run_export(root, cfg, crs=crs)
         status = _run_stages(rd, dataset, cfg, ccfg, force, funcs, progress, crs)
-        controllers = rd.read_json("simulate/summary.json")["controllers"]
-    return {"dataset": str(dataset), "run": str(root), "stages": status, "controllers": controllers}
+        summary = rd.read_json("simulate/summary.json")
+    return {
+        "dataset": str(dataset),
+        "run": str(root),
+        "stages": status,
+        "controllers": summary["controllers"],
+        "compare_with_paper": summary.get("compare_with_paper") is True,
+    }
 
 
 def _run_stages(

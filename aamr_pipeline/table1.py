@@ -1,7 +1,13 @@
-"""The paper's Table 1 (section 6) and how a run's is shown beside it: the rows, the
-paper's values, the controllers' order, names and colours as every view prints them, and
-the shape ratios the project checks. Pure: a summary's ``controllers`` dict in, rows and
-strings out; the console (cli), report.md and the Rerun recording all render from here.
+"""The paper's Table 1 (section 6) and how a run's is shown: the rows, the paper's
+values, the controllers' order, names and colours as every view prints them, and the
+shape ratios the project checks. Pure: a summary's ``controllers`` dict in, rows and
+strings out; the console (cli), report.md, the Rerun recording and the README's table
+all render from here.
+
+A run is set beside the paper's values only where its dataset declares itself a
+reproduction of the paper's experiment (dataset.toml: ``[analysis] compare_with_paper``,
+the bundled sample); elsewhere its controllers are shown against each other: each one's
+cells and its change against the standard configuration.
 """
 
 from __future__ import annotations
@@ -52,6 +58,18 @@ OTHER_COLOUR = (200, 200, 200)  # a controller without an entry (none today)
 
 MISSING = "–"
 
+# Where the README holds the bundled sample's Table 1 (docs/readme_table1.py writes it).
+README_BEGIN = "<!-- table1:begin -->"
+README_END = "<!-- table1:end -->"
+
+# Each controller's change against std (%): (label, summary.json key). beta min's is the
+# stability increment, a row of Table 1 itself; std's |dh| is 0 by construction.
+CHANGE_ROWS = (
+    ("abs roll max", "roll_max_deg"),
+    ("abs dgamma max", "dgamma_max_deg"),
+)
+BASELINE = "std"
+
 
 class Ratio(NamedTuple):
     """A ratio of two Table 1 cells: ``ours`` is None where a controller was not simulated
@@ -70,6 +88,20 @@ RATIOS = (
     ("pfc-stability", "std", "beta_min_deg", "beta min"),
     ("pfc-stability", "p-stability", "beta_min_deg", "beta min"),
 )
+
+
+def dataset_compares_with_paper(ingest_manifest: dict) -> bool:
+    """Whether the dataset of an ingest manifest declares itself a reproduction of the
+    paper's experiment; a manifest from before the field does not."""
+    analysis = ingest_manifest.get("dataset_spec", {}).get("analysis", {})
+    return analysis.get("compare_with_paper") is True
+
+
+def compares_with_paper(summary: dict) -> bool:
+    """Whether a summary's Table 1 is set beside the paper's (simulate and replay record
+    their dataset's claim as ``compare_with_paper``; a summary from before the field is
+    not)."""
+    return summary.get("compare_with_paper") is True
 
 
 def ordered(names) -> list[str]:
@@ -98,14 +130,14 @@ def _fmt(value: float | None, key: str, scale: float) -> str | None:
 
 
 def table1_cells(
-    controllers: dict,
+    controllers: dict, *, paper: bool
 ) -> tuple[list[str], list[tuple[str, list[tuple[str, str | None]]]]]:
-    """Table 1 of a summary's ``controllers`` dict beside the paper's.
+    """Table 1 of a summary's ``controllers`` dict, beside the paper's if ``paper``.
 
     Returns the controllers shown (internal names, paper's order; those not simulated are
     left out) and one row per TABLE1_ROWS entry: (label, [(ours, paper) per controller]),
     ``ours`` formatted in the label's unit ("–" if the run lacks the key), ``paper`` None
-    where the paper gives no value.
+    where the paper gives no value, and everywhere unless ``paper``.
     """
     names = ordered(controllers)
     rows = []
@@ -113,9 +145,8 @@ def table1_cells(
         cells = []
         for n in names:
             ours = _fmt(controllers[n].get(key), key, scale)
-            cells.append(
-                (MISSING if ours is None else ours, _fmt(PAPER.get(n, {}).get(key), key, scale))
-            )
+            theirs = _fmt(PAPER.get(n, {}).get(key), key, scale) if paper else None
+            cells.append((MISSING if ours is None else ours, theirs))
         rows.append((label, cells))
     return names, rows
 
@@ -148,15 +179,35 @@ def ratio_text(value: float | None) -> str:
     return MISSING if value is None else f"{value:.2f}"
 
 
+def changes(controllers: dict) -> tuple[list[str], list[tuple[str, list[str]]]]:
+    """Each controller's change against std (CHANGE_ROWS, %, signed, to the unit), in
+    the paper's order: the controllers other than std and one row per CHANGE_ROWS entry,
+    (label, [text per controller]); "–" where std's value is not positive or either is
+    missing. No controllers when std was not simulated."""
+    base = controllers.get(BASELINE)
+    if base is None:
+        return [], []
+    names = [n for n in ordered(controllers) if n != BASELINE]
+    rows = []
+    for label, key in CHANGE_ROWS:
+        cells = []
+        for n in names:
+            r = _ratio(controllers[n].get(key), base.get(key))
+            cells.append(MISSING if r is None else f"{100.0 * (r - 1.0):+.0f}")
+        rows.append((label, cells))
+    return names, rows
+
+
 def legend(names) -> str:
     """Which ``--controllers`` name each shown column is, for the columns renamed."""
     pairs = [f"{display_name(n)} = {n}" for n in names if display_name(n) != n]
     return "; ".join(pairs)
 
 
-def table1_markdown(controllers: dict) -> str:
-    """Table 1 as a markdown table: the paper's columns, ours with the paper's in brackets."""
-    names, rows = table1_cells(controllers)
+def table1_markdown(controllers: dict, *, paper: bool) -> str:
+    """Table 1 as a markdown table: the paper's columns, ours with (if ``paper``) the
+    paper's in brackets."""
+    names, rows = table1_cells(controllers, paper=paper)
     lines = [
         "| | " + " | ".join(display_name(n) for n in names) + " |",
         "|---" + "|---:" * len(names) + "|",
@@ -174,10 +225,56 @@ def ratios_markdown(controllers: dict) -> str:
     return "\n".join(lines)
 
 
-def markdown(controllers: dict) -> str:
-    """Table 1 and the shape ratios, with the legend that says how to read them."""
+def changes_markdown(controllers: dict) -> str:
+    """The changes against std as a markdown table; "" when std was not simulated or
+    alone."""
+    names, rows = changes(controllers)
+    if not names:
+        return ""
+    lines = [
+        "| change against std (%) | " + " | ".join(display_name(n) for n in names) + " |",
+        "|---" + "|---:" * len(names) + "|",
+    ]
+    for label, cells in rows:
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def markdown(controllers: dict, *, paper: bool) -> str:
+    """Table 1 with the legend that says how to read it, then, if ``paper``, the shape
+    ratios against the paper's, else each controller's change against std."""
     names = ordered(controllers)
-    note = "Ours, the paper's value in brackets (none where the paper gives none)."
+    if paper:
+        note = "Ours, the paper's value in brackets (none where the paper gives none)."
+    else:
+        note = (
+            "This run's controllers against each other; the stability increment is beta "
+            "min's change against std."
+        )
     if legend(names):
         note += f" Controllers: {legend(names)}."
-    return f"{table1_markdown(controllers)}\n\n{note}\n\n{ratios_markdown(controllers)}"
+    second = ratios_markdown(controllers) if paper else changes_markdown(controllers)
+    return "\n\n".join(p for p in (table1_markdown(controllers, paper=paper), note, second) if p)
+
+
+def summary_markdown(summary: dict) -> str:
+    """Table 1 of a run's simulate/summary.json as report.md and the README print it:
+    beside the paper's where the run's dataset compares with the paper."""
+    return markdown(summary["controllers"], paper=compares_with_paper(summary))
+
+
+def readme_block(readme: str) -> str | None:
+    """What a README holds between README_BEGIN and README_END (stripped); None without
+    both markers."""
+    begin, end = readme.find(README_BEGIN), readme.find(README_END)
+    if begin < 0 or end < begin:
+        return None
+    return readme[begin + len(README_BEGIN) : end].strip()
+
+
+def with_readme_block(readme: str, block: str) -> str:
+    """``readme`` with ``block`` between its markers; ValueError without them."""
+    begin, end = readme.find(README_BEGIN), readme.find(README_END)
+    if begin < 0 or end < begin:
+        raise ValueError(f"no {README_BEGIN} ... {README_END} block")
+    return f"{readme[: begin + len(README_BEGIN)]}\n{block.strip()}\n{readme[end:]}"

@@ -402,6 +402,7 @@ def simulate(
     _check("run", run)
     from rich.console import Console
 
+    from aamr_pipeline import table1 as t1
     from aamr_pipeline.config import load_named
     from aamr_pipeline.simulate.run import run_simulate
 
@@ -430,7 +431,10 @@ def simulate(
     console = Console(stderr=True)
     console.print(
         _table1(
-            console, out["controllers"], f"Table 1 — {run} (plant: {plant}, preview: {preview})"
+            console,
+            out["controllers"],
+            f"Table 1 — {run} (plant: {plant}, preview: {preview})",
+            t1.compares_with_paper(out),
         )
     )
     if "ceiling" in out:
@@ -512,10 +516,12 @@ def view(
     raise typer.Exit(subprocess.call(cmd))
 
 
-def _table1(console, controllers: dict, title: str):
-    """Table 1 (ours beside the paper's, in the paper's columns) and the shape ratios, as
-    one rich renderable laid out for ``console``'s width: cells on one line where they
-    fit, else ours over the paper's, so that the columns' names are never cut."""
+def _table1(console, controllers: dict, title: str, paper: bool):
+    """Table 1 in the paper's columns as one rich renderable laid out for ``console``'s
+    width. With ``paper`` (the dataset reproduces the paper's experiment): ours beside
+    the paper's, cells on one line where they fit, else ours over the paper's, so that
+    the columns' names are never cut, and the shape ratios against the paper's. Without:
+    ours, and each controller's change against std."""
     from rich.console import Group
     from rich.measure import Measurement
     from rich.table import Table
@@ -523,7 +529,7 @@ def _table1(console, controllers: dict, title: str):
 
     from aamr_pipeline import table1 as t1
 
-    names, rows = t1.table1_cells(controllers)
+    names, rows = t1.table1_cells(controllers, paper=paper)
 
     def cell(ours: str, paper: str | None, sep: str) -> Text:
         text = Text(ours)
@@ -548,23 +554,39 @@ def _table1(console, controllers: dict, title: str):
     sep = " " if width(build(" "), 10_000) <= console.width else "\n"
     # The caption says which --controllers name each column is; packed here, a pair per
     # piece, because rich would wrap it at any space, inside "P stability" too.
-    pieces = ["ours (the paper's)"] + [p for p in t1.legend(names).split("; ") if p]
+    first = "ours (the paper's)" if paper else "this run's controllers"
+    pieces = [first] + [p for p in t1.legend(names).split("; ") if p]
     room = min(console.width, width(build(sep), console.width))
     lines = [pieces[0]]
     for p in pieces[1:]:
-        if len(lines[-1]) + 2 + len(p) <= room:
+        if len(lines[-1]) + 2 + len(p) + 1 <= room:  # with the ";" a next line adds
             lines[-1] += f"; {p}"
         else:
             lines[-1] += ";"
             lines.append(p)
     table = build(sep, "\n".join(lines))
-    ratios = Table(title="shape of Table 1 (ratios)")
-    ratios.add_column("", overflow="fold")
-    ratios.add_column("ours", justify="right", no_wrap=True)
-    ratios.add_column("paper", justify="right", no_wrap=True)
-    for r in t1.shape_ratios(controllers):
-        ratios.add_row(r.label, t1.ratio_text(r.ours), t1.ratio_text(r.paper))
-    return Group(table, ratios)
+    if paper:
+        ratios = Table(title="shape of Table 1 (ratios)")
+        ratios.add_column("", overflow="fold")
+        ratios.add_column("ours", justify="right", no_wrap=True)
+        ratios.add_column("paper", justify="right", no_wrap=True)
+        for r in t1.shape_ratios(controllers):
+            ratios.add_row(r.label, t1.ratio_text(r.ours), t1.ratio_text(r.paper))
+        return Group(table, ratios)
+    others, changes = t1.changes(controllers)
+    if not others:
+        return table
+    against = Table(
+        title="change against std (%)",
+        caption="beta min's is the stability increment",
+    )
+    against.add_column("", overflow="fold")
+    for n in others:
+        name = t1.display_name(n)
+        against.add_column(name, justify="right", no_wrap=True, min_width=len(name))
+    for label, cells in changes:
+        against.add_row(label, *cells)
+    return Group(table, against)
 
 
 @app.command(rich_help_panel="Pipeline")
@@ -609,7 +631,9 @@ def run(
             f"{stage:<9} "
             + (f"ran in {v['seconds']:.1f} s" if v["ran"] else "skipped (up to date)")
         )
-    console.print(_table1(console, res["controllers"], f"Table 1 — {out}"))
+    console.print(
+        _table1(console, res["controllers"], f"Table 1 — {out}", res["compare_with_paper"])
+    )
     console.print(f"open with: aamr view {out}")
 
 
@@ -708,6 +732,7 @@ def replay(
     from rich.console import Console
     from rich.table import Table
 
+    from aamr_pipeline import table1 as t1
     from aamr_pipeline.config import load_named
     from aamr_pipeline.replay.run import REPORTED, run_replay
     from aamr_pipeline.replay.worker import check_ground_processes
@@ -778,7 +803,14 @@ def replay(
         + f"; peak memory {s['peak_rss_mb']:.0f} MB"
         + ("; the loop ran at real-time priority" if s["loop_scheduling"] == "fifo" else "")
     )
-    console.print(_table1(console, s["controllers"], f"Table 1 — replay of {dataset}"))
+    console.print(
+        _table1(
+            console,
+            s["controllers"],
+            f"Table 1 — replay of {dataset}",
+            t1.compares_with_paper(s),
+        )
+    )
     if recording or live:
         console.print(f"open with: rerun {out / 'replay' / 'recording.rrd'}")
 

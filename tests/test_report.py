@@ -103,7 +103,8 @@ def test_recording_colours_and_table(reported):
     from aamr_pipeline.report.recording import SERIES_PLOTS
 
     run, _ = reported
-    controllers = json.loads((run / "simulate" / "summary.json").read_text())["controllers"]
+    summary = json.loads((run / "simulate" / "summary.json").read_text())
+    controllers = summary["controllers"]
     assert set(controllers) == set(t1.ORDER)
     want = {}  # column -> packed RGBA (0xRRGGBBAA), as Rerun stores a colour
     for c in controllers:
@@ -124,7 +125,7 @@ def test_recording_colours_and_table(reported):
     assert list(static["/plots/legs/d2/p-stability:SeriesLines:names"]) == ["P stability d2"]
     doc = str(static["/summary:TextDocument:text"][0])
     md = (run / "report" / "report.md").read_text()
-    assert t1.markdown(controllers) in doc and t1.markdown(controllers) in md
+    assert t1.summary_markdown(summary) in doc and t1.summary_markdown(summary) in md
 
 
 def test_figures_and_report_md(reported):
@@ -140,8 +141,11 @@ def test_figures_and_report_md(reported):
     for f in figs:
         assert (run / "report" / "figures" / f).stat().st_size > 10_000
     md = (run / "report" / "report.md").read_text()
+    # The bundled sample declares itself the paper's experiment: Table 1 beside the paper's.
+    assert "compare_with_paper = true" in (BUNDLED / "dataset.toml").read_text()
     assert "## Table 1, beside the paper's" in md
     summary = json.loads((run / "simulate" / "summary.json").read_text())
+    assert summary["compare_with_paper"] is True
     std_roll = summary["controllers"]["std"]["roll_max_deg"]
     assert f"| {std_roll:.1f} (16.0) |" in md  # ours beside the paper's
     assert "| | std | P orientation | PFC h&o | P stability | PFC h&s |" in md

@@ -90,13 +90,13 @@ def test_paper_values_are_architecture_md_table():
         "beta min (deg)": ("6.1", None, "15.5", "9.5", "21.5"),
         "stability increment (%)": (None, None, "154", None, "252"),
     }
-    names, rows = t1.table1_cells(RUN)
+    names, rows = t1.table1_cells(RUN, paper=True)
     assert dict((label, tuple(p for _, p in cells)) for label, cells in rows) == printed
     assert len(names) == 5
 
 
 def test_markdown_shows_ours_beside_the_papers():
-    md = t1.table1_markdown(RUN).splitlines()
+    md = t1.table1_markdown(RUN, paper=True).splitlines()
     assert md == [
         "| | std | P orientation | PFC h&o | P stability | PFC h&s |",
         "|---|---:|---:|---:|---:|---:|",
@@ -128,7 +128,7 @@ def test_shape_ratios_ours_and_the_papers():
 
 def test_missing_controllers_are_left_out_and_ratios_dashed():
     part = {n: RUN[n] for n in ("pfc-orientation", "std")}
-    names, rows = t1.table1_cells(part)
+    names, rows = t1.table1_cells(part, paper=True)
     assert names == ["std", "pfc-orientation"]
     assert rows[1] == ("abs roll max (deg)", [("16.1", "16.0"), ("2.8", "6.9")])
     got = t1.shape_ratios(part)
@@ -136,7 +136,7 @@ def test_missing_controllers_are_left_out_and_ratios_dashed():
     assert [t1.ratio_text(r.ours) for r in got] == ["–", "0.17", "–", "–"]
     assert t1.legend(names) == "PFC h&o = pfc-orientation"
     # A key the run lacks is dashed, not an error.
-    names, rows = t1.table1_cells({"std": {"roll_max_deg": 16.1}})
+    names, rows = t1.table1_cells({"std": {"roll_max_deg": 16.1}}, paper=True)
     assert rows[0] == ("abs dh max (cm)", [("–", "0.0")])
 
 
@@ -146,9 +146,73 @@ def test_ratio_of_a_tipped_robot_is_not_given():
 
 
 def test_markdown_for_the_recording_and_report_has_both_tables_and_the_legend():
-    md = t1.markdown(RUN)
-    assert t1.table1_markdown(RUN) in md and t1.ratios_markdown(RUN) in md
+    md = t1.markdown(RUN, paper=True)
+    assert t1.table1_markdown(RUN, paper=True) in md and t1.ratios_markdown(RUN) in md
     assert "P stability = p-stability" in md and "std = std" not in md
+    assert "change against std" not in md
+
+
+def test_without_the_paper_no_paper_value_and_no_ratio_against_it():
+    names, rows = t1.table1_cells(RUN, paper=False)
+    assert all(p is None for _, cells in rows for _, p in cells)
+    md = t1.markdown(RUN, paper=False)
+    assert t1.table1_markdown(RUN, paper=False).splitlines()[3] == (
+        "| abs roll max (deg) | 16.1 | 4.8 | 2.8 | 10.3 | 8.8 |"
+    )
+    for theirs in ("(16.0)", "(10.1)", "(63.8)", "(252)", "paper", "shape ratio", "0.68"):
+        assert theirs not in md, theirs
+    assert t1.changes_markdown(RUN) in md and "P stability = p-stability" in md
+
+
+def test_changes_against_std_by_hand():
+    # roll: 4.8 / 16.1 - 1 = -70 %, 2.8 / 16.1 - 1 = -83 %, 10.3 / 16.1 - 1 = -36 %,
+    # 8.8 / 16.1 - 1 = -45 %; dgamma: 51.0 / 62.7 - 1 = -19 %, 48.4 / 62.7 - 1 = -23 %,
+    # 46.1 / 62.7 - 1 = -26 %, 44.3 / 62.7 - 1 = -29 %.
+    names, rows = t1.changes(RUN)
+    assert names == ["p-orientation", "pfc-orientation", "p-stability", "pfc-stability"]
+    assert rows == [
+        ("abs roll max", ["-70", "-83", "-36", "-45"]),
+        ("abs dgamma max", ["-19", "-23", "-26", "-29"]),
+    ]
+    assert t1.changes_markdown(RUN).splitlines() == [
+        "| change against std (%) | P orientation | PFC h&o | P stability | PFC h&s |",
+        "|---|---:|---:|---:|---:|",
+        "| abs roll max | -70 | -83 | -36 | -45 |",
+        "| abs dgamma max | -19 | -23 | -26 | -29 |",
+    ]
+    # A peak above std's is a rise; std at zero roll gives no change; without std, none.
+    up = {"std": {**RUN["std"], "roll_max_deg": 0.0}, "p-stability": RUN["p-stability"]}
+    up["p-stability"] = {**up["p-stability"], "dgamma_max_deg": 75.24}
+    assert t1.changes(up)[1] == [("abs roll max", ["–"]), ("abs dgamma max", ["+20"])]
+    assert t1.changes({"pfc-stability": RUN["pfc-stability"]}) == ([], [])
+    assert t1.changes_markdown({"std": RUN["std"]}) == ""
+    alone = t1.markdown({"pfc-stability": RUN["pfc-stability"]}, paper=False)
+    assert "| change against std (%)" not in alone
+
+
+def test_the_claim_is_read_from_the_dataset_and_absent_is_false():
+    assert t1.compares_with_paper({"compare_with_paper": True})
+    assert not t1.compares_with_paper({"compare_with_paper": False})
+    assert not t1.compares_with_paper({"controllers": RUN})  # a summary from before
+    ingest = {"dataset_spec": {"analysis": {"compare_with_paper": True, "window_l_m": None}}}
+    assert t1.dataset_compares_with_paper(ingest)
+    assert not t1.dataset_compares_with_paper({"dataset_spec": {"analysis": {}}})
+    assert not t1.dataset_compares_with_paper({"dataset_spec": {}})
+    assert t1.summary_markdown({"controllers": RUN}) == t1.markdown(RUN, paper=False)
+    assert t1.summary_markdown({"controllers": RUN, "compare_with_paper": True}) == t1.markdown(
+        RUN, paper=True
+    )
+
+
+def test_readme_block_between_the_markers():
+    text = f"# x\n\nbefore\n{t1.README_BEGIN}\nold | table\n{t1.README_END}\nafter\n"
+    assert t1.readme_block(text) == "old | table"
+    new = t1.with_readme_block(text, "| new |\n")
+    assert new == f"# x\n\nbefore\n{t1.README_BEGIN}\n| new |\n{t1.README_END}\nafter\n"
+    assert t1.readme_block(new) == "| new |"
+    assert t1.readme_block("no markers") is None
+    with pytest.raises(ValueError, match="table1:begin"):
+        t1.with_readme_block(f"{t1.README_END} {t1.README_BEGIN}", "x")
 
 
 def test_each_controller_has_its_own_hue():
@@ -170,13 +234,13 @@ def test_figures_use_the_same_colours():
         assert figures._colour(n) == tuple(c / 255 for c in t1.colour(n))
 
 
-def render(controllers: dict, width: int) -> list[str]:
+def render(controllers: dict, width: int, paper: bool = True) -> list[str]:
     from rich.console import Console
 
     from cli.main import _table1
 
     console = Console(width=width, record=True, file=io.StringIO(), color_system=None)
-    console.print(_table1(console, controllers, "Table 1 — runs/soergel-sim"))
+    console.print(_table1(console, controllers, "Table 1 — runs/soergel-sim", paper))
     return console.export_text().splitlines()
 
 
@@ -206,3 +270,21 @@ def test_console_table_of_some_controllers():
     assert "–" in ratio and "0.68" in ratio
     assert any("PFC h&o = pfc-orientation" in s for s in lines)
     assert max(len(s) for s in lines) <= 100
+
+
+@pytest.mark.parametrize("width", [100, 80])
+def test_console_table_without_the_paper(width):
+    lines = render(RUN, width, paper=False)
+    text = "\n".join(lines)
+    assert max(len(s) for s in lines) <= width
+    for theirs in ("(16.0)", "(63.8)", "(252)", "paper", "shape of Table 1", "0.68"):
+        assert theirs not in text, theirs
+    assert any("abs roll max (deg)" in s and "16.1" in s for s in lines)
+    assert "change against std (%)" in text
+    roll = next(s for s in lines if "abs roll max" in s and "(deg)" not in s)
+    assert [c for c in roll.split() if c != "│"][-4:] == ["-70", "-83", "-36", "-45"]
+    for pair in ("P stability = p-stability", "PFC h&o = pfc-orientation"):
+        assert any(pair in s for s in lines), pair  # the legend's pairs, whole
+    # Without std there is nothing to change against: the one table.
+    alone = "\n".join(render({"pfc-stability": RUN["pfc-stability"]}, width, paper=False))
+    assert "change against std" not in alone and "PFC h&s" in alone

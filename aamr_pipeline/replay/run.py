@@ -495,6 +495,7 @@ class Replay:
             "controller": self.name,
             "rate": "max" if rate is None else rate,
             "window_l_m": list(self.window),
+            "compare_with_paper": self.src.spec.analysis.compare_with_paper,
             "controllers": summarise(series, robot),
             "latency": latency_summary(lat, T),
             "log_s": span,

@@ -33,6 +33,26 @@ def _ceiling_lines(summary: dict) -> list[str]:
     ]
 
 
+def _table1_heading(paper: bool) -> list[str]:
+    if paper:
+        return [
+            "## Table 1, beside the paper's",
+            "",
+            "The paper's columns; the paper's values come from its field log and robot, "
+            "ours from this run. The ratios are the shape of the table that a run should "
+            "keep where its absolute values differ.",
+            "",
+        ]
+    return [
+        "## Table 1",
+        "",
+        "The paper's rows and columns, this run's values. The paper's own values are "
+        "set beside a run only where its dataset reproduces the paper's experiment "
+        "(dataset.toml: `[analysis] compare_with_paper = true`).",
+        "",
+    ]
+
+
 @dataclass
 class Inputs:
     """The report's inputs, read through the run directory."""
@@ -131,8 +151,8 @@ def relative_to_run(path: str | Path, run_root: Path) -> str:
 
 
 def report_markdown(inp: Inputs, title: str, table: str, figs: list[Path], run_root: Path) -> str:
-    """report.md: provenance (files relative to the run directory), Table 1 beside the
-    paper's, the figures."""
+    """report.md: provenance (files relative to the run directory), Table 1 (beside the
+    paper's where the dataset compares with the paper), the figures."""
     ing, model, summary = inp.ingest, inp.model, inp.data.summary
     src = ing["inputs"]
     rel = lambda p: relative_to_run(p, run_root)  # noqa: E731
@@ -156,12 +176,7 @@ def report_markdown(inp: Inputs, title: str, table: str, figs: list[Path], run_r
         f"{summary.get('preview', 'oracle')}",
         f"- truth: {'`' + rel(inp.truth) + '`' if inp.truth else 'none (field data)'}",
         "",
-        "## Table 1, beside the paper's",
-        "",
-        "The paper's columns; the paper's values come from its field log and robot, ours "
-        "from this run. The ratios are the shape of the table that a run should keep "
-        "where its absolute values differ.",
-        "",
+        *_table1_heading(t1.compares_with_paper(summary)),
         table,
         "",
         *_ceiling_lines(summary),
@@ -188,7 +203,7 @@ def run_report(run_dir: Path | str) -> dict:
 def _report(run: RunDir) -> dict:
     inp = load(run)
     title = inp.ingest.get("dataset", run.root.name)
-    table = t1.markdown(inp.data.summary["controllers"])
+    table = t1.summary_markdown(inp.data.summary)
     with run.writer("report") as out:
         t0 = time.perf_counter()
         logged = write_recording(

@@ -34,6 +34,7 @@ from ..robot.model import (
     tipover_angles,
 )
 from ..rundir import TIMESERIES, TRUTH_PLANES, RunDir, read_table, stage_config
+from ..table1 import dataset_compares_with_paper
 
 
 def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.0):
@@ -407,6 +408,8 @@ def _simulate(run: RunDir, cfg: AamrConfig, ccfg: ControllersConfig, opts: Optio
         "window_l_m": list(terrain.window),
         "plant": str(opts.plant),
         "preview": str(opts.preview),
+        # Whether Table 1 is shown beside the paper's (the dataset's [analysis] claim).
+        "compare_with_paper": dataset_compares_with_paper(run.verified("ingest")),
         "steps": int(t_grid.size),
         "step_s": cfg.simulation.step_s,
         "timings": timings,
