@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 DEMO_DATA := data/soergel-sim
 DEMO_RUN  := runs/soergel-sim
 
-.PHONY: install system-deps demo test bench lint clean
+.PHONY: install system-deps demo readme test bench lint clean
 
 install: $(STAMP)
 
@@ -36,6 +36,11 @@ demo: system-deps $(STAMP)
 	@echo "the dataset's ground truth: $(VENV)/bin/rerun $(DEMO_RUN)/dataset-preview.rrd"
 	@echo "GIS files (QGIS, CloudCompare, PDAL): $(DEMO_RUN)/export/ (cloud.laz, dem.tif, run.gpkg, terrain_simplified.ply)"
 
+# The README's Table 1 on the bundled sample, from the demo's run (tests/test_report.py
+# checks that the two agree).
+readme: demo
+	$(PY) docs/readme_table1.py $(DEMO_RUN) README.md
+
 # The test files run on every core (pytest-xdist), each file on one worker.
 test: system-deps $(STAMP)
 	$(PY) -m pytest -n auto --dist loadfile
@@ -58,7 +63,7 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_plane_noise.py
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check aamr_pipeline cli tests bench
+	$(VENV)/bin/ruff check aamr_pipeline cli tests bench docs
 
 clean:
 	rm -rf runs .pytest_cache .ruff_cache

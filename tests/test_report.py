@@ -154,6 +154,44 @@ def test_figures_and_report_md(reported):
         assert f"(figures/{f})" in md
 
 
+def test_readme_table1_is_what_the_pipeline_makes_on_the_bundled_sample(reported):
+    """The README's Table 1 block is the pipeline's on data/soergel-sim today (regenerate
+    it with `make readme`, docs/readme_table1.py)."""
+    from aamr_pipeline import table1 as t1
+    from tests.conftest import ROOT
+
+    run, _ = reported
+    summary = json.loads((run / "simulate" / "summary.json").read_text())
+    block = t1.readme_block((ROOT / "README.md").read_text())
+    assert block is not None, "README.md has no <!-- table1:begin --> ... end block"
+    assert block == t1.summary_markdown(summary).strip(), "README's Table 1 is stale: make readme"
+    assert block in (run / "report" / "report.md").read_text()
+
+
+def test_readme_script_writes_the_block(reported, tmp_path):
+    from aamr_pipeline import table1 as t1
+    from tests.conftest import ROOT
+
+    run, _ = reported
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# t\n\n{t1.README_BEGIN}\nstale\n{t1.README_END}\ntail\n")
+    script = str(ROOT / "docs" / "readme_table1.py")
+    proc = subprocess.run(
+        [sys.executable, script, str(run), str(readme)], capture_output=True, text=True, cwd=ROOT
+    )
+    assert proc.returncode == 0, proc.stderr
+    text = readme.read_text()
+    summary = json.loads((run / "simulate" / "summary.json").read_text())
+    assert t1.readme_block(text) == t1.summary_markdown(summary).strip()
+    assert text.startswith("# t\n\n") and text.endswith(f"{t1.README_END}\ntail\n")
+    readme.write_text("no markers\n")
+    proc = subprocess.run(
+        [sys.executable, script, str(run), str(readme)], capture_output=True, text=True, cwd=ROOT
+    )
+    assert proc.returncode == 1 and proc.stderr.count("\n") == 1 and "table1:begin" in proc.stderr
+    assert readme.read_text() == "no markers\n"
+
+
 def test_missing_stage_is_named(tmp_path):
     run = tmp_path / "run"
     (run / "ingest").mkdir(parents=True)
