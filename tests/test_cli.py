@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import re
+import shutil
+
 import pytest
 
 from tests.conftest import ROOT, aamr
@@ -150,3 +154,39 @@ def test_a_wrong_path_fails_before_the_heavy_libraries_load(args):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert "RESULT 2 []" in p.stdout, (p.stdout, p.stderr)
     assert "/nonexistent/" in p.stderr and p.stderr.strip().count("\n") == 0
+
+
+# A value in brackets ("(16.0)", "(252)"): the paper's beside ours.
+BRACKETED = re.compile(r"\(\d+(?:\.\d+)?\)")
+
+
+@pytest.mark.parametrize("paper", [False, True], ids=["own-lane", "paper-reproduction"])
+def test_table1_beside_the_papers_only_where_the_dataset_claims_it(small_native, tmp_path, paper):
+    """The same lane, its dataset.toml's claim off (as synth writes a flat lane) or on: the
+    console of `aamr run` and `aamr simulate` and report.md show the paper's values and
+    the shape ratios only with the claim, else each controller against std."""
+    ds = tmp_path / "ds"
+    shutil.copytree(small_native, ds)
+    toml = ds / "dataset.toml"
+    text = toml.read_text()
+    assert "compare_with_paper = false" in text
+    if paper:
+        toml.write_text(text.replace("compare_with_paper = false", "compare_with_paper = true"))
+    run = tmp_path / "run"
+    shown = {"run": aamr("run", str(ds), "--out", str(run)).stderr}
+    shown["simulate"] = aamr("simulate", str(run)).stderr
+    shown["report.md"] = (run / "report" / "report.md").read_text()
+    summary = json.loads((run / "simulate" / "summary.json").read_text())
+    assert summary["compare_with_paper"] is paper
+    std_roll = f"{summary['controllers']['std']['roll_max_deg']:.1f}"
+    for where, out in shown.items():
+        assert std_roll in out, where
+        if paper:
+            assert "(16.0)" in out and "(63.8)" in out and "(252)" in out, where
+            assert "shape" in out and "0.43" in out, where
+            assert "change against std" not in out, where
+        else:
+            assert BRACKETED.findall(out) == [], (where, BRACKETED.findall(out))
+            assert "shape" not in out and "ours (the paper's)" not in out, where
+            assert "beside the paper's" not in out, where
+            assert "change against std (%)" in out, where
