@@ -475,6 +475,8 @@ def test_aamr_replay_from_the_command_line(tmp_path):
     assert {p.name for p in (slow / "replay").iterdir()} == files - {"recording.rrd"}
     a = json.loads((out / "replay" / "summary.json").read_text())
     b = json.loads((slow / "replay" / "summary.json").read_text())
+    # The bundled sample reproduces the paper's experiment: its replay's Table 1 too.
+    assert a["compare_with_paper"] is True and "shape of Table 1" in proc.stderr
     assert (a["ground_update_s"], a["ground_latency_s"]) == pytest.approx((0.2, 0.4))
     assert (b["ground_update_s"], b["ground_latency_s"]) == pytest.approx((0.4, 0.8))
     assert b["ground_processes"] == 1
