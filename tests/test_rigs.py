@@ -1,0 +1,151 @@
+"""Rigs as users have them, each through `aamr` as a user runs it: a synthetic run of a
+vehicle config (`aamr synth --vehicle-config`), the log as a ROS bag, then `aamr init`,
+`aamr ingest`, `aamr model`. The truth is the generator's (DATASET/truth/: each beam's
+true point by scan and beam, the true poses), never the code under test's.
+
+Short exact lanes (flat, 0.5 m analysed, 4 m/s, a coarse terrain grid): every test
+registers a whole run in a few seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import tomli_w
+
+from tests.conftest import ROOT, aamr
+
+LAUREL = ROOT / "configs" / "laurel.toml"
+ROBOT = ROOT / "configs" / "aamr.toml"
+
+
+# --------------------------------------------------------------------------- helpers
+def _vehicle(path: Path, **sections: dict) -> Path:
+    """configs/laurel.toml with the keys of ``sections`` ({"ins": {"rate_hz": 17}})
+    replaced (a value None removes the key), written to ``path``."""
+    doc = tomllib.loads(LAUREL.read_text())
+    for section, keys in sections.items():
+        for k, v in keys.items():
+            if v is None:
+                doc[section].pop(k, None)
+            else:
+                doc[section][k] = v
+    path.write_text(tomli_w.dumps(doc))
+    return path
+
+
+def _robot(path: Path, **ingest) -> Path:
+    """configs/aamr.toml with ``[ingest]`` keys set, written to ``path``."""
+    doc = tomllib.loads(ROBOT.read_text())
+    doc["ingest"].update(ingest)
+    path.write_text(tomli_w.dumps(doc))
+    return path
+
+
+def _synth(
+    ds: Path,
+    vehicle: Path | None = None,
+    fmt: str = "rosbag1",
+    ros_ins: str = "odometry",
+    scenario: str = "flat",
+    *extra: str,
+) -> Path:
+    args = [
+        "synth", str(ds), "--scenario", scenario, "--length", "0.5", "--speed", "4",
+        "--noise", "0", "--seed", "3", "--terrain-cell", "0.1", "--format", fmt,
+    ]  # fmt: skip
+    if fmt.startswith("rosbag"):
+        args += ["--ros-ins", ros_ins]
+    if vehicle is not None:
+        args += ["--vehicle-config", str(vehicle)]
+    aamr(*args, *extra)
+    return ds
+
+
+def _ingest(ds: Path, run: Path, *extra: str, check: bool = True):
+    return aamr("ingest", str(ds), "--out", str(run), *extra, check=check)
+
+
+def _manifest(run: Path) -> dict:
+    return json.loads((run / "ingest" / "manifest.json").read_text())
+
+
+def _toml(ds: Path) -> dict:
+    return tomllib.loads((ds / "dataset.toml").read_text())
+
+
+def _edit(ds: Path, edit) -> None:
+    """dataset.toml of ``ds`` loaded, changed by ``edit(doc)`` and written back."""
+    doc = _toml(ds)
+    edit(doc)
+    (ds / "dataset.toml").write_text(tomli_w.dumps(doc))
+
+
+def _cloud_error(ds: Path, run: Path) -> np.ndarray:
+    """Distance of each registered point to the true point of its (scan, beam); every
+    registered point has one."""
+    pts = pd.read_parquet(run / "ingest" / "points.parquet")
+    ret = pd.read_parquet(ds / "truth" / "returns.parquet")
+    m = pts.merge(ret, on=["scan", "beam"], suffixes=("", "_true"))
+    assert len(pts) > 1000 and len(m) == len(pts)
+    assert (m.label != "miss").all()
+    return np.linalg.norm(
+        m[["x", "y", "z"]].to_numpy() - m[["x_true", "y_true", "z_true"]].to_numpy(), axis=1
+    )
+
+
+def _registers_exactly(ds: Path, run: Path, tol_m: float = 1e-4) -> dict:
+    """The cloud of ``run`` is the truth's (exact data: to the float32 ranges and angles
+    of a LaserScan, < 0.1 mm), every true return registered; the manifest."""
+    err = _cloud_error(ds, run)
+    assert np.median(err) <= 1e-5 and err.max() <= tol_m, (np.median(err), err.max())
+    man = _manifest(run)
+    ret = pd.read_parquet(ds / "truth" / "returns.parquet", columns=["label"])
+    assert man["counts"]["points"] == int((ret.label != "miss").sum())
+    return man
+
+
+def _refused_line(proc) -> str:
+    """The one line `aamr` printed when it refused its input with exit status 2."""
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    return lines[0]
+
+
+# ---------------------------------------------------------------- 1. 17 Hz odometry
+@pytest.fixture(scope="module")
+def odom17(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("odom17")
+    return _synth(d / "ds", _vehicle(d / "vehicle.toml", ins={"rate_hz": 17.0}))
+
+
+def test_odometry_at_17_hz_registers_to_the_truth(odom17, tmp_path):
+    """Odometry at 17 Hz (a wheel-odometry/EKF rate): the gap limit is 5 of its own
+    intervals, not 50 ms, so no beam is dropped, and the cloud is the truth's."""
+    assert _toml(odom17)["sensors"]["ins"]["rate_hz"] == 17.0
+    _ingest(odom17, tmp_path / "run")
+    man = _registers_exactly(odom17, tmp_path / "run")
+    c = man["counts"]
+    assert c["dropped"]["pose_gap"] <= 0.02 * c["beams"]
+    assert c["dropped_for_timing_share"] <= 0.02
+    assert man["poses"]["max_gap_s"] == pytest.approx(5 / 17, rel=0.01)
+    assert "max_pose_gap_intervals" in man["poses"]["gap_rule"]
+    # 17 Hz records: about 17 a second over the run.
+    span = man["ins_span_s"][1] - man["ins_span_s"][0]
+    assert c["ins_records"] == pytest.approx(17 * span, abs=2)
+
+
+def test_odometry_at_17_hz_with_an_absolute_gap_limit_is_refused(odom17, tmp_path):
+    """[ingest] max_pose_gap_s = 0.05 (the 100 Hz INS's limit) makes every 59 ms interval
+    a gap: refused in one line naming the key."""
+    robot = _robot(tmp_path / "aamr.toml", max_pose_gap_s=0.05)
+    proc = _ingest(odom17, tmp_path / "run", "--robot-config", str(robot), check=False)
+    line = _refused_line(proc)
+    assert "max_pose_gap_s" in line, line
+    assert not (tmp_path / "run" / "ingest").exists()
