@@ -149,3 +149,76 @@ def test_odometry_at_17_hz_with_an_absolute_gap_limit_is_refused(odom17, tmp_pat
     line = _refused_line(proc)
     assert "max_pose_gap_s" in line, line
     assert not (tmp_path / "run" / "ingest").exists()
+
+
+# ---------------------------------------------------------------------- 2. scanners
+def _beams(fov_deg: float, res_deg: float) -> int:
+    """Beams a scanner of ``fov_deg`` at ``res_deg`` has: every whole step, both ends where
+    the view is not a full turn (a 360 deg scanner's last beam is not its first again)."""
+    steps = fov_deg / abs(res_deg)
+    whole = int(np.floor(steps + 1e-9))
+    return whole if fov_deg == 360.0 else whole + 1
+
+
+SCANNERS = [
+    pytest.param(0.5, 270.0, id="0.5deg-270"),
+    pytest.param(0.25, 270.0, id="0.25deg-270", marks=pytest.mark.slow),
+    pytest.param(0.185, 270.0, id="0.185deg-270", marks=pytest.mark.slow),
+    pytest.param(0.5, 360.0, id="0.5deg-360", marks=pytest.mark.slow),
+    pytest.param(0.25, 360.0, id="0.25deg-360", marks=pytest.mark.slow),
+    pytest.param(0.185, 360.0, id="0.185deg-360"),  # 1945.9 steps: not a whole number
+]
+
+
+@pytest.mark.parametrize(("res_deg", "fov_deg"), SCANNERS)
+def test_scanner_geometry_registers_to_the_truth(tmp_path, res_deg, fov_deg):
+    """270 and 360 deg scanners at 0.5, 0.25 and 0.185 deg (one sweep a scan): each scan
+    has the beams of its geometry and the cloud is the truth's."""
+    vehicle = _vehicle(
+        tmp_path / "vehicle.toml",
+        laser={"fov_deg": fov_deg, "resolution_deg": res_deg, "interlace": 1},
+    )
+    ds = _synth(tmp_path / "ds", vehicle)
+    n = _beams(fov_deg, res_deg)
+    ret = pd.read_parquet(ds / "truth" / "returns.parquet", columns=["scan", "beam"])
+    assert ret.groupby("scan").beam.max().eq(n - 1).all() and len(ret) % n == 0
+    _ingest(ds, tmp_path / "run")
+    man = _registers_exactly(ds, tmp_path / "run")
+    assert man["counts"]["beams"] == n * man["counts"]["scans"]
+    # The bearings span the view: a full turn never repeats its first beam.
+    pts = pd.read_parquet(tmp_path / "run" / "ingest" / "points.parquet")
+    span = np.degrees(pts.bearing.max() - pts.bearing.min())
+    assert span <= (n - 1) * res_deg + 1e-3
+    assert span < 360.0 - 0.5 * res_deg
+
+
+# ------------------------------------------------- 3. reversed scan, upside-down mount
+def test_a_scan_sweeping_the_other_way_registers_to_the_truth(tmp_path):
+    """resolution_deg < 0: the scan sweeps from +fov/2 down (angle_min = +90 deg, a
+    negative angle_increment); every beam lands on its true point."""
+    vehicle = _vehicle(tmp_path / "vehicle.toml", laser={"resolution_deg": -1.0})
+    ds = _synth(tmp_path / "ds", vehicle)
+    _ingest(ds, tmp_path / "run")
+    _registers_exactly(ds, tmp_path / "run")
+    pts = pd.read_parquet(tmp_path / "run" / "ingest" / "points.parquet")
+    # Beam k at bearing +90 - k deg (LaserScan float32 angles).
+    np.testing.assert_allclose(np.degrees(pts.bearing), 90.0 - pts.beam, atol=1e-4)
+
+
+@pytest.mark.parametrize("rpy", [pytest.param([180.0, 20.0, 0.0], id="roll180-pitch20")])
+def test_an_upside_down_laser_registers_to_the_truth(tmp_path, rpy):
+    """A laser mounted upside down (roll 180). With ZYX angles (R = Rz Ry Rx) the roll
+    turns the scan plane about the laser's own x axis, which pitch alone aims: pitch
+    > 0 still looks down; the scan runs right to left instead."""
+    vehicle = _vehicle(tmp_path / "vehicle.toml", laser={"mount_rpy_deg": rpy})
+    ds = _synth(tmp_path / "ds", vehicle)
+    ret = pd.read_parquet(ds / "truth" / "returns.parquet")
+    assert (ret.label == "ground").mean() > 0.5  # it does look at the ground
+    _ingest(ds, tmp_path / "run")
+    man = _registers_exactly(ds, tmp_path / "run")
+    assert man["counts"]["returns_looking_down"] == man["counts"]["points"]
+    assert not any("does not look down" in w for w in man["warnings"])
+    # Upside down, the beam at bearing +b lands on the vehicle's right (-y) side: the
+    # truth of beam 0 (bearing -90 deg) is left of the lane (larger y) than beam 180's.
+    g = ret[ret.label == "ground"].groupby("beam").y.median()
+    assert g.loc[g.index.min()] > g.loc[g.index.max()]
