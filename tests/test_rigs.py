@@ -10,6 +10,7 @@ registers a whole run in a few seconds.
 from __future__ import annotations
 
 import json
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -222,3 +223,112 @@ def test_an_upside_down_laser_registers_to_the_truth(tmp_path, rpy):
     # truth of beam 0 (bearing -90 deg) is left of the lane (larger y) than beam 180's.
     g = ret[ret.label == "ground"].groupby("beam").y.median()
     assert g.loc[g.index.min()] > g.loc[g.index.max()]
+
+
+# ------------------------------------------------------------- 4. a horizontal laser
+def test_a_horizontal_laser_is_ingested_with_a_warning_and_refused_by_the_model(tmp_path):
+    """A laser mounted level (mount_rpy_deg [0, 0, 0], 0.5 m up) over rough ground with
+    obstacles: its returns register (it sees the rises and the obstacles), with a
+    warning that it does not look down; `aamr model` refuses the cloud in one line."""
+    vehicle = _vehicle(
+        tmp_path / "vehicle.toml",
+        laser={"mount_rpy_deg": [0.0, 0.0, 0.0], "mount_xyz_m": [1.2, 0.0, 0.5]},
+    )
+    ds = _synth(tmp_path / "ds", vehicle, "rosbag1", "odometry", "random")
+    run = tmp_path / "run"
+    _ingest(ds, run)
+    err = _cloud_error(ds, run)
+    assert np.median(err) < 1e-3
+    man = _manifest(run)
+    assert man["counts"]["returns_looking_down"] == 0
+    look = [w for w in man["warnings"] if "does not look down" in w]
+    assert len(look) == 1 and "sensors.laser.mount_rpy_deg" in look[0], man["warnings"]
+    line = _refused_line(aamr("model", str(run), check=False))
+    assert "never sees the ground" in line and "mount_rpy_deg" in line, line
+    assert not (run / "model").exists()
+
+
+# ----------------------------------------------------------------- 5. a rotated IMU
+@pytest.fixture(scope="module")
+def rotated_imu(tmp_path_factory) -> Path:
+    """A NavSatFix + Imu bag of an IMU mounted rolled 90 deg on the vehicle, across a
+    10 deg slope (the vehicle rolls), its dataset.toml stating the boresight."""
+    d = tmp_path_factory.mktemp("rotated-imu")
+    vehicle = _vehicle(d / "vehicle.toml", ins={"boresight_rpy_deg": [90.0, 0.0, 0.0]})
+    return _synth(d / "ds", vehicle, "rosbag1", "navsat_imu", "slope")
+
+
+def _copy(ds: Path, to: Path) -> Path:
+    """A copy of the dataset folder (ingest refuses a source linked from elsewhere)."""
+    shutil.copytree(ds, to)
+    return to
+
+
+def _unix_of_sow(ds: Path, sow) -> np.ndarray:
+    """UNIX seconds of GPS seconds of week, by dataset.toml's [time] (the GPS epoch is
+    1980-01-06, 315964800 s after the UNIX one)."""
+    tm = _toml(ds)["time"]
+    return np.asarray(sow) + tm["gps_week"] * 604800.0 + 315964800.0 - tm["leap_seconds_s"]
+
+
+def test_an_imu_rotated_on_the_vehicle(rotated_imu, tmp_path):
+    """The IMU's attitude is its own frame's, rolled 90 deg from the vehicle's. Unstated
+    (no boresight_rpy_deg in dataset.toml) the vehicle would lie on its side: refused in
+    one line naming sensors.ins.boresight_rpy_deg. Stated, the vehicle's roll is the
+    truth's (within 0.01 deg: exact data) and the cloud too."""
+    assert _toml(rotated_imu)["sensors"]["ins"]["boresight_rpy_deg"] == [90.0, 0.0, 0.0]
+    bare = _copy(rotated_imu, tmp_path / "bare")
+    _edit(bare, lambda d: d["sensors"]["ins"].pop("boresight_rpy_deg"))
+    line = _refused_line(_ingest(bare, tmp_path / "bare-run", check=False))
+    assert "sensors.ins.boresight_rpy_deg" in line and "tilted" in line, line
+    assert not (tmp_path / "bare-run" / "ingest").exists()
+
+    run = tmp_path / "run"
+    _ingest(rotated_imu, run)
+    traj = pd.read_parquet(run / "ingest" / "trajectory.parquet")
+    truth = pd.read_parquet(rotated_imu / "truth" / "trajectory.parquet")
+    t_true = _unix_of_sow(rotated_imu, truth.t.to_numpy())
+    roll_true = np.interp(traj.t, t_true, truth.roll)
+    assert np.degrees(np.abs(truth.roll)).max() > 5.0  # the slope does roll it
+    # Exact data: the roll is the truth's to far better than a degree.
+    assert np.degrees(np.abs(traj.roll - roll_true)).max() < 0.01
+    assert np.degrees(np.abs(traj.pitch - np.interp(traj.t, t_true, truth.pitch))).max() < 0.01
+    _registers_exactly(rotated_imu, run)
+
+
+# --------------------------------------------------------------------- 6. MSL heights
+def _proj_has_egm96() -> bool:
+    import warnings
+
+    from pyproj.transformer import TransformerGroup
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "Best transformation is not available"
+        group = TransformerGroup("EPSG:4326+5773", "EPSG:4979", always_xy=True)
+    return any("ballpark" not in t.description.lower() for t in group.transformers)
+
+
+def test_fix_altitudes_above_mean_sea_level(rotated_imu, tmp_path):
+    """[ins] altitude = "msl": converted through the EGM96 geoid where PROJ has its grid;
+    where it has none (this machine), a warning naming the geoid and the heights kept.
+    Unstated: a warning naming ins.altitude (taken as ellipsoidal)."""
+    run = tmp_path / "unstated"
+    _ingest(rotated_imu, run)
+    man = _manifest(run)
+    assert any("ins.altitude" in w for w in man["warnings"]), man["warnings"]
+    assert man["poses"]["heights"] == "ellipsoidal"
+
+    msl = _copy(rotated_imu, tmp_path / "msl")
+    _edit(msl, lambda d: d["ins"].update(altitude="msl"))
+    run = tmp_path / "msl-run"
+    proc = _ingest(msl, run)
+    assert proc.returncode == 0
+    man = _manifest(run)
+    assert not any("ins.altitude not stated" in w for w in man["warnings"])
+    if _proj_has_egm96():
+        assert man["poses"]["heights"].startswith("ellipsoidal (from msl")
+        return
+    geoid = [w for w in man["warnings"] if "geoid" in w]
+    assert len(geoid) == 1 and 'altitude = "msl"' in geoid[0], man["warnings"]
+    assert man["poses"]["heights"] == "msl"
+    _registers_exactly(msl, run)  # heights kept as they are
