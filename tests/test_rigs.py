@@ -332,3 +332,168 @@ def test_fix_altitudes_above_mean_sea_level(rotated_imu, tmp_path):
     assert len(geoid) == 1 and 'altitude = "msl"' in geoid[0], man["warnings"]
     assert man["poses"]["heights"] == "msl"
     _registers_exactly(msl, run)  # heights kept as they are
+
+
+# ------------------------------------------------------- 7. extrinsics from /tf_static
+# A mount as a URDF states it: metres to the millimetre and a fraction, radians.
+MOUNT_XYZ = [1.1534, 0.0512, 1.4027]
+MOUNT_RPY = [float(v) for v in np.degrees([0.03, 0.35, -0.05])]
+
+
+def _rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
+    """Rz(y) Ry(p) Rx(r) of angles in degrees (REP 103's fixed-axis roll, pitch, yaw)."""
+    r, p, y = np.radians([r, p, y])
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+@pytest.fixture(scope="module")
+def tf_rig(tmp_path_factory) -> dict[str, Path]:
+    """An odometry bag of the vehicle frame itself (lever arm 0, one clock) and the same
+    bag as a robot records it: the odometry's child frame base_link, and /tf_static
+    holding base_link -> laser, the mount of the vehicle config."""
+    from rosbags.rosbag1 import Reader, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from scipy.spatial.transform import Rotation
+
+    d = tmp_path_factory.mktemp("tf")
+    vehicle = _vehicle(
+        d / "vehicle.toml",
+        ins={"lever_arm_m": [0.0, 0.0, 0.0]},
+        laser={"mount_xyz_m": MOUNT_XYZ, "mount_rpy_deg": MOUNT_RPY, "time_offset_s": 0.0},
+    )
+    plain = _synth(d / "plain", vehicle)
+    tf = d / "tf"
+    tf.mkdir()
+    shutil.copytree(plain / "truth", tf / "truth")
+    store = get_typestore(Stores.ROS1_NOETIC)
+    tf_type = "tf2_msgs/msg/TFMessage"  # not in rosbags' Noetic store: its ROS 1 definition
+    store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", tf_type))
+    T = store.types
+    odom_type = "nav_msgs/msg/Odometry"
+    q = Rotation.from_matrix(_rpy_matrix(*MOUNT_RPY)).as_quat()
+    with Reader(plain / "run.bag") as reader, Writer(tf / "run.bag") as writer:
+        conns = {}
+        for c in reader.connections:
+            conns[c.id] = writer.add_connection(c.topic, c.msgtype, typestore=store)
+        first = min(t for _, t, _ in reader.messages())
+        static = writer.add_connection("/tf_static", tf_type, typestore=store)
+        stamp = T["builtin_interfaces/msg/Time"](sec=first // 10**9, nanosec=first % 10**9)
+        x, y, z = MOUNT_XYZ
+        msg = T[tf_type](
+            transforms=[
+                T["geometry_msgs/msg/TransformStamped"](
+                    header=T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="base_link"),
+                    child_frame_id="laser",
+                    transform=T["geometry_msgs/msg/Transform"](
+                        translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
+                        rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+                    ),
+                )
+            ]
+        )
+        writer.write(static, first, store.serialize_ros1(msg, tf_type))
+        n_odom = 0
+        for c, t, raw in reader.messages():
+            if c.msgtype == odom_type:
+                m = store.deserialize_ros1(raw, odom_type)
+                assert m.child_frame_id == "ins"  # what `aamr synth` writes
+                m.child_frame_id = "base_link"
+                raw = store.serialize_ros1(m, odom_type)
+                n_odom += 1
+            writer.write(conns[c.id], t, raw)
+    assert n_odom > 100
+    (plain / "dataset.toml").unlink()
+    return {"plain": plain, "tf": tf}
+
+
+def _init(ds: Path, *extra: str, check: bool = True):
+    return aamr("init", str(ds), *extra, check=check)
+
+
+def test_init_reads_the_mount_from_tf_static(tf_rig, tmp_path):
+    """`aamr init` on a bag with /tf_static: the mount base_link -> laser (the
+    odometry's child frame) written to dataset.toml, equal to the rig's to 1e-6; the
+    dataset ingests to the true cloud."""
+    ds = _copy(tf_rig["tf"], tmp_path / "ds")
+    _init(ds)
+    laser = _toml(ds)["sensors"]["laser"]
+    np.testing.assert_allclose(laser["mount_xyz_m"], MOUNT_XYZ, rtol=0, atol=1e-6)
+    # (written to 1e-4 deg: test_init_writes_the_tf_rotation_to_1e_6 below)
+    np.testing.assert_allclose(laser["mount_rpy_deg"], MOUNT_RPY, rtol=0, atol=1e-4)
+    assert _toml(ds)["sensors"]["ins"]["lever_arm_m"] == [0.0, 0.0, 0.0]
+    _ingest(ds, tmp_path / "run")
+    _registers_exactly(ds, tmp_path / "run")
+
+
+def test_init_without_tf_leaves_the_mount_unstated(tf_rig, tmp_path):
+    """No tf and no --mount-*: the mount is written commented out and ingest refuses the
+    dataset in one line naming sensors.laser.mount_xyz_m; given on the command line it
+    is written and the dataset ingests to the true cloud."""
+    ds = _copy(tf_rig["plain"], tmp_path / "ds")
+    proc = _init(ds)
+    assert "not stated: sensors.laser.mount_xyz_m" in proc.stderr
+    text = (ds / "dataset.toml").read_text()
+    assert "# mount_xyz_m = ..." in text and "# mount_rpy_deg = ..." in text
+    assert "mount_xyz_m" not in _toml(ds)["sensors"]["laser"]
+    line = _refused_line(_ingest(ds, tmp_path / "run", check=False))
+    assert "sensors.laser.mount_xyz_m" in line and "aamr init" in line, line
+
+    xyz, rpy = (",".join(repr(v) for v in m) for m in (MOUNT_XYZ, MOUNT_RPY))
+    _init(ds, "--mount-xyz", xyz, "--mount-rpy", rpy, "--force")
+    laser = _toml(ds)["sensors"]["laser"]
+    assert laser["mount_xyz_m"] == MOUNT_XYZ and laser["mount_rpy_deg"] == MOUNT_RPY
+    _ingest(ds, tmp_path / "run")
+    _registers_exactly(ds, tmp_path / "run")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="aamr init rounds the mount_rpy_deg it reads from tf to 4 decimals (1e-4 deg): "
+    "a URDF's radians come out up to 5e-5 deg off",
+)
+def test_init_writes_the_tf_rotation_to_1e_6(tf_rig, tmp_path):
+    """The mount's rotation read from /tf_static as it is, to 1e-6 deg (as its
+    translation is to 1e-6 m)."""
+    ds = _copy(tf_rig["tf"], tmp_path / "ds")
+    text = _init(ds, "--print").stdout
+    rpy = tomllib.loads(text)["sensors"]["laser"]["mount_rpy_deg"]
+    np.testing.assert_allclose(rpy, MOUNT_RPY, rtol=0, atol=1e-6)
+
+
+def test_init_print_and_an_existing_dataset_toml(tf_rig, tmp_path):
+    """--print writes nothing (dataset.toml's text on stdout); an existing dataset.toml
+    is not replaced without --force (exit 2, one line)."""
+    ds = _copy(tf_rig["tf"], tmp_path / "ds")
+    before = sorted(p.name for p in ds.iterdir())
+    proc = _init(ds, "--print")
+    assert sorted(p.name for p in ds.iterdir()) == before
+    assert tomllib.loads(proc.stdout)["sensors"]["laser"]["mount_xyz_m"] == pytest.approx(
+        MOUNT_XYZ, abs=1e-6
+    )
+    (ds / "dataset.toml").write_text("# mine\n")
+    line = _refused_line(_init(ds, check=False))
+    assert "dataset.toml" in line and "--force" in line, line
+    assert (ds / "dataset.toml").read_text() == "# mine\n"
+    _init(ds, "--force")
+    assert "mount_rpy_deg" in _toml(ds)["sensors"]["laser"]
+
+
+# ---------------------------------------------------------------- 8. a missing rig
+def test_a_dataset_toml_without_a_rig_is_refused(odom17, tmp_path):
+    """A hand-written dataset.toml naming the log and nothing of the rig: refused in one
+    line naming sensors.laser.mount_xyz_m (no default mount is taken)."""
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "run.bag").write_bytes((odom17 / "run.bag").read_bytes())
+    (ds / "dataset.toml").write_text(
+        '[ins]\nformat = "rosbag"\npath = "run.bag"\ntopic = "/odom"\n'
+        'position = "local_enu"\nattitude = "enu_flu"\n\n'
+        '[laser]\nformat = "rosbag"\npath = "run.bag"\ntopic = "/scan"\n'
+    )
+    line = _refused_line(_ingest(ds, tmp_path / "run", check=False))
+    assert "sensors.laser.mount_xyz_m" in line and "is not stated" in line, line
+    assert not (tmp_path / "run" / "ingest").exists()
