@@ -54,17 +54,37 @@ def _synth(
     fmt: str = "rosbag1",
     ros_ins: str = "odometry",
     scenario: str = "flat",
-    *extra: str,
+    cli: bool = False,
 ) -> Path:
-    args = [
-        "synth", str(ds), "--scenario", scenario, "--length", "0.5", "--speed", "4",
-        "--noise", "0", "--seed", "3", "--terrain-cell", "0.1", "--format", fmt,
-    ]  # fmt: skip
-    if fmt.startswith("rosbag"):
-        args += ["--ros-ins", ros_ins]
-    if vehicle is not None:
-        args += ["--vehicle-config", str(vehicle)]
-    aamr(*args, *extra)
+    """An exact short run of ``vehicle`` (a vehicle config file) as `aamr synth` writes
+    it: through the command with ``cli``, else through the function the command calls
+    (run_synth with the config file loaded as the command loads it), in this process,
+    which saves starting Python and its imports for every dataset."""
+    if cli:
+        args = [
+            "synth", str(ds), "--scenario", scenario, "--length", "0.5", "--speed", "4",
+            "--noise", "0", "--seed", "3", "--terrain-cell", "0.1", "--format", fmt,
+            "--ros-ins", ros_ins,
+        ]  # fmt: skip
+        if vehicle is not None:
+            args += ["--vehicle-config", str(vehicle)]
+        aamr(*args)
+        return ds
+    from aamr_pipeline.config import load_named
+    from aamr_pipeline.synth.generate import run_synth
+    from aamr_pipeline.synth.scenarios import SynthOptions
+
+    opts = SynthOptions(
+        scenario=scenario,
+        seed=3,
+        length_m=0.5,
+        noise=False,
+        speed_m_s=4.0,
+        terrain_cell_m=0.1,
+        format=fmt,
+        ros_ins=ros_ins,
+    )
+    run_synth(ds, opts, load_named("laurel", vehicle), load_named("aamr"))
     return ds
 
 
@@ -123,7 +143,8 @@ def _refused_line(proc) -> str:
 @pytest.fixture(scope="module")
 def odom17(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("odom17")
-    return _synth(d / "ds", _vehicle(d / "vehicle.toml", ins={"rate_hz": 17.0}))
+    vehicle = _vehicle(d / "vehicle.toml", ins={"rate_hz": 17.0})
+    return _synth(d / "ds", vehicle, "rosbag1", "odometry", cli=True)
 
 
 def test_odometry_at_17_hz_registers_to_the_truth(odom17, tmp_path):
@@ -163,10 +184,10 @@ def _beams(fov_deg: float, res_deg: float) -> int:
 
 SCANNERS = [
     pytest.param(0.5, 270.0, id="0.5deg-270"),
-    pytest.param(0.25, 270.0, id="0.25deg-270", marks=pytest.mark.slow),
-    pytest.param(0.185, 270.0, id="0.185deg-270", marks=pytest.mark.slow),
-    pytest.param(0.5, 360.0, id="0.5deg-360", marks=pytest.mark.slow),
-    pytest.param(0.25, 360.0, id="0.25deg-360", marks=pytest.mark.slow),
+    pytest.param(0.25, 270.0, id="0.25deg-270"),
+    pytest.param(0.185, 270.0, id="0.185deg-270"),
+    pytest.param(0.5, 360.0, id="0.5deg-360"),
+    pytest.param(0.25, 360.0, id="0.25deg-360"),
     pytest.param(0.185, 360.0, id="0.185deg-360"),  # 1945.9 steps: not a whole number
 ]
 
