@@ -1,7 +1,8 @@
 """Rigs as users have them, each through `aamr` as a user runs it: a synthetic run of a
-vehicle config (`aamr synth --vehicle-config`), the log as a ROS bag, then `aamr init`,
-`aamr ingest`, `aamr model`. The truth is the generator's (DATASET/truth/: each beam's
-true point by scan and beam, the true poses), never the code under test's.
+vehicle config (`aamr synth --vehicle-config`, or the function it calls), the log as a
+ROS bag, then `aamr init`, `aamr ingest`, `aamr model`. The truth is the generator's
+(DATASET/truth/: each beam's true point by scan and beam, the true poses), never the
+code under test's.
 
 Short exact lanes (flat, 0.5 m analysed, 4 m/s, a coarse terrain grid): every test
 registers a whole run in a few seconds.
@@ -212,6 +213,44 @@ def test_scanner_geometry_registers_to_the_truth(tmp_path, res_deg, fov_deg):
     span = np.degrees(pts.bearing.max() - pts.bearing.min())
     assert span <= (n - 1) * res_deg + 1e-3
     assert span < 360.0 - 0.5 * res_deg
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="aamr synth of a vehicle config without no_return_value_m exits 1: 'unexpected "
+    "TypeError: Object of type 'NoneType' is not TOML serializable' (synth.generate."
+    "_write_dataset_toml dumps to_plain(sensors) with its None values; config.to_toml "
+    "leaves them out)",
+)
+@pytest.mark.parametrize(
+    ("no_return", "missing"),
+    [
+        pytest.param({"no_return_value_m": None}, "not_finite", id="inf"),
+        pytest.param(
+            {"no_return_value_m": None, "no_return_at_range_max": True}, "no_return", id="range_max"
+        ),
+    ],
+)
+def test_a_scanner_s_no_return_encoding(tmp_path, no_return, missing):
+    """A scanner writing inf for no echo (REP 117; no no_return_value_m), or range_max
+    itself (no_return_at_range_max = true): no echo is no point, the cloud is the
+    truth's. The flag unstated, range_max is a range: every miss a point at range_max."""
+    vehicle = _vehicle(tmp_path / "vehicle.toml", laser=no_return)
+    ds = _synth(tmp_path / "ds", vehicle, "rosbag1", "odometry", cli=True)
+    n_miss = int((pd.read_parquet(ds / "truth" / "returns.parquet").label == "miss").sum())
+    assert n_miss > 1000
+    _ingest(ds, tmp_path / "run")
+    man = _registers_exactly(ds, tmp_path / "run")
+    assert man["counts"]["dropped"][missing] == n_miss
+    if "no_return_at_range_max" in no_return:
+        _edit(ds, lambda d: d["sensors"]["laser"].pop("no_return_at_range_max"))
+        _ingest(ds, tmp_path / "unflagged")
+        pts = pd.read_parquet(tmp_path / "unflagged" / "ingest" / "points.parquet")
+        assert (
+            _manifest(tmp_path / "unflagged")["counts"]["points"]
+            == man["counts"]["points"] + n_miss
+        )
+        assert int(np.isclose(pts.range, 80.0).sum()) == n_miss
 
 
 # ------------------------------------------------- 3. reversed scan, upside-down mount
@@ -504,17 +543,58 @@ def test_init_print_and_an_existing_dataset_toml(tf_rig, tmp_path):
 
 
 # ---------------------------------------------------------------- 8. a missing rig
+MINIMAL = (
+    '[ins]\nformat = "rosbag"\npath = "run.bag"\ntopic = "/odom"\n'
+    'position = "local_enu"\nattitude = "enu_flu"\n\n'
+    '[laser]\nformat = "rosbag"\npath = "run.bag"\ntopic = "/scan"\n'
+)
+
+
 def test_a_dataset_toml_without_a_rig_is_refused(odom17, tmp_path):
     """A hand-written dataset.toml naming the log and nothing of the rig: refused in one
-    line naming sensors.laser.mount_xyz_m (no default mount is taken)."""
+    line naming sensors.laser.mount_xyz_m (no default mount is taken); with the mount
+    but no lever arm, naming sensors.ins.lever_arm_m."""
     ds = tmp_path / "ds"
     ds.mkdir()
     (ds / "run.bag").write_bytes((odom17 / "run.bag").read_bytes())
-    (ds / "dataset.toml").write_text(
-        '[ins]\nformat = "rosbag"\npath = "run.bag"\ntopic = "/odom"\n'
-        'position = "local_enu"\nattitude = "enu_flu"\n\n'
-        '[laser]\nformat = "rosbag"\npath = "run.bag"\ntopic = "/scan"\n'
-    )
+    (ds / "dataset.toml").write_text(MINIMAL)
     line = _refused_line(_ingest(ds, tmp_path / "run", check=False))
     assert "sensors.laser.mount_xyz_m" in line and "is not stated" in line, line
     assert not (tmp_path / "run" / "ingest").exists()
+    (ds / "dataset.toml").write_text(
+        MINIMAL + "\n[sensors.laser]\nmount_xyz_m = [1.2, 0.0, 1.46]\n"
+        "mount_rpy_deg = [0.0, 20.0, 0.0]\n"
+    )
+    line = _refused_line(_ingest(ds, tmp_path / "run", check=False))
+    assert "sensors.ins.lever_arm_m" in line and "is not stated" in line, line
+
+
+def test_the_defaults_a_stated_rig_takes_are_warned_of(odom17, tmp_path):
+    """The rig stated (mount, lever arm) and nothing else: ingested, each default taken
+    (the laser's clock offset 0, no boresight, each source's time base) one warning in
+    the manifest; the cloud is the truth's once the laser's clock offset is given."""
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "run.bag").write_bytes((odom17 / "run.bag").read_bytes())
+    shutil.copytree(odom17 / "truth", ds / "truth")
+    rig = _toml(odom17)["sensors"]
+    (ds / "dataset.toml").write_text(
+        MINIMAL
+        + f"\n[sensors.ins]\nlever_arm_m = {rig['ins']['lever_arm_m']}\n"
+        + f"\n[sensors.laser]\nmount_xyz_m = {rig['laser']['mount_xyz_m']}\n"
+        + f"mount_rpy_deg = {rig['laser']['mount_rpy_deg']}\n"
+    )
+    _ingest(ds, tmp_path / "run")
+    warnings = _manifest(tmp_path / "run")["warnings"]
+    for key in (
+        "sensors.laser.time_offset_s not stated",
+        "sensors.ins.boresight_rpy_deg not stated",
+        "ins.time_base not stated",
+        "laser.time_base not stated",
+    ):
+        assert sum(key in w for w in warnings) == 1, (key, warnings)
+    offset = rig["laser"]["time_offset_s"]
+    assert offset != 0.0  # the run's laser clock is off: the default shows in the cloud
+    assert np.median(_cloud_error(ds, tmp_path / "run")) > 1e-3
+    _ingest(ds, tmp_path / "run", "--time-offset-s", str(offset))
+    _registers_exactly(ds, tmp_path / "run")
