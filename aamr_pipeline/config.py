@@ -489,9 +489,9 @@ def to_plain(cfg: BaseModel) -> dict[str, Any]:
     return cfg.model_dump(mode="json")
 
 
-def _without_none(d: Any) -> Any:
+def without_none(d: Any) -> Any:
     if isinstance(d, dict):
-        return {k: _without_none(v) for k, v in d.items() if v is not None}
+        return {k: without_none(v) for k, v in d.items() if v is not None}
     return d
 
 
@@ -500,4 +500,4 @@ def to_toml(cfg: BaseModel) -> str:
     has no null), so the text loads back to the same config."""
     import tomli_w
 
-    return tomli_w.dumps(_without_none(to_plain(cfg)))
+    return tomli_w.dumps(without_none(to_plain(cfg)))

@@ -263,8 +263,10 @@ def init(
     imu_topic: Annotated[str | None, typer.Option(help="The Imu topic.")] = None,
     mount_xyz: Annotated[
         str | None,
-        typer.Option(help="The laser's position on the vehicle 'X,Y,Z' (m; x forward, y left, "
-                     "z up from the ground)."),
+        typer.Option(
+            help="The laser's position on the vehicle 'X,Y,Z' (m; x forward, y left, "
+            "z up from the ground)."
+        ),
     ] = None,
     mount_rpy: Annotated[
         str | None,

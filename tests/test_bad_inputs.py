@@ -637,17 +637,16 @@ def test_a_window_too_short_for_a_time_series(good_run, small_native, tmp_path):
     assert _snapshot(run) == before
 
 
-def test_an_interlace_the_stated_resolution_does_not_sweep(small_native, tmp_path):
-    """laser.interlace = 8 on 1-degree scans timed every beam up to 7 mirror sweeps off."""
-    import re
-
+def test_an_interlace_stated_twice_differently(small_native, tmp_path):
+    """[laser] interlace (its older place) against [sensors.laser] interlace: a wrong one
+    times every beam a whole mirror sweep off, so two that disagree are refused."""
     ds = _dataset(small_native, tmp_path)
     toml = ds / "dataset.toml"
-    new, n = re.subn(r"interlace = 1", "interlace = 8", toml.read_text())
-    assert n == 1 and "resolution_deg = 1.0" in new
-    toml.write_text(new)
+    text = toml.read_text()
+    assert "\ninterlace = 1\n" in text  # [sensors.laser]
+    toml.write_text(text.replace('time_base = "unix"\n', 'time_base = "unix"\ninterlace = 8\n', 1))
     proc = aamr("ingest", str(ds), "--out", str(tmp_path / "run"), check=False)
-    _refused(proc, str(toml), "laser.interlace 8 does not match sensors.laser.resolution_deg 1")
+    _refused(proc, str(toml), "laser.interlace 8 does not match sensors.laser.interlace 1")
     assert not (tmp_path / "run").exists()
 
 

@@ -16,7 +16,8 @@ def test_shipped_configs_load_with_the_papers_values():
     assert robot.robot.width_m == 1.0 and robot.robot.mass_kg == 100.0
     assert robot.robot.inertia_kg_m2 == [8.42, 0.17, 8.42]
     assert robot.robot.u_max_m_s == 0.10 and robot.robot.h_star_m == 0.60
-    assert robot.simulation.step_s == 0.02 and robot.simulation.window_l_m == [0.0, 13.4]
+    # The paper's window is the bundled sample's (its dataset.toml), not every dataset's.
+    assert robot.simulation.step_s == 0.02 and robot.simulation.window_l_m is None
     ctl = load_named("controllers")
     assert ctl.pfc.alpha == 0.15
     assert (ctl.pfc.horizon_orientation_s, ctl.pfc.horizon_stability_s) == (3.0, 2.0)
@@ -27,12 +28,30 @@ def test_shipped_configs_load_with_the_papers_values():
 def test_defaults_equal_the_shipped_files():
     assert load_named("aamr") == AamrConfig()
     assert load_named("controllers") == ControllersConfig()
-    assert load_named("laurel") == VehicleSensorsConfig()
 
 
-def test_interlaced_laser_has_361_beams():
-    cfg = VehicleSensorsConfig.model_validate({"laser": {"resolution_deg": 0.5}})
-    assert cfg.laser.n_beams == 361 and cfg.laser.interlace == 2
+def test_laurel_is_one_rig_and_no_default():
+    """configs/laurel.toml states Laurel's rig; the code's defaults state none, so no
+    dataset inherits Laurel's mount or lever arm."""
+    laurel, none = load_named("laurel"), VehicleSensorsConfig()
+    assert laurel.laser.mount_xyz_m == [1.2, 0.0, 1.46] and laurel.ins.lever_arm_m == [-0.3, 0, 1.1]
+    assert none.laser.mount_xyz_m is None and none.laser.mount_rpy_deg is None
+    assert none.ins.lever_arm_m is None and none.laser.time_offset_s == 0.0
+
+
+def test_interlace_is_the_sensors_own():
+    """The LMS 291's 0.5 deg mode is 361 beams in 2 sweeps; the interlace is stated, not
+    derived from the resolution (another scanner at 0.5 deg sweeps once)."""
+    lms = VehicleSensorsConfig.model_validate({"laser": {"resolution_deg": 0.5, "interlace": 2}})
+    assert lms.laser.n_beams == 361 and lms.laser.interlace == 2
+    other = VehicleSensorsConfig.model_validate(
+        {"laser": {"resolution_deg": 0.5, "fov_deg": 270.0}}
+    )
+    assert other.laser.n_beams == 541 and other.laser.interlace == 1
+    turn = VehicleSensorsConfig.model_validate(
+        {"laser": {"resolution_deg": 0.185, "fov_deg": 360.0}}
+    )
+    assert turn.laser.n_beams == 1945  # floor(360 / 0.185): a whole turn, no beam twice
 
 
 @pytest.mark.parametrize(
@@ -87,7 +106,8 @@ def test_config_files_state_the_code_defaults():
     from aamr_pipeline.config import DEFAULT_FILES, load_named
 
     for name, (_, model) in DEFAULT_FILES.items():
-        assert load_named(name) == model(), name
+        if name != "laurel":  # one rig's values, not defaults (test_laurel_is_one_rig...)
+            assert load_named(name) == model(), name
 
 
 def test_config_show_loads_back_to_the_same_config(tmp_path):

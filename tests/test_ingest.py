@@ -112,12 +112,15 @@ def _records(n=50, seed=0):
     )
 
 
+INS = InsConfig(lever_arm_m=[-0.3, 0.0, 1.1])
+
+
 @given(st.permutations(list(range(50))))
 @settings(max_examples=30, deadline=None)
 def test_shuffled_ins_gives_the_same_poses(perm):
     ins = _records()
     origin = EnuOrigin(40.6, -80.0, 300.0)
-    ref = vehicle_poses(order_records(ins, []), InsConfig(), origin)
+    ref = vehicle_poses(order_records(ins, []), INS, origin)
     idx = np.asarray(perm)
     shuffled = InsRecords(
         t=ins.t[idx],
@@ -131,7 +134,7 @@ def test_shuffled_ins_gives_the_same_poses(perm):
         heading=ins.heading[idx],
     )
     warnings: list[str] = []
-    got = vehicle_poses(order_records(shuffled, warnings), InsConfig(), origin)
+    got = vehicle_poses(order_records(shuffled, warnings), INS, origin)
     assert np.array_equal(got.t, ref.t)
     assert np.allclose(got.position, ref.position, atol=1e-12)
     assert np.allclose(np.abs(np.einsum("ij,ij->i", got.quat, ref.quat)), 1.0)

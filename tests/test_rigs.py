@@ -215,13 +215,6 @@ def test_scanner_geometry_registers_to_the_truth(tmp_path, res_deg, fov_deg):
     assert span < 360.0 - 0.5 * res_deg
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="aamr synth of a vehicle config without no_return_value_m exits 1: 'unexpected "
-    "TypeError: Object of type 'NoneType' is not TOML serializable' (synth.generate."
-    "_write_dataset_toml dumps to_plain(sensors) with its None values; config.to_toml "
-    "leaves them out)",
-)
 @pytest.mark.parametrize(
     ("no_return", "missing"),
     [
@@ -510,11 +503,6 @@ def test_init_without_tf_leaves_the_mount_unstated(tf_rig, tmp_path):
     _registers_exactly(ds, tmp_path / "run")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="aamr init rounds the mount_rpy_deg it reads from tf to 4 decimals (1e-4 deg): "
-    "a URDF's radians come out up to 5e-5 deg off",
-)
 def test_init_writes_the_tf_rotation_to_1e_6(tf_rig, tmp_path):
     """The mount's rotation read from /tf_static as it is, to 1e-6 deg (as its
     translation is to 1e-6 m)."""

@@ -112,7 +112,6 @@ def test_tables(bags, native_data, version, storage):
         "path": name,
         "time_base": "unix",
         "topic": "/scan",
-        "interlace": native_data["doc"]["laser"]["interlace"],
     }
     an = native_data["doc"]["analysis"]
     assert tables["analysis"]["window_l_m"] == an["window_l_m"]
@@ -165,7 +164,9 @@ def test_navsat_imu_round_trip(bags, native_data, version, storage):
     np.testing.assert_allclose(rec.lat_deg, ins.lat_deg, rtol=0, atol=1e-9)
     np.testing.assert_allclose(rec.lon_deg, ins.lon_deg, rtol=0, atol=1e-9)
     np.testing.assert_allclose(rec.h_m, ins.alt_m, rtol=0, atol=1e-6)
-    R = Rotation.from_quat(rec.quat_xyzw).as_matrix()
+    # The attitude at its own rate (here the fixes' times, as synth writes both).
+    np.testing.assert_allclose(rec.att_t, rec.t, rtol=0, atol=1e-8)
+    R = Rotation.from_quat(rec.att_quat_xyzw).as_matrix()
     np.testing.assert_allclose(R, _native_R(ins), rtol=0, atol=1e-9)
     # Unnamed topics: the unique NavSatFix and Imu topics.
     again = read_ins_rosbag(path, InsSource(format="rosbag", path=tables["ins"]["path"]))

@@ -55,7 +55,7 @@ def register_with_truth(ds: Path, offset_s: float | None = None):
     off = lc.time_offset_s if offset_s is None else offset_s
     stamps = unix_to_gps_sow(scans.stamp.to_numpy(), week, leap) + off
     period = 1.0 / lc.mirror_hz
-    dt = beam_time_offsets(n_beam, scans.time_increment.iloc[0], meta["laser"]["interlace"], period)
+    dt = beam_time_offsets(n_beam, scans.time_increment.iloc[0], lc.interlace, period)
     t = (stamps[:, None] + dt[None, :]).ravel()
     bearing = np.tile(
         scans.angle_min.iloc[0] + np.arange(n_beam) * scans.angle_increment.iloc[0], n_scan
@@ -241,7 +241,7 @@ def test_interlaced_half_degree_mode(tmp_path):
     ds = tmp_path / "il"
     synth_lib(ds, scenario="flat", seed=2, length_m=0.5, noise=False, resolution_deg=0.5)
     meta, sensors = load_dataset(ds)
-    assert meta["laser"]["interlace"] == 2
+    assert sensors.laser.interlace == 2 and "interlace" not in meta["laser"]
     scans = pq.read_table(ds / "scans.parquet").to_pandas()
     assert len(scans.ranges.iloc[0]) == 361
     assert np.allclose(np.diff(scans.stamp), 2 / 75.0, atol=1e-6)

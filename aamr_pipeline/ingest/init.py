@@ -33,7 +33,7 @@ SAMPLE_SCANS = 200
 TF_MESSAGES = 2000
 
 
-def _week(c: "Choice", t0: float, what: str) -> None:
+def _week(c: Choice, t0: float, what: str) -> None:
     """[time] gps_week and leap_seconds_s at a UNIX stamp."""
     leap = leap_seconds_at(t0)
     week = int((t0 - GPS_EPOCH_UNIX_S + leap) // SECONDS_PER_WEEK)
@@ -438,7 +438,7 @@ def decide(
             [round(float(v), 6) for v in t],
             where + (" (z from that frame's origin: the vehicle frame's is on the ground)"),
         )
-        c.set("sensors.laser", "mount_rpy_deg", [round(float(v), 4) for v in rpy], where)
+        c.set("sensors.laser", "mount_rpy_deg", [round(float(v), 9) for v in rpy], where)
     else:
         why = (
             f"no transform {vehicle} -> {laser.frame_id} in the bag: give --mount-xyz "

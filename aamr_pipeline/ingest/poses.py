@@ -144,6 +144,8 @@ def vehicle_poses(ins: InsRecords, cfg: InsConfig, origin: EnuOrigin | None) -> 
         else:
             R_local = matrix_from_quat(ins.quat_xyzw)
         R_ins = local_level_to_enu(ins.lat_deg, ins.lon_deg, origin) @ R_local
+    if cfg.lever_arm_m is None:
+        raise DataError(f"{ins.source}: sensors.ins.lever_arm_m is not stated")
     R_bore = euler_to_matrix(*np.radians(cfg.boresight_rpy_deg))
     R_v = R_ins @ R_bore.T
     p_v = p_ins - R_v @ np.asarray(cfg.lever_arm_m)

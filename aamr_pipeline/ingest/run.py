@@ -507,12 +507,13 @@ def check_outcome(src: Sources, t_ins, tally: Tally, max_share: float, gap_rule:
             f"([{t_ins[0]:.3f}, {t_ins[-1]:.3f}] s against laser [{t_laser[0]:.3f}, "
             f"{t_laser[1]:.3f}] s); check the time bases, gps_week and the clock offset"
         )
-    share = (counts["outside_span"] + counts["pose_gap"]) / n_beams
+    # Of the beams with a range to register (no-echo beams need no pose).
+    share = (counts["outside_span"] + counts["pose_gap"]) / (n_beams - n_range)
     if share > max_share:
         gap = tally.first_gap
         where = f"; first gap in {ins} between {gap[0]:.3f} and {gap[1]:.3f} s" if gap else ""
         raise DataError(
-            f"{ins}: {share:.1%} of the laser beams have no INS pose to interpolate "
+            f"{ins}: {share:.1%} of the laser returns have no INS pose to interpolate "
             f"(outside the INS span: {counts['outside_span']}, inside INS gaps: "
             f"{counts['pose_gap']}; a gap is longer than {gap_rule or 'the gap limit'}; "
             f"[ingest] max_dropped_share = {max_share:g}){where}"
@@ -635,9 +636,7 @@ def _ingest_sources(src: Sources, run_dir, cfg: AamrConfig, opts, progress, t0: 
             / max(tally.beams, 1),
             "returns_looking_down": tally.looking_down,
             "returns_on_vehicle": tally.on_vehicle,
-            "intensity_range": [float(v) for v in tally.intensity_span]
-            if tally.points
-            else None,
+            "intensity_range": [float(v) for v in tally.intensity_span] if tally.points else None,
         }
         nav.warnings.extend(look_notes(src, tally, cfg.ingest))
         return out.finish(

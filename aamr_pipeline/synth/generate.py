@@ -21,7 +21,7 @@ import pandas as pd
 import pyarrow as pa
 import tomli_w
 
-from ..config import AamrConfig, VehicleSensorsConfig, to_plain
+from ..config import AamrConfig, VehicleSensorsConfig, to_plain, without_none
 from ..frames import euler_to_matrix, interpolate_poses, matrix_to_euler
 from ..geodesy import EnuOrigin, LocalENU
 from ..io import ChunkedParquetWriter, atomic_dir, save_npz, write_json, write_parquet
@@ -728,6 +728,6 @@ def _write_dataset_toml(
             "compare_with_paper": opts.scenario in PAPER_SCENARIOS,
             "window_l_m": [0.0, opts.window_m],
         },
-        "sensors": to_plain(sensors),
+        "sensors": without_none(to_plain(sensors)),
     }
     write_text(path, tomli_w.dumps(doc))

@@ -432,7 +432,6 @@ def _laser_table(name: str, doc: dict) -> dict[str, Any]:
         "path": name,
         "time_base": "unix",
         "topic": SCAN_TOPIC,
-        "interlace": int(doc["laser"].get("interlace", 1)),
     }
 
 
