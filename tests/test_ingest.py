@@ -535,3 +535,114 @@ def test_ingest_with_the_compiled_core_writes_the_same_cloud(tmp_path):
             np.testing.assert_allclose(b[c], a[c], rtol=0, atol=1e-9)
         else:
             np.testing.assert_array_equal(b[c], a[c])
+
+
+# ----------------------------------------------------------------------------- own rates
+def _fix_imu(t_fix, t_imu) -> InsRecords:
+    """Fixes of a vehicle driving east at 2 m/s, an IMU yawing at 0.2 rad/s: both
+    analytic, each at its own times."""
+    from aamr_pipeline.geodesy import LocalENU
+
+    origin = EnuOrigin(40.6, -80.0, 300.0)
+    east = 2.0 * t_fix
+    lat, lon, h = LocalENU(origin).to_geodetic(east, np.zeros_like(east), np.zeros_like(east))
+    yaw = 0.2 * t_imu
+    q = np.column_stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)])
+    return InsRecords(
+        t=t_fix,
+        kind="geodetic_enu",
+        source="fix",
+        lat_deg=lat,
+        lon_deg=lon,
+        h_m=h,
+        att_t=t_imu,
+        att_quat_xyzw=q,
+        att_source="imu",
+    )
+
+
+def test_fix_and_imu_each_at_their_own_rate():
+    """2 Hz fixes and a 50 Hz IMU on one time line: the positions linear between the
+    fixes, the attitude slerped between the IMU's own records (exact: the motion is
+    linear and the yaw rate constant), the gap limit the smaller of the two."""
+    from aamr_pipeline.ingest.poses import GapRule, combine_rates
+
+    t_fix, t_imu = np.arange(0, 10.01, 0.5), np.arange(0.013, 9.9, 0.02)
+    ins = _fix_imu(t_fix, t_imu)
+    merged, limit, rule = combine_rates(ins, GapRule(5.0))
+    assert limit == pytest.approx(5 * 0.02) and "attitude 20.0 ms" in rule
+    t = merged.t
+    assert set(np.round(t_imu, 9)) <= set(np.round(t, 9))  # every IMU time kept
+    assert t[0] >= t_imu[0] and t[-1] <= t_imu[-1]  # within both spans
+    q = merged.quat_xyzw
+    yaw = 2 * np.arctan2(q[:, 2], q[:, 3])
+    np.testing.assert_allclose(yaw, 0.2 * t, atol=1e-9)
+    from aamr_pipeline.geodesy import LocalENU
+
+    e, n, _ = LocalENU(EnuOrigin(40.6, -80.0, 300.0)).to_enu(
+        merged.lat_deg, merged.lon_deg, merged.h_m
+    )
+    np.testing.assert_allclose(e, 2.0 * t, atol=1e-6)
+    np.testing.assert_allclose(n, 0.0, atol=1e-6)
+    assert np.diff(t).max() <= limit  # no gap on the line
+
+
+def test_a_gap_of_either_source_is_a_gap_of_the_line():
+    """A fix missing for 3 s (6 intervals of 0.5 s: more than 5) and an IMU silent for
+    0.2 s (10 intervals): each leaves one interval longer than the line's limit."""
+    from aamr_pipeline.ingest.poses import GapRule, combine_rates
+
+    t_fix = np.concatenate([np.arange(0, 3.01, 0.5), np.arange(6.0, 10.01, 0.5)])
+    t_imu = np.arange(0.013, 9.9, 0.02)
+    t_imu = t_imu[(t_imu < 8.0) | (t_imu > 8.2)]
+    merged, limit, _ = combine_rates(_fix_imu(t_fix, t_imu), GapRule(5.0))
+    long = np.flatnonzero(np.diff(merged.t) > limit)
+    spans = [(merged.t[k], merged.t[k + 1]) for k in long]
+    assert len(spans) == 2
+    assert spans[0][0] == pytest.approx(3.0) and spans[0][1] == pytest.approx(6.0)
+    assert spans[1][0] < 8.0 + 1e-9 and spans[1][1] > 8.2 - 1e-9
+    # An absolute limit replaces the rule of intervals.
+    _, lim_abs, rule = combine_rates(_fix_imu(t_fix, t_imu), GapRule(5.0, 0.3))
+    assert lim_abs == 0.3 and "max_pose_gap_s = 0.3" in rule
+
+
+def test_init_writes_a_native_dataset(small_native, tmp_path):
+    """`aamr init` on a folder of native logs: formats, time bases, the GPS week and its
+    leap seconds from the scans' UNIX stamps, the origin from the first INS record; the
+    rig as given; the dataset then ingests to the same cloud as the original."""
+    ds = tmp_path / "own"
+    ds.mkdir()
+    for name in ("ins.csv", "scans.parquet"):
+        shutil.copy(small_native / name, ds / name)
+    orig = tomllib.loads((small_native / "dataset.toml").read_text())
+    lc, ic = orig["sensors"]["laser"], orig["sensors"]["ins"]
+    fmt = lambda v: ",".join(str(x) for x in v)  # noqa: E731
+    aamr(
+        "init",
+        str(ds),
+        "--mount-xyz",
+        fmt(lc["mount_xyz_m"]),
+        "--mount-rpy",
+        fmt(lc["mount_rpy_deg"]),
+        "--lever-arm",
+        fmt(ic["lever_arm_m"]),
+    )
+    doc = tomllib.loads((ds / "dataset.toml").read_text())
+    assert doc["ins"]["format"] == "native" and doc["ins"]["time_base"] == "gps_sow"
+    assert doc["laser"]["format"] == "native" and doc["laser"]["time_base"] == "unix"
+    assert doc["time"]["gps_week"] == orig["time"]["gps_week"]
+    assert doc["time"]["leap_seconds_s"] == orig["time"]["leap_seconds_s"]
+    ins = pd.read_csv(ds / "ins.csv")
+    assert doc["frame"]["enu_origin"]["lat_deg"] == pytest.approx(ins.lat_deg.iloc[0], abs=1e-12)
+    # The synthetic log's clock offset and no-return value, which no log states.
+    doc["sensors"]["laser"]["time_offset_s"] = lc["time_offset_s"]
+    doc["sensors"]["laser"]["no_return_value_m"] = lc["no_return_value_m"]
+    doc["frame"]["enu_origin"] = orig["frame"]["enu_origin"]
+    doc["analysis"] = orig["analysis"]
+    (ds / "dataset.toml").write_text(tomli_w.dumps(doc))
+    a, b = tmp_path / "a", tmp_path / "b"
+    aamr("ingest", str(small_native), "--out", str(a))
+    aamr("ingest", str(ds), "--out", str(b))
+    pa_, pb = (pq.read_table(r / "ingest" / "points.parquet").to_pandas() for r in (a, b))
+    assert len(pa_) == len(pb)
+    np.testing.assert_array_equal(pa_[["x", "y", "z"]].to_numpy(), pb[["x", "y", "z"]].to_numpy())
