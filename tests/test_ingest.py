@@ -646,3 +646,27 @@ def test_init_writes_a_native_dataset(small_native, tmp_path):
     pa_, pb = (pq.read_table(r / "ingest" / "points.parquet").to_pandas() for r in (a, b))
     assert len(pa_) == len(pb)
     np.testing.assert_array_equal(pa_[["x", "y", "z"]].to_numpy(), pb[["x", "y", "z"]].to_numpy())
+
+
+def test_returns_on_the_vehicle_itself(small_native, tmp_path):
+    """Beam 0 (bearing -90 deg, to the right) of every scan cut to 0.3 m: from the laser
+    at (1.2, 0, 1.46) m it lands at y = -0.3 m beside the laser, on the vehicle
+    ([sensors.vehicle]'s 1.83 x 1.22 m, 1.5 m high): ingest says so naming
+    sensors.laser.range_min_m; stated at 0.5 m, those returns are dropped and nothing is
+    said."""
+    ds = tmp_path / "ds"
+    shutil.copytree(small_native, ds)
+    t = pq.read_table(ds / "scans.parquet").to_pandas()
+    t["ranges"] = [np.r_[0.3, r[1:]] for r in t.ranges]
+    pq.write_table(pa.Table.from_pandas(t, preserve_index=False), ds / "scans.parquet")
+    m = ingest(ds, tmp_path / "a")
+    assert m["counts"]["returns_on_vehicle"] == len(t)
+    said = [w for w in m["warnings"] if "on the vehicle itself" in w]
+    assert len(said) == 1 and "sensors.laser.range_min_m" in said[0]
+    doc = tomllib.loads((ds / "dataset.toml").read_text())
+    doc["sensors"]["laser"]["range_min_m"] = 0.5
+    (ds / "dataset.toml").write_text(tomli_w.dumps(doc))
+    m = ingest(ds, tmp_path / "b")
+    assert m["counts"]["returns_on_vehicle"] == 0
+    assert m["counts"]["dropped"]["below_min"] >= len(t)
+    assert not [w for w in m["warnings"] if "on the vehicle itself" in w]

@@ -232,11 +232,11 @@ def combine_rates(ins: InsRecords, rule: GapRule) -> tuple[InsRecords, float, st
     the attitude slerped between its own (both exact restrictions of each source's own
     interpolation). A time inside a gap of either source is left out, so that a gap of
     either is a gap of the line, longer than the smaller of the two limits."""
-    from scipy.spatial.transform import Rotation, Slerp
-
     if ins.att_t is None:
         limit = rule.limit_s(ins.t)
         return ins, limit, rule.describe([(ins.source, ins.t)])
+    from scipy.spatial.transform import Rotation, Slerp
+
     ta, qa = ins.att_t, ins.att_quat_xyzw
     if ta.size < 2:
         raise DataError(f"{ins.att_source}: fewer than two attitude records")
