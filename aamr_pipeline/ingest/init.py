@@ -109,68 +109,85 @@ def find_logs(root: Path) -> list[Path]:
 
 
 def inspect_bag(path: Path) -> Found:
-    """Topics, counts, rates, gaps, frames and scan geometry of a ROS bag."""
-    from .readers.rosbag import _chunks, _open, _raws, decode_bulk
+    """Topics, counts, rates, gaps, frames and scan geometry of a ROS bag; a message the
+    bag cannot give is a DataError naming the topic."""
+    from .readers.rosbag import _open
 
     found = Found(path, "rosbag")
     with _open(path) as reader:
         for name, info in sorted(reader.topics.items()):
-            conns = [c for c in reader.connections if c.topic == name]
-            t = TopicInfo(name, info.msgtype, sum(c.msgcount for c in conns))
-            found.topics[name] = t
-            if info.msgtype == TF_TYPE or name in ("/tf", "/tf_static"):
-                _transforms(reader, conns, name, found)
-                continue
-            if info.msgtype == LASER_SCAN:
-                stamps = []
-                for first, raws in _chunks(reader, path, name, 2000):
-                    cols = decode_bulk(raws, LASER_SCAN, reader.is2)
-                    if cols is None:
-                        msgs = [reader.deserialize(r, LASER_SCAN) for r in raws]
-                        stamps += [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
-                        if first == 0:
-                            _scan_geometry(t, msgs)
-                    else:
-                        stamps += list(cols["sec"] + cols["nanosec"] * 1e-9)
-                        if first == 0:
-                            _scan_geometry(t, [reader.deserialize(r, LASER_SCAN) for r in raws])
-                _timing(t, np.asarray(stamps, dtype=float))
-                continue
-            if info.msgtype in (*POSE_TYPES, NAVSAT_FIX, IMU):
-                raws = list(_raws(reader, path, name))
-                msgs = [reader.deserialize(raws[0], info.msgtype)] if raws else []
-                cols = decode_bulk(raws, info.msgtype, reader.is2)
-                if cols is not None:
-                    st = cols["sec"] + cols["nanosec"] * 1e-9
-                else:
-                    every = [reader.deserialize(r, info.msgtype) for r in raws]
-                    st = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in every]
-                _timing(t, np.asarray(st, dtype=float))
-                if msgs:
-                    t.frame_id = _frame(msgs[0].header.frame_id)
-                    t.child_frame_id = _frame(getattr(msgs[0], "child_frame_id", None))
-                if info.msgtype == NAVSAT_FIX and msgs:
-                    m = msgs[0]
-                    t.details["first_fix"] = (m.latitude, m.longitude, m.altitude)
-                if info.msgtype == IMU and raws:
-                    sample = [reader.deserialize(r, IMU) for r in raws[:SAMPLE_SCANS]]
-                    g = np.mean(
-                        [
-                            (
-                                m.linear_acceleration.x,
-                                m.linear_acceleration.y,
-                                m.linear_acceleration.z,
-                            )
-                            for m in sample
-                        ],
-                        axis=0,
-                    )
-                    t.details["mean_acceleration_m_s2"] = [round(float(v), 3) for v in g]
-                continue
-            # Any other topic: its count and rate from the bag's record times.
-            ts = [ts for _, ts, _ in reader.messages(connections=conns)]
-            _timing(t, np.asarray(ts, dtype=float) * 1e-9)
+            try:
+                _inspect_topic(reader, path, name, info, found)
+            except DataError:
+                raise
+            except Exception as err:  # noqa: BLE001 - a damaged bag, whatever the library raises
+                text = " ".join(str(err).split())
+                raise DataError(
+                    f"{path}: cannot read topic {name} ({info.msgtype}): "
+                    f"{type(err).__name__}{': ' + text if text else ''}"
+                ) from err
     return found
+
+
+def _inspect_topic(reader, path: Path, name: str, info, found: Found) -> None:
+    """One topic of an open bag into ``found``."""
+    from .readers.rosbag import _chunks, _raws, decode_bulk
+
+    conns = [c for c in reader.connections if c.topic == name]
+    t = TopicInfo(name, info.msgtype, sum(c.msgcount for c in conns))
+    found.topics[name] = t
+    if info.msgtype == TF_TYPE or name in ("/tf", "/tf_static"):
+        _transforms(reader, conns, name, found)
+        return
+    if info.msgtype == LASER_SCAN:
+        stamps = []
+        for first, raws in _chunks(reader, path, name, 2000):
+            cols = decode_bulk(raws, LASER_SCAN, reader.is2)
+            if cols is None:
+                msgs = [reader.deserialize(r, LASER_SCAN) for r in raws]
+                stamps += [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs]
+                if first == 0:
+                    _scan_geometry(t, msgs)
+            else:
+                stamps += list(cols["sec"] + cols["nanosec"] * 1e-9)
+                if first == 0:
+                    _scan_geometry(t, [reader.deserialize(r, LASER_SCAN) for r in raws])
+        _timing(t, np.asarray(stamps, dtype=float))
+        return
+    if info.msgtype in (*POSE_TYPES, NAVSAT_FIX, IMU):
+        raws = list(_raws(reader, path, name))
+        msgs = [reader.deserialize(raws[0], info.msgtype)] if raws else []
+        cols = decode_bulk(raws, info.msgtype, reader.is2)
+        if cols is not None:
+            st = cols["sec"] + cols["nanosec"] * 1e-9
+        else:
+            every = [reader.deserialize(r, info.msgtype) for r in raws]
+            st = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in every]
+        _timing(t, np.asarray(st, dtype=float))
+        if msgs:
+            t.frame_id = _frame(msgs[0].header.frame_id)
+            t.child_frame_id = _frame(getattr(msgs[0], "child_frame_id", None))
+        if info.msgtype == NAVSAT_FIX and msgs:
+            m = msgs[0]
+            t.details["first_fix"] = (m.latitude, m.longitude, m.altitude)
+        if info.msgtype == IMU and raws:
+            sample = [reader.deserialize(r, IMU) for r in raws[:SAMPLE_SCANS]]
+            g = np.mean(
+                [
+                    (
+                        m.linear_acceleration.x,
+                        m.linear_acceleration.y,
+                        m.linear_acceleration.z,
+                    )
+                    for m in sample
+                ],
+                axis=0,
+            )
+            t.details["mean_acceleration_m_s2"] = [round(float(v), 3) for v in g]
+        return
+    # Any other topic: its count and rate from the bag's record times.
+    ts = [ts for _, ts, _ in reader.messages(connections=conns)]
+    _timing(t, np.asarray(ts, dtype=float) * 1e-9)
 
 
 def _timing(t: TopicInfo, stamps: np.ndarray) -> None:
