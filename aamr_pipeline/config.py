@@ -303,8 +303,9 @@ class ExportConfig(_Model):
     # "auto": the UTM zone of the ENU origin (WGS 84); else a projected CRS in metres,
     # as pyproj reads it ("EPSG:32617").
     crs: str = "auto"
-    # The LAZ's coordinate resolution (m): 0.1 mm, below any laser's noise.
-    scale_m: float = Field(1e-4, gt=0.0, le=0.01)
+    # The LAZ's coordinate resolution (m): 0.1 mm, below any laser's noise; from 1 um (LAS
+    # stores int32 multiples of it: 2.1 km either side of the offset at 1 um) to 1 cm.
+    scale_m: float = Field(1e-4, ge=1e-6, le=0.01)
     # The ground grid for the classes spans the returns this far from the path (m);
     # returns farther away are unclassified (1).
     classify_half_width_m: float = Field(12.0, gt=0.1, le=200.0)

@@ -33,7 +33,7 @@ def cores() -> int:
     value = os.environ.get(ENV, "").strip()
     if not value:
         return n
-    if not value.isdigit() or int(value) < 1:
+    if not (value.isascii() and value.isdigit()) or int(value) < 1:
         raise ConfigError(
             f"{ENV}={os.environ[ENV]!r}: not a number of cores (a whole number, 1 or more)"
         )

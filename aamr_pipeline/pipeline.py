@@ -16,6 +16,7 @@ address. A failing dataset is reported with its error and does not stop the othe
 from __future__ import annotations
 
 import csv
+import importlib.util
 import os
 import time
 import traceback
@@ -395,6 +396,11 @@ def connect(address: str, timeout_s: float = 5.0, tls: TlsFiles | None = None):
     one message when the address is malformed or nothing answers within ``timeout_s``."""
     from dask.distributed import Client
 
+    if not address.isprintable():
+        raise DataError(
+            f"{address!r}: not a Dask scheduler address (it holds a newline or another "
+            "control character)"
+        )
     scheme, sep, rest = address.partition("://")
     host, _, port = rest.rpartition(":")
     if (
@@ -411,6 +417,11 @@ def connect(address: str, timeout_s: float = 5.0, tls: TlsFiles | None = None):
     security = tls.security() if tls is not None else None
     if scheme == "tls" and security is None:
         raise DataError(f"{address}: a TLS scheduler; give the TLS files to reach it")
+    if scheme == "ucx" and importlib.util.find_spec("ucp") is None:
+        raise DataError(
+            f"{address}: a UCX scheduler needs ucx-py, which is not installed "
+            "(pip install ucx-py; or reach the scheduler over tcp:// or tls://)"
+        )
     try:
         return Client(address, timeout=f"{timeout_s}s", security=security)
     except ValueError as err:  # a host Dask cannot parse (an unclosed IPv6 bracket)

@@ -336,6 +336,10 @@ def preview(
     if not (dataset / "dataset.toml").is_file():
         _fail(f"{dataset}: not a dataset folder (no dataset.toml)")
     target = out if out is not None else Path("runs") / dataset.name / "dataset-preview.rrd"
+    if target.is_dir():
+        _fail(
+            f"--out {target}: a folder; the preview is one file (e.g. {target}/preview.rrd)"
+        )
     try:
         write_preview(dataset, target)
     except AamrError as err:
@@ -838,7 +842,6 @@ def replay(
         # A line, not rich's spinner: the spinner's thread would take the interpreter's
         # lock from the loop a dozen times a second.
         pace = "as fast as it goes" if speed is None else f"at {speed:g}x real time"
-        console.print(f"replaying {dataset} {pace} ...")
         s = run_replay(
             dataset,
             out,
@@ -854,6 +857,7 @@ def replay(
             record=recording,
             on_live=on_live,
             serve=lambda url: _serve_until_interrupted(console, url, out),
+            on_start=lambda: console.print(f"replaying {dataset} {pace} ..."),
         )
     except AamrError as err:
         _fail(str(err))

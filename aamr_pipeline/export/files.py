@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..errors import DataError
 from ..geodesy import ProjectedFrame
 from ..timebase import GPS_EPOCH_UNIX_S, SECONDS_PER_WEEK
 
@@ -65,8 +66,13 @@ def write_laz(
             e, n, h = frame.from_enu(part["x"], part["y"], part["z"])
             xyz = np.column_stack([e, n, h])
             lo, hi = np.minimum(lo, xyz.min(axis=0)), np.maximum(hi, xyz.max(axis=0))
-            if (np.abs(xyz - offsets) > reach).any():
-                raise ValueError(f"the cloud reaches beyond {reach / 1e3:.0f} km of its offset")
+            far = float(np.abs(xyz - offsets).max())
+            if far > reach:
+                raise DataError(
+                    f"{path}: the cloud reaches {far:.0f} m from its offset, beyond the "
+                    f"{reach:.4g} m that LAS's 32-bit coordinates hold at [export] scale_m = "
+                    f"{scale_m:g} m"
+                )
             size = len(part["t"])
             rec = laspy.ScaleAwarePointRecord.zeros(size, header=header)
             rec.x, rec.y, rec.z = e, n, h

@@ -584,6 +584,11 @@ def setup_frozen():
         gc.unfreeze()
 
 
+# --rate: a thousandth of real time (a 15 s log in four hours) to ten thousand times it;
+# beyond, the loop's clock arithmetic leaves the platform's time range.
+MIN_RATE, MAX_RATE = 1e-3, 1e4
+
+
 def run_replay(
     dataset: Path | str,
     run_dir: Path | str,
@@ -600,6 +605,7 @@ def run_replay(
     on_live=None,
     serve=None,
     ground_processes: int | None = None,
+    on_start=None,
 ) -> dict:
     """Replay ``dataset`` into ``run_dir``/replay/; returns the summary (summary.json).
     ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served);
@@ -610,13 +616,16 @@ def run_replay(
     viewer's address when it serves; ``serve(url)``, with ``live`` "web", is called once
     the outputs are in place, while the recording is still served (it returns when the
     user is done). ``ground_processes``: the ground model's processes (None: two on two
-    processors or more, worker.ground_processes), the same planes with any number."""
+    processors or more, worker.ground_processes), the same planes with any number.
+    ``on_start()`` is called once the inputs are read and checked, as the loop starts."""
     from ..control.registry import check_names
     from .view import ReplayView, check_live
 
     check_live(live)
-    if rate is not None and not rate > 0:
-        raise DataError(f"--rate {rate:g}: must be positive (or max)")
+    if rate is not None and not MIN_RATE <= rate <= MAX_RATE:
+        raise DataError(
+            f"--rate {rate:g}: a factor of real time from {MIN_RATE:g} to {MAX_RATE:g} (or max)"
+        )
     check_ground_processes(ground_processes)
     try:
         check_names([controller])
@@ -644,6 +653,8 @@ def run_replay(
                 rp.view = ReplayView(tmp / "recording.rrd", controller, live, cfg.robot.width_m, t0)
                 if live == "web" and on_live is not None:
                     on_live(rp.view.web_url)
+            if on_start is not None:
+                on_start()
             wall = rp.play(rate, realtime)
             summary, tables = rp.results(wall, rate, tmp)
             for name, df in tables.items():

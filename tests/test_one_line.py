@@ -1,0 +1,94 @@
+"""Inputs that were answered with exit 1 ("unexpected ...") or with two lines: each is
+now one line naming the option or setting, exit 2, nothing written."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.conftest import BUNDLED, ROOT, aamr
+
+
+def _refused(proc, *fragments: str) -> None:
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stdout + proc.stderr
+    for f in fragments:
+        assert f in lines[0], lines[0]
+
+
+def test_cores_in_other_digits():
+    """'²' is a digit to str.isdigit, not a number to int()."""
+    env = os.environ | {"AAMR_CORES": "²"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "cli", "config", "show", "aamr"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        check=False,
+    )
+    _refused(proc, "AAMR_CORES", "not a number of cores")
+
+
+def test_a_laz_scale_no_coordinate_fits(tmp_path):
+    cfg = tmp_path / "aamr.toml"
+    cfg.write_text(
+        (ROOT / "configs" / "aamr.toml").read_text().replace("scale_m = 0.0001", "scale_m = 1e-300")
+    )
+    assert "scale_m = 1e-300" in cfg.read_text()
+    proc = aamr("config", "show", "aamr", "--path", str(cfg), check=False)
+    _refused(proc, "export.scale_m", "allowed range [1e-06, 0.01]")
+
+
+def test_a_replay_rate_beyond_the_clock(tmp_path):
+    out = tmp_path / "run"
+    proc = aamr(
+        "replay",
+        str(BUNDLED),
+        "--out",
+        str(out),
+        "--rate",
+        "1e-300",
+        "--no-recording",
+        check=False,
+    )
+    _refused(proc, "--rate 1e-300", "from 0.001 to 10000")
+    assert "replaying" not in proc.stdout + proc.stderr
+    assert not out.exists()
+
+
+def test_schedulers_that_cannot_be(tmp_path):
+    proc = aamr(
+        "batch",
+        str(BUNDLED.parent),
+        "--out",
+        str(tmp_path / "b"),
+        "--scheduler",
+        "ucx://127.0.0.1:1",
+        check=False,
+    )
+    _refused(proc, "ucx://127.0.0.1:1", "ucx-py")
+    proc = aamr(
+        "batch",
+        str(BUNDLED.parent),
+        "--out",
+        str(tmp_path / "c"),
+        "--scheduler",
+        "tcp://127.0.0.1:1\nx",
+        check=False,
+    )
+    _refused(proc, "not a Dask scheduler address", "newline")
+    assert not (tmp_path / "b").exists() and not (tmp_path / "c").exists()
+
+
+def test_a_preview_onto_a_folder(tmp_path):
+    folder = tmp_path / "here"
+    folder.mkdir()
+    (folder / "keep.txt").write_text("x")
+    proc = aamr("preview", str(BUNDLED), "--out", str(folder), check=False)
+    _refused(proc, f"--out {folder}", "a folder")
+    assert sorted(p.name for p in folder.iterdir()) == ["keep.txt"]
+    assert not [p for p in Path(tmp_path).iterdir() if p.name.startswith(".")]
