@@ -92,3 +92,52 @@ def test_a_preview_onto_a_folder(tmp_path):
     _refused(proc, f"--out {folder}", "a folder")
     assert sorted(p.name for p in folder.iterdir()) == ["keep.txt"]
     assert not [p for p in Path(tmp_path).iterdir() if p.name.startswith(".")]
+
+
+def test_a_replay_whose_ground_process_is_killed(tmp_path):
+    """kill -9 of the ground model's process under a replay: one line saying so, exit 2
+    (it was 'unexpected GroundWorkerError ... exit code None', exit 1)."""
+    import time
+
+    import psutil
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            "replay",
+            str(BUNDLED),
+            "--out",
+            str(out),
+            "--rate",
+            "1.0",
+            "--no-recording",
+            "--ground-processes",
+            "1",
+            "--no-realtime",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    try:
+        me, victim, deadline = psutil.Process(proc.pid), None, time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline and proc.poll() is None:
+            for child in me.children(recursive=True):
+                if "replay.worker" in " ".join(child.cmdline()):
+                    victim = child
+            time.sleep(0.2)
+        assert victim is not None, "the replay started no ground process"
+        time.sleep(1.0)  # the loop is under way
+        victim.kill()
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2, stderr
+    assert len(lines) == 1 and "Traceback" not in stderr, stderr
+    assert "killed by signal 9 (SIGKILL)" in lines[0], lines[0]

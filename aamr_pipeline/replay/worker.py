@@ -33,6 +33,7 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from ..config import AamrConfig
+from ..errors import AamrError
 from ..memory import peak_rss_mb, rss_mb
 from ..robot.contact import enveloped
 
@@ -117,8 +118,9 @@ class UpdateResult:
     peak_rss_mb: float  # the worker's
 
 
-class GroundWorkerError(RuntimeError):
-    """The ground model's process failed (its message is the worker's)."""
+class GroundWorkerError(AamrError):
+    """The ground model's process failed or was killed (its message is the worker's, or
+    how the process ended): a resource the replay lost, reported in one line."""
 
 
 def _lower_priority() -> None:
@@ -362,9 +364,19 @@ class GroundWorker:
         try:
             msg = self._conns[i].recv()
         except (EOFError, ConnectionResetError):
-            code = self._procs[i].poll()
+            proc = self._procs[i]
+            try:
+                code = proc.wait(timeout=5.0)
+            except Exception:  # noqa: BLE001 - still running, or not ours to wait for
+                code = proc.poll()
+            if code is not None and code < 0:
+                import signal
+
+                how = f"was killed by signal {-code} ({signal.Signals(-code).name})"
+            else:
+                how = f"ended unexpectedly (exit code {code})"
             raise GroundWorkerError(
-                f"the ground model's process ended unexpectedly (exit code {code})"
+                f"the ground model's process (pid {proc.pid}) {how}; the replay stopped"
             ) from None
         if msg[0] == "error":
             raise GroundWorkerError(f"the ground model failed: {msg[1]}")
