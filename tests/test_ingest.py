@@ -670,3 +670,41 @@ def test_returns_on_the_vehicle_itself(small_native, tmp_path):
     assert m["counts"]["returns_on_vehicle"] == 0
     assert m["counts"]["dropped"]["below_min"] >= len(t)
     assert not [w for w in m["warnings"] if "on the vehicle itself" in w]
+
+
+def test_scans_as_they_are_written(small_native, tmp_path):
+    """One scan's intensities of the wrong length leave that scan without intensity and
+    the others with theirs; two scans swapped and one stamp repeated are said; a
+    resolution stated for another mode than the scans' (0.5 deg with interlace 2 on
+    1-degree scans) is refused naming the key."""
+    ds = tmp_path / "ds"
+    shutil.copytree(small_native, ds)
+    t = pq.read_table(ds / "scans.parquet").to_pandas()
+    keep = [np.asarray(x, dtype=float) for x in t.intensities]
+    t["intensities"] = [x[:-1] if k == 3 else x for k, x in enumerate(keep)]
+    st = t.stamp.to_numpy().copy()
+    st[[5, 6]] = st[[6, 5]]
+    st[9] = st[8]
+    t["stamp"] = st
+    pq.write_table(pa.Table.from_pandas(t, preserve_index=False), ds / "scans.parquet")
+    m = ingest(ds, tmp_path / "a")
+    p = pq.read_table(tmp_path / "a" / "ingest" / "points.parquet").to_pandas()
+    assert (p.intensity[p.scan == 3] == 0).all()
+    other = p[p.scan == 4]
+    want = keep[4][other.beam.to_numpy()]
+    np.testing.assert_allclose(other.intensity.to_numpy(), want.astype(np.float32))
+    said = [w for w in m["warnings"] if "stamped before the scan ahead" in w]
+    assert len(said) == 1 and said[0].split(":")[1].strip().startswith("1 scans")
+    assert "and 1 with its stamp" in said[0]
+    toml = ds / "dataset.toml"
+    text = toml.read_text()
+    assert "resolution_deg = 1.0" in text and "\ninterlace = 1\n" in text
+    toml.write_text(
+        text.replace("resolution_deg = 1.0", "resolution_deg = 0.5").replace(
+            "\ninterlace = 1\n", "\ninterlace = 2\n"
+        )
+    )
+    proc = aamr("ingest", str(ds), "--out", str(tmp_path / "b"), check=False)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "the scans step 1 deg" in proc.stderr and "sensors.laser.resolution_deg" in proc.stderr
+    assert not (tmp_path / "b").exists()

@@ -359,6 +359,18 @@ class Tally:
     looking_down: int = 0
     on_vehicle: int = 0
     intensity_span: list[float] = field(default_factory=lambda: [np.inf, -np.inf])
+    last_stamp: float = -np.inf
+    stamps_back: int = 0  # scans stamped before the scan ahead of them in the log
+    stamps_repeated: int = 0  # scans stamped as the scan ahead of them
+
+    def order(self, stamps: np.ndarray) -> None:
+        """Count the scans out of time order and with a repeated stamp."""
+        st = np.concatenate([[self.last_stamp], np.asarray(stamps, dtype=float)])
+        d = np.diff(st)
+        self.stamps_back += int(np.count_nonzero(d < 0))
+        self.stamps_repeated += int(np.count_nonzero(d == 0))
+        if st.size > 1:
+            self.last_stamp = float(st[-1])
 
     def look(self, r, reg: Registration, box: np.ndarray | None) -> None:
         """Count the block's returns whose beam descends below the vehicle's horizontal
@@ -422,6 +434,9 @@ def register_scans(
             for block in iter_scans(
                 src.laser_path, src.spec.laser, src.laser_format, icfg.chunk_scans
             ):
+                if tally.scans == 0:
+                    check_step(src, block)
+                tally.order(block.stamps)
                 t0 = time.perf_counter()
                 r = register_block(block, reg, compiled=icfg.compiled_core)
                 tally.core_s += time.perf_counter() - t0
@@ -442,6 +457,23 @@ def register_scans(
     return tally
 
 
+def check_step(src: Sources, block) -> None:
+    """Where dataset.toml states the laser's angular resolution, the scans must step by
+    it: a resolution (and the interlace that goes with it, the LMS 291's 0.5 deg in two
+    sweeps) stated for another mode of the sensor times every beam wrongly."""
+    spec = src.spec
+    if not spec.stated("laser", "resolution_deg") or len(block) == 0:
+        return
+    res = abs(spec.sensors.laser.resolution_deg)
+    step = abs(float(np.degrees(block.angle_increment[0])))
+    if abs(step - res) > 0.01 * res:
+        raise DataError(
+            f"{src.laser_path}: the scans step {step:.4g} deg, while "
+            f"sensors.laser.resolution_deg in {src.ds.toml} says {res:g} (with interlace "
+            f"{spec.interlace}): state the resolution the sensor was run at"
+        )
+
+
 def vehicle_box(src: Sources) -> np.ndarray | None:
     """The vehicle's extent in its own frame ([[x, y, z] min, max]) where dataset.toml
     states its size ([sensors.vehicle] wheelbase_m, track_m), else None; from 5 cm
@@ -460,6 +492,12 @@ def look_notes(src: Sources, tally: Tally, icfg: IngestConfig) -> list[str]:
     hardly looks down (the model refuses it), a size not stated."""
     notes = []
     n = max(tally.points, 1)
+    if tally.stamps_back or tally.stamps_repeated:
+        notes.append(
+            f"{src.laser_path}: {tally.stamps_back} scans are stamped before the scan ahead "
+            f"of them and {tally.stamps_repeated} with its stamp (each beam is registered "
+            "at its own time, whatever the order; repeated stamps are two scans at one time)"
+        )
     lo, hi = tally.intensity_span
     if tally.points and lo == hi:
         what = "none (0 throughout)" if lo == 0 else f"{lo:g} throughout"

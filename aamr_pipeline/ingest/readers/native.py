@@ -208,15 +208,19 @@ def iter_native_scans(path: Path, chunk_scans: int = 2000) -> Iterator[ScanBlock
             )
         s = len(batch)
         ranges = ranges_col.values.to_numpy(zero_copy_only=False).astype(float).reshape(s, n_beams)
+        inten = np.zeros_like(ranges)
         if "intensities" in cols:
             ic = batch.column("intensities")
-            il = np.diff(ic.offsets.to_numpy())
+            offs = ic.offsets.to_numpy()
+            il = np.diff(offs)
+            values = ic.values.to_numpy(zero_copy_only=False).astype(float)
             if np.all(il == n_beams):
-                inten = ic.values.to_numpy(zero_copy_only=False).astype(float).reshape(s, n_beams)
+                inten = values[offs[0] : offs[0] + s * n_beams].reshape(s, n_beams)
             else:
-                inten = np.zeros_like(ranges)
-        else:
-            inten = np.zeros_like(ranges)
+                # A scan whose intensities do not match its ranges has none (0); the
+                # others keep theirs.
+                for k in np.flatnonzero(il == n_beams):
+                    inten[k] = values[offs[k] : offs[k] + n_beams]
 
         def col(name: str, batch=batch) -> np.ndarray:
             return batch.column(name).to_numpy(zero_copy_only=False).astype(float)
