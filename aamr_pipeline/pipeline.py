@@ -356,8 +356,9 @@ DASHBOARD_ADDRESS = "127.0.0.1:8787"
 def local_cluster(workers: int, dashboard: bool = False):
     """A LocalCluster of ``workers`` single-threaded processes on 127.0.0.1 that speaks
     TLS with credentials made for it alone (distributed.Security.temporary): no other
-    process can submit work to it. Without ``dashboard`` the scheduler's own HTTP
-    endpoints (health, metrics) listen on a free port of 127.0.0.1; with it, Dask's
+    process can submit work to it. Without ``dashboard`` the scheduler's and the workers'
+    HTTP servers (which Dask always starts, on a free port of 127.0.0.1) serve no route,
+    so they tell nothing (404); with it, Dask's
     dashboard (which needs Bokeh) is served on 127.0.0.1:8787, or on a free port when that
     one is taken (``cluster.dashboard_link``). Returns (cluster, client)."""
     import dask
@@ -377,7 +378,13 @@ def local_cluster(workers: int, dashboard: bool = False):
     # glibc hand every freed block back to the system at once: a stage's large arrays
     # then fault their pages in again each time (one 300 m `aamr run` 32 s instead of
     # 20 s, system time 19.7 s instead of 3.1 s). The workers keep glibc's own policy.
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+    settings: dict = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+    if not dashboard:
+        # The scheduler and the workers still listen for HTTP (Dask always starts the
+        # server), but with no route: no identity, worker list, logs or call stacks to
+        # anyone who asks, only 404.
+        settings |= {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
+    with dask.config.set(settings):
         cluster = LocalCluster(
             n_workers=workers,
             threads_per_worker=1,

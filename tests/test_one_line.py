@@ -141,3 +141,34 @@ def test_a_replay_whose_ground_process_is_killed(tmp_path):
     assert proc.returncode == 2, stderr
     assert len(lines) == 1 and "Traceback" not in stderr, stderr
     assert "killed by signal 9 (SIGKILL)" in lines[0], lines[0]
+
+
+def test_the_batch_cluster_tells_nothing_over_http():
+    """The batch's own cluster: its scheduler's and workers' HTTP servers answer 404 to
+    every route that told its identity, workers, logs and call stacks."""
+    import urllib.error
+    import urllib.request
+
+    from aamr_pipeline.pipeline import local_cluster
+
+    cluster, client = local_cluster(1)
+    try:
+        ports = [cluster.scheduler.http_server.port]
+        info = client.scheduler_info()["workers"]
+        ports += [
+            w["services"]["dashboard"]
+            for w in info.values()
+            if "dashboard" in w.get("services", {})
+        ]
+        assert len(ports) == 2  # the scheduler's and the worker's
+        for port in ports:
+            for path in ("/json/identity.json", "/info/main/workers.html", "/health", "/metrics"):
+                try:
+                    urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=5)
+                except urllib.error.HTTPError as err:
+                    assert err.code == 404, (port, path)
+                else:
+                    raise AssertionError(f"http://127.0.0.1:{port}{path} answered")
+    finally:
+        client.close()
+        cluster.close()
