@@ -429,12 +429,59 @@ def connect(address: str, timeout_s: float = 5.0, tls: TlsFiles | None = None):
             f"{address}: a UCX scheduler needs ucx-py, which is not installed "
             "(pip install ucx-py; or reach the scheduler over tcp:// or tls://)"
         )
+    if scheme in ("tcp", "tls"):
+        probe_scheduler(address, security, timeout_s)
     try:
         return Client(address, timeout=f"{timeout_s}s", security=security)
     except ValueError as err:  # a host Dask cannot parse (an unclosed IPv6 bracket)
         raise DataError(f"{address}: not a Dask scheduler address ({err})") from None
     except (OSError, TimeoutError) as err:
         raise DataError(f"{address}: no Dask scheduler answers ({err})") from None
+
+
+def probe_scheduler(address: str, security, timeout_s: float) -> None:
+    """Ask ``address`` who it is, every step within ``timeout_s``: a server that does not
+    speak Dask (an HTTP server, one that accepts and stays silent) is refused in seconds,
+    where the client itself would wait on it without end."""
+    import asyncio
+
+    from distributed.comm import connect as comm_connect
+
+    stage = ["connect"]
+
+    async def ask():
+        kw = security.get_connection_args("client") if security is not None else {}
+        comm = await asyncio.wait_for(comm_connect(address, timeout=timeout_s, **kw), timeout_s)
+        stage[0] = "answer"
+        try:
+            await asyncio.wait_for(comm.write({"op": "identity", "reply": True}), timeout_s)
+            return await asyncio.wait_for(comm.read(), timeout_s)
+        finally:
+            comm.abort()
+
+    try:
+        answer = asyncio.run(ask())
+    except TimeoutError:
+        raise DataError(
+            f"{address}: nothing answered as a Dask scheduler within {timeout_s:g} s (a "
+            "server that does not speak Dask, or none that answers)"
+        ) from None
+    except ValueError as err:
+        if stage[0] == "connect":
+            raise DataError(f"{address}: not a Dask scheduler address ({err})") from None
+        raise DataError(f"{address}: the server there does not speak Dask's protocol") from None
+    except Exception as err:  # noqa: BLE001 - whatever a stranger's bytes make the comm raise
+        if stage[0] == "answer" or isinstance(err, MemoryError):
+            raise DataError(
+                f"{address}: the server there does not speak Dask's protocol (its answer "
+                f"is no Dask message: {type(err).__name__})"
+            ) from None
+        raise DataError(
+            f"{address}: no Dask scheduler answers ({type(err).__name__}: "
+            f"{' '.join(str(err).split())[:200]})"
+        ) from None
+    if not (isinstance(answer, dict) and answer.get("type") == "Scheduler"):
+        raise DataError(f"{address}: the server there is not a Dask scheduler")
 
 
 def write_batch_csv(path: Path, rows: list[dict]) -> None:

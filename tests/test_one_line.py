@@ -172,3 +172,70 @@ def test_the_batch_cluster_tells_nothing_over_http():
     finally:
         client.close()
         cluster.close()
+
+
+def _server(reply: bytes | None):
+    """A TCP server on 127.0.0.1 that accepts and then says ``reply`` (an HTTP server's
+    400) or nothing at all; returns (port, stop)."""
+    import socket
+    import threading
+
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    sock.listen(8)
+    sock.settimeout(0.2)
+    done, held = threading.Event(), []
+
+    def serve():
+        while not done.is_set():
+            try:
+                conn, _ = sock.accept()
+            except OSError:
+                continue
+            held.append(conn)
+            if reply is not None:
+                conn.settimeout(2)
+                try:
+                    conn.recv(1024)
+                    conn.sendall(reply)
+                except OSError:
+                    pass
+
+    threading.Thread(target=serve, daemon=True).start()
+
+    def stop():
+        done.set()
+        for c in held:
+            c.close()
+        sock.close()
+
+    return sock.getsockname()[1], stop
+
+
+def test_schedulers_that_do_not_speak_dask(tmp_path):
+    """A server that accepts and stays silent waited on without end; one that answers
+    as HTTP does ("HTTP/1.1 400") was 'out of memory'. Each is one line in seconds."""
+    import time
+
+    for reply, fragment in (
+        (None, "nothing answered as a Dask scheduler within 5 s"),
+        (b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n", "does not speak Dask"),
+    ):
+        port, stop = _server(reply)
+        try:
+            t0 = time.monotonic()
+            proc = aamr(
+                "batch",
+                str(BUNDLED.parent),
+                "--out",
+                str(tmp_path / "b"),
+                "--scheduler",
+                f"tcp://127.0.0.1:{port}",
+                check=False,
+            )
+            elapsed = time.monotonic() - t0
+        finally:
+            stop()
+        _refused(proc, f"tcp://127.0.0.1:{port}", fragment)
+        assert elapsed < 60  # a bound for a hang, not a timing claim
+        assert not (tmp_path / "b").exists()
