@@ -320,6 +320,27 @@ def stage_config(stage: str, aamr: Mapping, ccfg: Mapping | None = None, **optio
     return {"sections": sections, "options": dict(sorted(options.items()))}
 
 
+def check_no_link(path: Path, root: Path) -> None:
+    """A run directory's stage folder, file or anything inside a folder output is never
+    a link: a link is neither followed nor hashed (one to /usr would hash all of it), it
+    is refused, naming where it points."""
+    path = Path(path)
+    found = path if path.is_symlink() else None
+    if found is None and path.is_dir():
+        for top, dirs, names in os.walk(path, followlinks=False):
+            for n in (*dirs, *names):
+                if (Path(top) / n).is_symlink():
+                    found = Path(top) / n
+                    break
+            if found is not None:
+                break
+    if found is not None:
+        raise DataError(
+            f"{found}: a link (to {os.readlink(found)}) in the run directory {root}; its "
+            "files are the pipeline's own, never links: remove it and rerun the stage"
+        )
+
+
 def _file_hash(path: Path) -> str:
     return input_record(path)["sha256"] if path.is_dir() else sha256_file(path)
 
@@ -444,6 +465,8 @@ class RunDir:
             return self._verified[stage]
         man = self.manifest(stage)
         files = [self.folder(stage) / name for name in STAGES[stage].outputs]
+        for f in (self.folder(stage), *files):
+            check_no_link(f, self.root)
         for f in files:
             if not f.exists():
                 raise DataError(f"{f}: missing ({stage}/ is incomplete); {_rerun(stage)}")
@@ -550,6 +573,14 @@ class RunDir:
         d = self.truth_dir()
         if d is None:
             return {}
+        ds = d.parent.resolve()
+        for n in names:
+            f = d / n
+            if f.exists() and not f.resolve().is_relative_to(ds):
+                raise DataError(
+                    f"{f}: a link to {f.resolve()}, outside the dataset folder {d.parent}; a "
+                    "dataset's truth is its own"
+                )
         return {f"truth/{n}": input_record(d / n) for n in names if (d / n).is_file()}
 
     # --- writing ---------------------------------------------------------------------
@@ -640,6 +671,8 @@ class RunDir:
         here = to is None
         journal = _JOURNALS.get(str(self.root.resolve())) if here and self.root.is_dir() else None
         dest = self.folder(stage) if here else Path(to)
+        if dest.is_symlink():  # replaced, it would leave its link behind under a hidden name
+            check_no_link(dest, self.root)
         with atomic_dir(dest, force=True, journal=journal) as tmp, self.lock():
             w = StageWriter(stage, tmp)
             yield w
