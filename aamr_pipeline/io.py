@@ -19,7 +19,7 @@ import socket
 import uuid
 import zipfile
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -97,22 +97,53 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
             tmp.unlink()
 
 
+def foreign_entry(folder: Path | str, files: Iterable[str]) -> str | None:
+    """The first entry of ``folder`` (its path relative to ``folder``, in sorted order)
+    that is neither one of ``files`` (relative paths) nor a folder on the way to one;
+    None when every entry is. Symbolic links are entries, never followed."""
+    folder = Path(folder)
+    files = {Path(f).as_posix() for f in files}
+    ways = {p.as_posix() for f in files for p in Path(f).parents if p != Path(".")}
+    for top, dirs, names in os.walk(folder):
+        dirs.sort()
+        rel = Path(top).relative_to(folder)
+        linked = [d for d in dirs if (Path(top) / d).is_symlink()]
+        for name in sorted([*names, *linked]):
+            entry = (rel / name).as_posix()
+            if entry not in files:
+                return entry
+        for d in [d for d in dirs if d not in linked]:
+            entry = (rel / d).as_posix()
+            if entry not in ways:
+                return entry
+        dirs[:] = [d for d in dirs if d not in linked]
+    return None
+
+
 @contextlib.contextmanager
 def atomic_dir(
-    path: Path | str, force: bool = False, journal: list | None = None
+    path: Path | str,
+    force: bool = False,
+    journal: list | None = None,
+    replaces: Callable[[Path], None] | None = None,
 ) -> Iterator[Path]:
     """Build a directory under a temporary name and move it to ``path`` when complete.
 
     An existing ``path`` is an error unless ``force``; then it is replaced only after
-    the new directory is complete. With a ``journal`` the replaced directory is kept
-    under a temporary name and ``(path, kept or None)`` is appended, so that the
-    journal's owner can put it back (rundir.RunDir.transaction).
+    the new directory is complete. ``replaces(path)``, when given, decides whether an
+    existing ``path`` may go: it raises to refuse, before the work and again just
+    before the swap (so a file put there meanwhile is not deleted either). With a
+    ``journal`` the replaced directory is kept under a temporary name and ``(path,
+    kept or None)`` is appended, so that the journal's owner can put it back
+    (rundir.RunDir.transaction).
     """
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise AamrError(f"{path}: a file stands where this folder goes (it is not replaced)")
     if path.exists() and not force:
         raise AamrError(f"{path}: already exists (not replaced unless asked to)")
+    if path.exists() and replaces is not None:
+        replaces(path)
     for parent in path.parents:
         if parent.exists():
             if not parent.is_dir():
@@ -126,6 +157,8 @@ def atomic_dir(
     try:
         yield tmp
         honour()
+        if path.exists() and replaces is not None:
+            replaces(path)
         if path.exists():
             old = tmp_name(path)
             os.replace(path, old)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import json
 import time
 from pathlib import Path
 
@@ -22,9 +23,17 @@ import pyarrow as pa
 import tomli_w
 
 from ..config import AamrConfig, VehicleSensorsConfig, to_plain, without_none
+from ..errors import DataError
 from ..frames import euler_to_matrix, interpolate_poses, matrix_to_euler
 from ..geodesy import EnuOrigin, LocalENU
-from ..io import ChunkedParquetWriter, atomic_dir, save_npz, write_json, write_parquet
+from ..io import (
+    ChunkedParquetWriter,
+    atomic_dir,
+    foreign_entry,
+    save_npz,
+    write_json,
+    write_parquet,
+)
 from ..model.contacts import first_seen_grid, observed_at, uniform_l_grid, wheel_first_seen
 from ..sensors import beam_bearings, beam_directions, beam_time_offsets, scan_geometry
 from ..timebase import gps_sow_to_unix, gps_week_of_unix, unix_to_gps_sow
@@ -41,6 +50,8 @@ from .truth import true_planes
 # 2011-08-24 14:00:00 UTC, the day of the Soergel field run; GPS - UTC was 15 s.
 START_UTC = dt.datetime(2011, 8, 24, 14, 0, 0, tzinfo=dt.UTC)
 LEAP_S = 15.0
+# The dataset's marker: its description, with the list of every file synth wrote.
+MARKER = "truth/meta.json"
 RAY_REACH_M = 14.0  # half-size of the ray-cast tile around a chunk's laser positions
 
 SCAN_SCHEMA = pa.schema(
@@ -79,12 +90,14 @@ def run_synth(
     """Write the dataset folder ``out`` and return a summary (counts, timings)."""
     t_start = time.perf_counter()
     out = Path(out)
+    if force and out.is_dir():
+        check_replaceable(out)  # before any work
     sensors = _with_resolution(sensors, opts.resolution_deg)
     world = build_world(opts, robot.footprint)
     origin = EnuOrigin(*opts.origin) if opts.origin is not None else EnuOrigin(**SOERGEL_ORIGIN)
     timings: dict[str, float] = {"world_s": time.perf_counter() - t_start}
 
-    with atomic_dir(out, force=force) as tmp:
+    with atomic_dir(out, force=force, replaces=check_replaceable) as tmp:
         (tmp / "truth").mkdir()
         t0 = time.perf_counter()
         poses = _true_poses(world, sensors)
@@ -105,15 +118,45 @@ def run_synth(
         timings["truth_s"] = time.perf_counter() - t0
 
         summary = _summary(world, poses, planes, injected, laser_summary)
-        write_json(tmp / "truth" / "meta.json", _meta(world, summary, sensors))
         _write_dataset_toml(tmp / "dataset.toml", out.name, world, sensors, origin, poses)
         t0 = time.perf_counter()
         convert_in_place(tmp, opts.format, opts.ros_ins)
         timings["format_s"] = time.perf_counter() - t0
+        # The marker, last: every file of the dataset (itself included).
+        files = {p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file()}
+        meta = _meta(world, summary, sensors) | {"files": sorted(files | {MARKER})}
+        write_json(tmp / MARKER, meta)
         summary["format"] = opts.format
     timings["total_s"] = time.perf_counter() - t_start
     summary["timings"] = timings
     return summary
+
+
+def check_replaceable(out: Path | str) -> None:
+    """``--force`` replaces only a dataset that synth wrote: an empty folder, or one
+    whose every file is listed in its marker (truth/meta.json ``files``). A DataError
+    naming the folder and what it holds otherwise (a run directory, a user's folder, a
+    dataset with a file added)."""
+    out = Path(out)
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    meta, files = out / MARKER, None
+    if meta.is_file() and not meta.is_symlink():
+        try:
+            files = json.loads(meta.read_text(encoding="utf-8")).get("files")
+        except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+            files = None
+    if not (isinstance(files, list) and all(isinstance(f, str) for f in files)):
+        raise DataError(
+            f"{out}: not a dataset that aamr synth wrote (no {MARKER} listing its files), "
+            "so --force does not replace it; remove it yourself or choose another folder"
+        )
+    extra = foreign_entry(out, files)
+    if extra is not None:
+        raise DataError(
+            f"{out}: holds {extra}, which aamr synth did not write, so --force does not "
+            "replace it; move that away or choose another folder"
+        )
 
 
 def no_return_range(lc) -> float:
