@@ -58,7 +58,8 @@ def planned(
     if stage == "export":
         from .export.run import export_config
 
-        return fingerprint(run.input_records("export"), export_config(cfg, crs or cfg.export.crs))
+        spec = cfg.export.crs if crs is None else crs
+        return fingerprint(run.input_records("export"), export_config(cfg, spec))
     return fingerprint(run.input_records("report", run.truth_records()), stage_config("report", {}))
 
 

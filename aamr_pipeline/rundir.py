@@ -631,16 +631,20 @@ class RunDir:
                     p.rmdir()
 
     @contextlib.contextmanager
-    def writer(self, stage: str, to: Path | None = None) -> Iterator[StageWriter]:
+    def writer(self, stage: str, to: Path | None = None, replaces=None) -> Iterator[StageWriter]:
         """Build ``stage``'s folder under a temporary name; it replaces the old one
         only when :meth:`StageWriter.finish` has written the manifest. The run
         directory is locked meanwhile (:meth:`lock`); under a :meth:`transaction` the
         old folder is kept until the transaction ends. ``to``: the stage's files go
-        to that folder instead (an export elsewhere), built and renamed alike."""
+        to that folder instead (an export elsewhere), built and renamed alike;
+        ``replaces``: what decides whether an existing ``to`` may go (io.atomic_dir)."""
         here = to is None
         journal = _JOURNALS.get(str(self.root.resolve())) if here and self.root.is_dir() else None
         dest = self.folder(stage) if here else Path(to)
-        with atomic_dir(dest, force=True, journal=journal) as tmp, self.lock():
+        with (
+            atomic_dir(dest, force=True, journal=journal, replaces=replaces) as tmp,
+            self.lock(),
+        ):
             w = StageWriter(stage, tmp)
             yield w
             if not w.finished:

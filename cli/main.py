@@ -35,11 +35,24 @@ app = typer.Typer(
 RobotConfigOpt = Annotated[
     Path | None, typer.Option(help="Robot and pipeline TOML (default: configs/aamr.toml).")
 ]
+
+
+def _crs_given(value: str | None) -> str | None:
+    """--crs as given; an empty one (``--crs=``) is refused, not read as the default."""
+    if value is not None and not value.strip():
+        _fail(
+            "--crs: empty; name auto or EPSG:NNNN, or leave --crs out for crs in the "
+            "export section of the robot config"
+        )
+    return value
+
+
 CrsOpt = Annotated[
     str | None,
     typer.Option(
         help="Projected CRS of the exports: auto (the UTM zone of the ENU origin) or "
-        "EPSG:NNNN (default: crs in the export section of the robot config)."
+        "EPSG:NNNN (default: crs in the export section of the robot config).",
+        callback=_crs_given,
     ),
 ]
 ControllersConfigOpt = Annotated[

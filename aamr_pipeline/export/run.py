@@ -15,6 +15,7 @@ under a temporary name and renamed when complete, manifest last.
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -23,7 +24,8 @@ import numpy as np
 from ..config import AamrConfig, to_plain
 from ..errors import ConfigError, DataError
 from ..geodesy import EnuOrigin, ProjectedFrame, projected_crs
-from ..rundir import MANIFEST, RunDir, load_strict_json, stage_config
+from ..io import foreign_entry
+from ..rundir import MANIFEST, STAGES, RunDir, load_strict_json, stage_config
 from . import files
 from .classify import CLASS_NAMES, classify
 
@@ -35,6 +37,11 @@ def export_config(cfg: AamrConfig, crs_spec: str) -> dict:
 
 def export_crs(run: RunDir, spec: str):
     """The ENU origin of the run and the projected CRS named by ``spec``."""
+    if not spec.strip():
+        raise ConfigError(
+            "--crs / [export] crs: empty; name auto or EPSG:NNNN (or leave --crs out "
+            "for the robot config's)"
+        )
     o = run.verified("ingest")["enu_origin"]
     origin = EnuOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o["h_m"]))
     try:
@@ -43,28 +50,86 @@ def export_crs(run: RunDir, spec: str):
         raise ConfigError(f"--crs / [export] crs: {err}") from None
 
 
+# Folders of a run directory besides its stages that a command replaces whole.
+_RUN_FOLDERS = ("replay",)
+
+
+def _stage_folder(folder: Path) -> str | None:
+    """The stage whose folder ``folder`` is, by its manifest.json; None if it is none."""
+    man = folder / MANIFEST
+    try:
+        if not man.is_file():
+            return None
+        stage = json.loads(man.read_text(encoding="utf-8")).get("stage")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        return None
+    return stage if stage in STAGES else None
+
+
+def _export_files(folder: Path) -> list[str] | None:
+    """The files an export folder's manifest lists (its outputs and itself); None when
+    ``folder`` holds no export manifest."""
+    if _stage_folder(folder) != "export":
+        return None
+    try:
+        outputs = load_strict_json(folder / MANIFEST, "export").get("outputs")
+    except DataError:
+        return None
+    if not isinstance(outputs, dict):
+        return None
+    return [*(n for n in outputs if n in STAGES["export"].outputs), MANIFEST]
+
+
 def check_destination(run: RunDir, to: Path) -> None:
-    """An export elsewhere replaces only an earlier export (or an empty folder), never
-    a run's stage folder or another folder's files."""
+    """An export elsewhere goes outside every stage folder (this run's and any other
+    run's) and replaces only an empty folder or an earlier export whose manifest lists
+    every file in it; a DataError naming ``to`` and the problem otherwise."""
     to = Path(to)
-    for stage in ("ingest", "model", "simulate", "report"):
-        if to.resolve() == run.folder(stage).resolve():
-            raise DataError(f"{to}: the run's {stage} folder; choose another --to")
+    where = to.resolve()
+    if where == run.root.resolve():
+        raise DataError(
+            f"{to}: the run directory itself, not an export folder; choose another --to "
+            "(without one, the export goes to RUN/export)"
+        )
+    for name in (*STAGES, *_RUN_FOLDERS):
+        folder = run.root.resolve() / name
+        if where == folder and name != "export":
+            raise DataError(f"{to}: the run's {name} folder, not an export; choose another --to")
+        if folder in where.parents:
+            raise DataError(
+                f"{to}: inside the run's {name} folder (a rerun replaces it whole); "
+                "choose a --to outside the stage folders"
+            )
+    for parent in where.parents:
+        stage = _stage_folder(parent)
+        if stage is not None:
+            raise DataError(
+                f"{to}: inside {parent}, the {stage} folder of a run directory (a rerun "
+                "replaces it whole); choose a --to outside the stage folders"
+            )
+    if to.is_symlink():
+        raise DataError(f"{to}: a symbolic link stands where the export folder goes (not replaced)")
     if to.exists() and not to.is_dir():
         raise DataError(f"{to}: a file stands where the export folder goes (not replaced)")
-    if to.is_dir() and any(to.iterdir()):
-        man = to / MANIFEST
-        ok = man.is_file()
-        if ok:
-            try:
-                ok = load_strict_json(man, "export").get("stage") == "export"
-            except (DataError, AttributeError):
-                ok = False
-        if not ok:
-            raise DataError(
-                f"{to}: a folder that holds other files (not an earlier export); "
-                "choose an empty or new --to"
-            )
+    if not to.is_dir() or not any(to.iterdir()):
+        return
+    stage = _stage_folder(to)
+    if stage is not None and stage != "export":
+        raise DataError(
+            f"{to}: the {stage} folder of a run directory, not an export; choose another --to"
+        )
+    files = _export_files(to)
+    if files is None:
+        raise DataError(
+            f"{to}: a folder that holds other files (not an earlier export); "
+            "choose an empty or new --to"
+        )
+    extra = foreign_entry(to, files)
+    if extra is not None:
+        raise DataError(
+            f"{to}: holds {extra}, which aamr export did not write, so it is not replaced; "
+            "move that away or choose another --to"
+        )
 
 
 def run_export(
@@ -73,7 +138,8 @@ def run_export(
     """Export the checked results of ``run_dir``; returns the manifest."""
     run = RunDir(run_dir)
     with run.lock():
-        return _export(run, cfg, None if to is None else Path(to), crs or cfg.export.crs)
+        spec = cfg.export.crs if crs is None else crs
+        return _export(run, cfg, None if to is None else Path(to), spec)
 
 
 def _export(run: RunDir, cfg: AamrConfig, to: Path | None, spec: str) -> dict:
@@ -102,7 +168,8 @@ def _export(run: RunDir, cfg: AamrConfig, to: Path | None, spec: str) -> dict:
     pts = {k: getattr(cloud, k) for k in ("t", "x", "y", "z", "scan")}
     pts |= {k: more[k].to_numpy() for k in more.columns}
     del cloud, more
-    with run.writer("export", to=to) as out:
+    replaces = None if to is None else (lambda path: check_destination(run, path))
+    with run.writer("export", to=to, replaces=replaces) as out:
         t1 = time.perf_counter()
         laz = files.write_laz(
             out.path("cloud.laz"),
