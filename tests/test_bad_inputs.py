@@ -922,3 +922,43 @@ def test_a_core_count_that_is_no_number_is_refused_before_any_work(
     proc = aamr("ingest", str(small_native), "--out", str(run), check=False)
     _refused(proc, f"AAMR_CORES={value!r}")
     assert "not a number of cores" in proc.stderr and not run.exists()
+
+
+def test_synth_force_replaces_only_a_dataset_synth_wrote(good_run, small_native, tmp_path):
+    """`aamr synth DIR --force` deleted any folder (a user's notes, a run directory);
+    now it replaces only a dataset whose every file its truth/meta.json lists, and
+    refuses the rest with one line, the folder byte-identical."""
+    mine = tmp_path / "u"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("x")
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    added = _dataset(small_native, tmp_path)
+    (added / "truth" / "notes.txt").write_text("mine")
+    old = tmp_path / "old"  # a dataset without the list of its files
+    shutil.copytree(small_native, old)
+    meta = json.loads((old / "truth" / "meta.json").read_text())
+    del meta["files"]
+    (old / "truth" / "meta.json").write_text(json.dumps(meta))
+    synth = ("synth", "--scenario", "flat", "--length", "0.5", "--noise", "0", "--force")
+    for folder, fragment in (
+        (mine, "not a dataset that aamr synth wrote"),
+        (run, "not a dataset that aamr synth wrote"),
+        (added, "holds truth/notes.txt"),
+        (old, "truth/meta.json"),
+    ):
+        before, names = _snapshot(folder), sorted(p.name for p in tmp_path.iterdir())
+        _refused(aamr(synth[0], str(folder), *synth[1:], check=False), str(folder), fragment)
+        assert _snapshot(folder) == before
+        assert sorted(p.name for p in tmp_path.iterdir()) == names  # nothing beside it
+
+    ds = tmp_path / "again"
+    shutil.copytree(small_native, ds)
+    aamr(synth[0], str(ds), *synth[1:])
+    files = json.loads((ds / "truth" / "meta.json").read_text())["files"]
+    assert sorted(str(p.relative_to(ds)) for p in ds.rglob("*") if p.is_file()) == files
+    assert {"dataset.toml", "truth/meta.json", "truth/planes.parquet"} <= set(files)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    aamr(synth[0], str(empty), *synth[1:])
+    assert (empty / "dataset.toml").is_file()

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -321,3 +322,61 @@ def test_an_export_is_byte_reproducible(exported, tmp_path):
     one, two = _hashes(tmp_path / "e1"), _hashes(tmp_path / "e2")
     one.pop("manifest.json"), two.pop("manifest.json")  # timings
     assert one == two and len(one) == 5
+
+
+def _snapshot(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def _refused(proc, *fragments):
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for f in fragments:
+        assert f in lines[0], lines[0]
+
+
+def test_export_to_deletes_only_an_earlier_export(exported, tmp_path):
+    """`--to` inside a stage folder (a rerun of the stage deletes the export), over the
+    run directory, over a folder whose manifest.json says export but holds other files
+    too, or over an export with a file added: one line naming the folder, exit 2,
+    everything byte-identical. A fresh --to is written; an export there is replaced;
+    an empty --crs is refused rather than read as the default."""
+    before = _snapshot(exported)
+    for to, fragment in (
+        (exported / "model" / "sub", "inside the run's model folder"),
+        (exported / "export" / "sub", "inside the run's export folder"),
+        (exported / "report", "the run's report folder"),
+        (exported, "the run directory itself"),
+    ):
+        _refused(aamr("export", str(exported), "--to", str(to), check=False), str(to), fragment)
+    other = tmp_path / "other-run"
+    shutil.copytree(exported / "model", other / "model")
+    p = aamr("export", str(exported), "--to", str(other / "model" / "gis"), check=False)
+    _refused(p, "the model folder of a run directory")
+    posed = tmp_path / "posed"  # a folder that only says it is an export
+    posed.mkdir()
+    (posed / "manifest.json").write_text('{"stage": "export"}')
+    (posed / "notes.txt").write_text("mine")
+    mine = _snapshot(posed)
+    _refused(aamr("export", str(exported), "--to", str(posed), check=False), str(posed))
+    assert _snapshot(posed) == mine
+    for crs in ("--crs=", "--crs= "):
+        _refused(aamr("export", str(exported), crs, check=False), "--crs", "empty")
+    p = aamr("run", str(BUNDLED), "--out", str(exported), "--export", "--crs=", check=False)
+    _refused(p, "--crs", "empty")
+    assert _snapshot(exported) == before and not (other / "model" / "gis").exists()
+
+    fresh = tmp_path / "gis"
+    aamr("export", str(exported), "--to", str(fresh))
+    names = set(json.loads((fresh / "manifest.json").read_text())["outputs"])
+    assert {p.name for p in fresh.iterdir()} == names | {"manifest.json"}
+    (fresh / "dem.tif.aux.xml").write_text("<PAMDataset/>")  # what a GIS may add
+    ours = _snapshot(fresh)
+    _refused(aamr("export", str(exported), "--to", str(fresh), check=False), "dem.tif.aux.xml")
+    assert _snapshot(fresh) == ours
+    (fresh / "dem.tif.aux.xml").unlink()
+    aamr("export", str(exported), "--to", str(fresh))
+    assert {p.name for p in fresh.iterdir()} == names | {"manifest.json"}
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+    assert _snapshot(exported) == before

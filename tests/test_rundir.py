@@ -283,3 +283,32 @@ def test_a_broken_manifest_is_refused_with_its_name(done_run, tmp_path, text, wh
     with pytest.raises(DataError, match=why) as err:
         RunDir(run).verified("simulate")
     assert str(f) in str(err.value)
+
+
+def test_a_folder_is_replaced_only_if_it_is_still_replaceable_at_the_swap(tmp_path):
+    """atomic_dir's ``replaces`` decides before the work and again at the swap: a file
+    put in the folder meanwhile is not deleted, nor is the folder replaced."""
+    from aamr_pipeline.errors import DataError
+    from aamr_pipeline.io import atomic_dir, foreign_entry
+
+    def replaces(path):
+        if (extra := foreign_entry(path, ["a.txt", "sub/b.txt"])) is not None:
+            raise DataError(f"{path}: holds {extra}")
+
+    dest = tmp_path / "out"
+    (dest / "sub").mkdir(parents=True)
+    (dest / "a.txt").write_text("old")
+    (dest / "sub" / "b.txt").write_text("old")
+    with pytest.raises(DataError, match="holds sub/notes.txt"):
+        with atomic_dir(dest, force=True, replaces=replaces) as tmp:
+            (tmp / "a.txt").write_text("new")
+            (dest / "sub" / "notes.txt").write_text("mine")
+    assert (dest / "a.txt").read_text() == "old" and (dest / "sub" / "notes.txt").is_file()
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+    (dest / "sub" / "notes.txt").unlink()
+    (dest / "link").symlink_to(dest / "sub")  # a link is an entry, never followed
+    assert foreign_entry(dest, ["a.txt", "sub/b.txt"]) == "link"
+    (dest / "link").unlink()
+    with atomic_dir(dest, force=True, replaces=replaces) as tmp:
+        (tmp / "a.txt").write_text("new")
+    assert [p.name for p in dest.iterdir()] == ["a.txt"]

@@ -91,8 +91,8 @@ def check_destination(run: RunDir, to: Path) -> None:
             f"{to}: the run directory itself, not an export folder; choose another --to "
             "(without one, the export goes to RUN/export)"
         )
-    for name in (*STAGES, *_RUN_FOLDERS):
-        folder = run.root.resolve() / name
+    folders = [(s, run.folder(s)) for s in STAGES] + [(n, run.root / n) for n in _RUN_FOLDERS]
+    for name, folder in ((n, f.resolve()) for n, f in folders):
         if where == folder and name != "export":
             raise DataError(f"{to}: the run's {name} folder, not an export; choose another --to")
         if folder in where.parents:
