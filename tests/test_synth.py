@@ -315,3 +315,19 @@ def test_only_the_papers_scenarios_claim_to_reproduce_it(soergel_exact, flat_exa
     assert Dataset(soergel_exact).spec.analysis.compare_with_paper is True
     assert Dataset(flat_exact).spec.analysis.compare_with_paper is False
     assert "compare_with_paper = false" in (flat_exact / "dataset.toml").read_text()
+
+
+def test_the_bundled_sample_lists_its_files(tmp_path):
+    """truth/meta.json's ``files`` names every file of the bundled sample, so that its
+    own command (`aamr synth data/soergel-sim ... --force`) may replace it; the list
+    synth writes names every file it made, whatever the format."""
+    from aamr_pipeline.synth.generate import MARKER, check_replaceable
+
+    def listed(ds):
+        return sorted(p.relative_to(ds).as_posix() for p in ds.rglob("*") if p.is_file())
+
+    assert json.loads((BUNDLED / MARKER).read_text())["files"] == listed(BUNDLED)
+    check_replaceable(BUNDLED)
+    out = tmp_path / "bag"
+    synth_lib(out, scenario="flat", seed=3, length_m=0.5, noise=False, format="rosbag2")
+    assert json.loads((out / MARKER).read_text())["files"] == listed(out)
