@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.resources
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -155,7 +156,10 @@ class VehicleSensorsConfig(_Model):
 # --------------------------------------------------------------------------- robot
 class RobotConfig(_Model):
     width_m: float = Field(1.0, gt=0.05, le=10.0)
-    mass_kg: float = Field(100.0, gt=0.0, le=1e5)
+    # A wheeled robot: from a 1 kg laboratory rover to a 10 t field machine.
+    mass_kg: float = Field(100.0, ge=1.0, le=10_000.0)
+    # Principal moments about x, y, z of E^R: each at most M D^2 (AamrConfig: D the
+    # robot's extent) and no one larger than the other two together.
     inertia_kg_m2: Vec3 = [8.42, 0.17, 8.42]
     u_max_m_s: float = Field(0.10, gt=0.0, le=10.0)
     stroke_min_m: float = Field(0.30, ge=0.0, le=10.0)
@@ -175,6 +179,18 @@ class RobotConfig(_Model):
                 )
         if any(i <= 0 for i in self.inertia_kg_m2):
             raise ValueError("inertia_kg_m2 entries must be positive")
+        # The principal moments of a rigid body: I_a + I_b >= I_c (the moments are sums
+        # of m (y^2 + z^2) and the like over its mass).
+        moments = self.inertia_kg_m2
+        for c in range(3):
+            a, b = (moments[k] for k in range(3) if k != c)
+            if a + b < moments[c] * (1.0 - 1e-9):
+                axes = "xyz"
+                raise ValueError(
+                    f"inertia_kg_m2: no rigid body has these principal moments: "
+                    f"I_{axes[c]} = {moments[c]:g} kg m^2 is more than the other two "
+                    f"together ({a + b:g} kg m^2; each must be at most the sum of the others)"
+                )
         # Level on flat ground h_R = d (eq 7 with d1 = d2 = d): the set point must be a
         # height the legs reach, or every controller misses it by the difference.
         if not self.stroke_min_m <= self.h_star_m <= self.stroke_max_m:
@@ -203,15 +219,49 @@ class FootprintConfig(_Model):
         sxx = sum((x - cx) ** 2 for x, _ in xy)
         syy = sum((y - cy) ** 2 for _, y in xy)
         sxy = sum((x - cx) * (y - cy) for x, y in xy)
-        # The smaller principal spread of the wheels (m): 0 when they are collinear.
-        half = (sxx + syy) / 2
-        least = half - math.sqrt(max(half**2 - (sxx * syy - sxy**2), 0.0))
-        if least < 1e-6:
+        small, large = principal_spreads(self.wheels_xy_m)
+        if small < 1e-6:
             raise ValueError(
                 "wheels_xy_m: the wheels lie on one line (or at one point); the terrain "
                 "plane under them needs wheels that span an area"
             )
+        if small < MIN_FOOTPRINT_RATIO * large:
+            raise ValueError(
+                f"wheels_xy_m: the wheels lie nearly on one line: their spread across it is "
+                f"{small:.4g} m, {small / large:.2%} of the {large:.4g} m along it (at least "
+                f"{MIN_FOOTPRINT_RATIO:.0%} is needed for the terrain plane under them)"
+            )
         return self
+
+    def span_m(self) -> float:
+        """The footprint's size: the largest distance between two wheels' centres plus a
+        wheel's diameter."""
+        xy = self.wheels_xy_m
+        d = max(math.dist(p, q) for p in xy for q in xy)
+        return d + 2.0 * self.wheel_radius_m
+
+
+# The wheels' smaller principal spread must be at least this share of the larger: the
+# terrain plane's tilt across the footprint is a height difference over the smaller, and
+# a ground error under one wheel turns the plane about the long axis by the inverse of
+# the ratio (20 times at 5 %) more than about the short one. A wheeled vehicle's track
+# is far more than 5 % of its wheelbase (the paper's robot: 30 %); wheels 1.5 mm off a
+# 1 m line (0.2 %) read a roll of 100 deg on a flat lane.
+MIN_FOOTPRINT_RATIO = 0.05
+
+
+def principal_spreads(xy) -> tuple[float, float]:
+    """(smaller, larger) RMS distance (m) of the points ``xy`` from their centroid along
+    the principal axes of their spread (0 across a line of them)."""
+    n = len(xy)
+    cx = sum(x for x, _ in xy) / n
+    cy = sum(y for _, y in xy) / n
+    sxx = sum((x - cx) ** 2 for x, _ in xy) / n
+    syy = sum((y - cy) ** 2 for _, y in xy) / n
+    sxy = sum((x - cx) * (y - cy) for x, y in xy) / n
+    half = (sxx + syy) / 2
+    root = math.sqrt(max(half**2 - (sxx * syy - sxy**2), 0.0))
+    return math.sqrt(max(half - root, 0.0)), math.sqrt(half + root)
 
 
 class ContactConfig(_Model):
@@ -280,6 +330,11 @@ class IngestConfig(_Model):
     max_pose_gap_intervals: float = Field(5.0, ge=1.0, le=1000.0)
     # ...or, where set, further apart than this many seconds, whatever the source.
     max_pose_gap_s: float | None = Field(None, gt=0.0, le=60.0)
+    # The INS's geodetic positions must lie within this distance of the ENU origin: E^I
+    # is the tangent plane there, which tilts against the local level by the distance
+    # over the Earth's radius (1 km: 0.009 deg). 5 km keeps it at 0.045 deg, under half
+    # the 0.1 deg of Table 1 and of the order of an INS's own attitude error.
+    max_origin_distance_m: float = Field(5000.0, gt=0.0, le=2.0e7)
     # A vehicle tilted beyond this for most of the run has its attitude in another frame.
     max_tilt_deg: float = Field(45.0, gt=0.0, le=90.0)
     max_dropped_share: float = Field(0.02, ge=0.0, le=1.0)
@@ -303,6 +358,13 @@ class ExportConfig(_Model):
     # "auto": the UTM zone of the ENU origin (WGS 84); else a projected CRS in metres,
     # as pyproj reads it ("EPSG:32617").
     crs: str = "auto"
+    # The largest error of lengths (the point scale factor less 1: grid distance over
+    # ellipsoid distance) the CRS may have at the run's site; a CRS beyond it is refused.
+    # 0.0015 (1500 ppm) passes every UTM zone over its own area of use (up to 990 ppm at
+    # a zone's edge on the equator) and the auto zone's widening over south-west Norway
+    # (32V: 1320 ppm at 3 E, 56 N); a slope read in the grid is then off by at most half
+    # of it (0.04 deg), under half the 0.1 deg of Table 1.
+    max_scale_error: float = Field(0.0015, gt=0.0, le=1.0)
     # The LAZ's coordinate resolution (m): 0.1 mm, below any laser's noise.
     scale_m: float = Field(1e-4, gt=0.0, le=0.01)
     # The ground grid for the classes spans the returns this far from the path (m);
@@ -341,6 +403,25 @@ class AamrConfig(_Model):
     simulation: SimulationConfig = SimulationConfig()
     ingest: IngestConfig = IngestConfig()
     export: ExportConfig = ExportConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> AamrConfig:
+        # A body whose mass lies within D of its centre of mass has every moment of
+        # inertia at most M D^2 (a thin ring of diameter D has M D^2 / 4): D is the
+        # robot's extent, the largest of its legs' spacing, its legs' reach and the
+        # footprint's span.
+        r, fp = self.robot, self.footprint
+        extent = max(r.width_m, r.stroke_max_m, fp.span_m())
+        limit = r.mass_kg * extent**2
+        for axis, moment in zip("xyz", r.inertia_kg_m2, strict=True):
+            if moment > limit:
+                raise ValueError(
+                    f"robot.inertia_kg_m2: I_{axis} = {moment:g} kg m^2 is more than a body "
+                    f"of {r.mass_kg:g} kg the robot's size can have: at most M D^2 = "
+                    f"{limit:.4g} kg m^2, D = {extent:.3g} m the largest of robot.width_m, "
+                    f"robot.stroke_max_m and the footprint's span (allowed range (0, {limit:.4g}])"
+                )
+        return self
 
 
 # --------------------------------------------------------------------------- controllers
@@ -434,6 +515,10 @@ def format_validation_error(path: Path | str, model: type[BaseModel], err: Valid
     msg = e.get("msg", "invalid value")
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
+    # A check across sections (a whole file's) names its field first: "robot.mass_kg: ...".
+    named = re.match(r"([a-z_]+(?:\.[a-z_0-9]+)+): (.*)", msg, re.S) if not loc else None
+    if named:
+        field, msg = named.groups()
     got = e.get("input")
     got_s = "" if isinstance(got, dict) else f", got {got!r}"
     more = f" (and {len(err.errors()) - 1} more problems)" if len(err.errors()) > 1 else ""

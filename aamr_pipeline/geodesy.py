@@ -8,6 +8,7 @@ the Earth (about 1.6e-4 rad per km), which :func:`local_level_to_enu` accounts f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,6 +117,71 @@ def projected_crs(origin: EnuOrigin, spec: str = "auto"):
     if units - {"metre", "meter"}:
         raise ValueError(f"{spec!r} ({crs.name}) is not in metres ({', '.join(sorted(units))})")
     return crs
+
+
+# The Earth's mean radius (m): a tangent plane tilts against the local level by the
+# distance from its origin over it (10 km: 0.09 deg).
+EARTH_RADIUS_M = 6_371_008.8
+
+
+def farthest_from_origin(origin: EnuOrigin, lat_deg, lon_deg) -> tuple[float, int]:
+    """(radians, index) of the position whose local level is turned furthest from the
+    origin's: the angle between the two ellipsoid normals (the tilt of the origin's
+    tangent plane there; times :data:`EARTH_RADIUS_M`, the distance to within 0.5 %)."""
+    lat = np.radians(np.atleast_1d(np.asarray(lat_deg, dtype=float)))
+    dlon = np.radians(np.atleast_1d(np.asarray(lon_deg, dtype=float)) - origin.lon_deg)
+    lat0 = math.radians(origin.lat_deg)
+    hav = np.sin((lat - lat0) / 2) ** 2 + math.cos(lat0) * np.cos(lat) * np.sin(dlon / 2) ** 2
+    angle = 2.0 * np.arcsin(np.sqrt(np.clip(hav, 0.0, 1.0)))
+    k = int(np.argmax(angle))
+    return float(angle[k]), k
+
+
+def _lon_in(lon: float, west: float, east: float) -> bool:
+    """Whether ``lon`` lies in [west, east] (an area that crosses the antimeridian has
+    west > east)."""
+    if west <= east:
+        return west <= lon <= east or west <= lon - 360.0 <= east or west <= lon + 360.0 <= east
+    return lon >= west or lon <= east
+
+
+def crs_area_problem(crs, lat_deg: float, lon_deg: float) -> str | None:
+    """Why ``crs`` is not made for a site at (lat, lon): its area of use (EPSG's, as
+    pyproj reads it) does not contain it; None where it does or the CRS states none."""
+    area = crs.area_of_use
+    if area is None:
+        return None
+    w, s, e, n = area.bounds
+    eps = 1e-9
+    if s - eps <= lat_deg <= n + eps and _lon_in(lon_deg, w - eps, e + eps):
+        return None
+    return (
+        f"its area of use (lat {s:g}..{n:g}, lon {w:g}..{e:g}: {area.name.split(',')[0].rstrip('.')}) "
+        f"does not contain the run's site ({lat_deg:.5f}, {lon_deg:.5f})"
+    )
+
+
+def scale_error(crs, lat_deg: float, lon_deg: float, step_m: float = 10.0) -> float:
+    """The relative error of lengths in ``crs``'s grid at (lat, lon), signed, the larger
+    of two directions: grid
+    distance over ellipsoid distance, less 1, of a step north and a step east (the point
+    scale factor less 1, k - 1, on the WGS 84 ellipsoid; a conformal CRS's is the same in
+    every direction). Through the same transformation as the exports (any projected CRS
+    pyproj can reach from WGS 84)."""
+    from pyproj import Geod, Transformer
+
+    tf = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+    x0, y0 = tf.transform(lon_deg, lat_deg)
+    worst = 0.0
+    for az in (0.0, 90.0):
+        lon1, lat1, _ = Geod(ellps="WGS84").fwd(lon_deg, lat_deg, az, step_m)
+        x1, y1 = tf.transform(lon1, lat1)
+        k = math.hypot(x1 - x0, y1 - y0) / step_m
+        if not math.isfinite(k):
+            return math.inf
+        if abs(k - 1.0) > abs(worst):
+            worst = k - 1.0
+    return worst
 
 
 class ProjectedFrame:

@@ -748,6 +748,40 @@ def read_table(path: Path, schema: pa.Schema, columns: list[str] | None = None) 
         raise DataError(f"{path}: not a readable Parquet file ({err})") from None
 
 
+# A truth/planes.parquet: where every row must be finite, and where every valid one.
+TRUTH_FINITE = ("l", "t", "x", "y", "yaw")
+TRUTH_FINITE_VALID = ("h", "roll", "pitch", "nx", "ny", "nz")
+
+
+def read_truth_planes(path: Path) -> pd.DataFrame:
+    """A synthetic dataset's truth/planes.parquet, checked like any input: its schema,
+    l, t, x, y, yaw finite in every row, h, roll, pitch and the normal in every valid
+    row, l increasing; the first bad row is named."""
+    df = read_table(path, TRUTH_PLANES)
+    valid = df["valid"].to_numpy(bool)
+    for cols, where, what in (
+        (TRUTH_FINITE, np.ones(len(df), bool), "every row"),
+        (TRUTH_FINITE_VALID, valid, "every valid row"),
+    ):
+        for c in cols:
+            v = df[c].to_numpy(dtype=float)
+            bad = where & ~np.isfinite(v)
+            if bad.any():
+                k = int(np.flatnonzero(bad)[0])
+                raise DataError(
+                    f"{path}: column {c} is {float(v[k])!r} in row {k} (a finite value in "
+                    f"{what} is needed): the dataset's truth is damaged"
+                )
+    l = df["l"].to_numpy(dtype=float)
+    if l.size > 1 and not (np.diff(l) > 0).all():
+        k = int(np.flatnonzero(np.diff(l) <= 0)[0]) + 1
+        raise DataError(
+            f"{path}: column l is {l[k]!r} in row {k}, not above the row before "
+            f"({l[k - 1]!r}): the dataset's truth is damaged"
+        )
+    return df
+
+
 def save_dem(path: Path, tiles: list[dict[str, np.ndarray]], cell_m: float, l_ranges) -> None:
     """dem.npz: ``tiles`` (count), ``cell`` (m), ``tile_l_range`` (tiles, 2; NaN for a
     single grid over the whole run) and per tile k the layers DEM_LAYERS as

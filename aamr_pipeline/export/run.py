@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import AamrConfig, to_plain
+from ..config import AamrConfig, ExportConfig, to_plain
 from ..errors import ConfigError, DataError
 from ..geodesy import EnuOrigin, ProjectedFrame, projected_crs
 from ..rundir import MANIFEST, RunDir, load_strict_json, stage_config
@@ -33,14 +33,35 @@ def export_config(cfg: AamrConfig, crs_spec: str) -> dict:
     return stage_config("export", to_plain(cfg), crs=crs_spec)
 
 
-def export_crs(run: RunDir, spec: str):
-    """The ENU origin of the run and the projected CRS named by ``spec``."""
+def export_crs(run: RunDir, spec: str, max_scale_error: float | None = None):
+    """The ENU origin of the run and the projected CRS named by ``spec``, made for the
+    run's site: a named CRS whose area of use does not contain the ENU origin is
+    refused, and so is any CRS whose lengths at the origin are off by more than
+    ``max_scale_error`` (the point scale factor less 1; ``[export] max_scale_error``)."""
+    from ..geodesy import crs_area_problem, scale_error
+
     o = run.verified("ingest")["enu_origin"]
     origin = EnuOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o["h_m"]))
     try:
-        return origin, projected_crs(origin, spec)
+        crs = projected_crs(origin, spec)
     except ValueError as err:
         raise ConfigError(f"--crs / [export] crs: {err}") from None
+    name = f"{spec!r} ({crs.name})"
+    # "auto" is the UTM grid's own zone, its exceptions (32V, 31X-37X) included, wider
+    # than EPSG's area of use of the zone's CRS.
+    why = None if spec == "auto" else crs_area_problem(crs, origin.lat_deg, origin.lon_deg)
+    if why:
+        raise ConfigError(f"--crs / [export] crs: {name}: {why}; name a CRS made for the site")
+    limit = ExportConfig().max_scale_error if max_scale_error is None else max_scale_error
+    err = scale_error(crs, origin.lat_deg, origin.lon_deg)
+    if not abs(err) <= limit:
+        raise ConfigError(
+            f"--crs / [export] crs: {name}: its scale factor at the run's site "
+            f"({origin.lat_deg:.5f}, {origin.lon_deg:.5f}) is {1 + err:.6g}: lengths in its "
+            f"grid are {err * 1e6:+.0f} ppm ({err:+.2%}) off, beyond [export] "
+            f"max_scale_error = {limit:g} ({limit * 1e6:.0f} ppm); name a CRS made for the site"
+        )
+    return origin, crs
 
 
 def check_destination(run: RunDir, to: Path) -> None:
@@ -83,7 +104,7 @@ def _export(run: RunDir, cfg: AamrConfig, to: Path | None, spec: str) -> dict:
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     inputs = run.input_records("export")
-    origin, crs = export_crs(run, spec)
+    origin, crs = export_crs(run, spec, cfg.export.max_scale_error)
     frame = ProjectedFrame(origin, crs)
     if to is not None:
         check_destination(run, to)

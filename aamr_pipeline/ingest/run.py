@@ -254,6 +254,32 @@ def check_attitude(poses: PoseTable, src: Sources, icfg: IngestConfig) -> None:
         )
 
 
+def check_origin(ins, origin: EnuOrigin | None, src: Sources, icfg: IngestConfig) -> None:
+    """Refuse an ENU origin farther from an INS position than ``max_origin_distance_m``:
+    the tangent plane E^I tilts against the site's level by the distance over the Earth's
+    radius, and every roll and pitch with it (a flat lane 4500 km away reads 40 deg)."""
+    if origin is None or ins.lat_deg is None:
+        return
+    from ..geodesy import EARTH_RADIUS_M, farthest_from_origin
+
+    tilt, k = farthest_from_origin(origin, ins.lat_deg, ins.lon_deg)
+    dist = tilt * EARTH_RADIUS_M
+    limit = icfg.max_origin_distance_m
+    if not dist <= limit:
+        where = (
+            f"{src.ds.toml}: frame.enu_origin ({origin.lat_deg:g}, {origin.lon_deg:g})"
+            if src.spec.frame.enu_origin
+            else f"{src.ins_path}: the first fix, the ENU origin,"
+        )
+        raise DataError(
+            f"{where} is {dist / 1e3:.4g} km from the INS position at t = {ins.t[k]:.3f} s "
+            f"({float(ins.lat_deg[k]):.5f}, {float(ins.lon_deg[k]):.5f}; limit [ingest] "
+            f"max_origin_distance_m = {limit:g}): its tangent plane tilts "
+            f"{math.degrees(tilt):.3g} deg against the site's level; "
+            "state an origin at the site"
+        )
+
+
 def check_heights(ins, src: Sources, warnings: list[str]):
     """A GNSS source's heights as WGS 84 ellipsoidal heights: taken so where
     dataset.toml says nothing (a warning), converted from mean sea level with the
@@ -308,6 +334,7 @@ def read_navigation(src: Sources, icfg: IngestConfig | None = None) -> Navigatio
                 f"{src.ds.toml}: frame.enu_origin not stated: the first fix "
                 f"({origin.lat_deg:.7f}, {origin.lon_deg:.7f}, {origin.h_m:.2f} m)"
             )
+    check_origin(ins, origin, src, icfg)
     poses = vehicle_poses(ins, spec.sensors.ins, origin)
     check_motion(poses, src.ins_path, icfg)
     check_attitude(poses, src, icfg)

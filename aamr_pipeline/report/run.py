@@ -14,7 +14,7 @@ from .. import table1 as t1
 from ..control.registry import serving
 from ..errors import DataError
 from ..io import write_text
-from ..rundir import TRUTH_PLANES, RunDir, read_table, stage_config
+from ..rundir import RunDir, read_table, read_truth_planes, stage_config
 from . import figures
 from .recording import ReportData, read_ply_mesh, write_recording
 
@@ -83,7 +83,7 @@ def load(run: RunDir) -> Inputs:
     records = run.input_records("report", run.truth_records())
     labels = true_planes = None
     if truth is not None:
-        true_planes = read_table(truth / "planes.parquet", TRUTH_PLANES)
+        true_planes = read_truth_planes(truth / "planes.parquet")
         if (truth / "returns.parquet").is_file():
             labels = read_labels(truth / "returns.parquet")
     sim = run.verified("simulate")

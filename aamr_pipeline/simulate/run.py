@@ -33,7 +33,7 @@ from ..robot.model import (
     terrain_motion,
     tipover_angles,
 )
-from ..rundir import TIMESERIES, TRUTH_PLANES, RunDir, read_table, stage_config
+from ..rundir import TIMESERIES, RunDir, read_table, read_truth_planes, stage_config
 from ..table1 import dataset_compares_with_paper
 
 
@@ -269,7 +269,15 @@ def load_terrain(run: RunDir, cfg: AamrConfig, opts: Options) -> Terrain:
     seen = enveloped_planes(planes, patch)
     plant = seen
     if truth_inputs:
-        tp = read_table(Path(truth_inputs["truth/planes.parquet"]["path"]), TRUTH_PLANES)
+        path = Path(truth_inputs["truth/planes.parquet"]["path"])
+        tp = read_truth_planes(path)
+        lv = tp.l.to_numpy()[tp.valid.to_numpy(bool)]
+        if not lv.size or lv[0] > win[0] + 1e-9 or lv[-1] < win[1] - 1e-9:
+            span = f"[{lv[0]:.2f}, {lv[-1]:.2f}] m" if lv.size else "nothing"
+            raise DataError(
+                f"{path}: its valid planes span {span}, not the window "
+                f"[{win[0]:g}, {win[1]:g}] m the truth plant rides"
+            )
         plant = enveloped_planes(tp, patch)
     return Terrain(traj, seen, plant, win, inputs)
 
