@@ -213,12 +213,6 @@ class FootprintConfig(_Model):
     def _check(self) -> FootprintConfig:
         # The plane z = a x' + b y' + c through the wheels' contacts needs wheels that
         # span an area: on one line (or one point) its roll or pitch is undetermined.
-        xy = [(x, y) for x, y in self.wheels_xy_m]
-        cx = sum(x for x, _ in xy) / len(xy)
-        cy = sum(y for _, y in xy) / len(xy)
-        sxx = sum((x - cx) ** 2 for x, _ in xy)
-        syy = sum((y - cy) ** 2 for _, y in xy)
-        sxy = sum((x - cx) * (y - cy) for x, y in xy)
         small, large = principal_spreads(self.wheels_xy_m)
         if small < 1e-6:
             raise ValueError(

@@ -155,8 +155,9 @@ def crs_area_problem(crs, lat_deg: float, lon_deg: float) -> str | None:
     eps = 1e-9
     if s - eps <= lat_deg <= n + eps and _lon_in(lon_deg, w - eps, e + eps):
         return None
+    name = area.name.split(",")[0].rstrip(".")
     return (
-        f"its area of use (lat {s:g}..{n:g}, lon {w:g}..{e:g}: {area.name.split(',')[0].rstrip('.')}) "
+        f"its area of use (lat {s:g}..{n:g}, lon {w:g}..{e:g}: {name}) "
         f"does not contain the run's site ({lat_deg:.5f}, {lon_deg:.5f})"
     )
 

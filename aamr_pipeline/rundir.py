@@ -776,8 +776,8 @@ def read_truth_planes(path: Path) -> pd.DataFrame:
     if l.size > 1 and not (np.diff(l) > 0).all():
         k = int(np.flatnonzero(np.diff(l) <= 0)[0]) + 1
         raise DataError(
-            f"{path}: column l is {l[k]!r} in row {k}, not above the row before "
-            f"({l[k - 1]!r}): the dataset's truth is damaged"
+            f"{path}: column l is {float(l[k])!r} in row {k}, not above the row before "
+            f"({float(l[k - 1])!r}): the dataset's truth is damaged"
         )
     return df
 

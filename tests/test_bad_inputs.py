@@ -418,6 +418,34 @@ def _config(tmp_path: Path, name: str, old: str, new: str) -> Path:
             "footprint: wheels_xy_m: the wheels lie on one line",
         ),
         ("aamr", "step_s = 0.02", "step_s = 1e-9", "simulation.step_s"),
+        # beta -90 deg for every controller, exit 0.
+        ("aamr", "mass_kg = 100.0", "mass_kg = 1e-300", "robot.mass_kg"),
+        ("aamr", "mass_kg = 100.0", "mass_kg = 20000.0", "allowed range [1, 10000]"),
+        (
+            "aamr",
+            "inertia_kg_m2 = [8.42, 0.17, 8.42]",
+            "inertia_kg_m2 = [1e300, 1e300, 1e300]",
+            "robot.inertia_kg_m2: I_x = 1e+300 kg m^2 is more than a body of 100 kg",
+        ),
+        (
+            "aamr",
+            "inertia_kg_m2 = [8.42, 0.17, 8.42]",
+            "inertia_kg_m2 = [150.0, 150.0, 200.0]",
+            "allowed range (0, 180.6]",
+        ),
+        (
+            "aamr",
+            "inertia_kg_m2 = [8.42, 0.17, 8.42]",
+            "inertia_kg_m2 = [8.42, 0.17, 20.0]",
+            "no rigid body has these principal moments: I_z = 20",
+        ),
+        # Wheels 1.5 mm off a line passed the collinearity check: roll 103 deg.
+        (
+            "aamr",
+            "wheels_xy_m = [[0.15, 0.50], [0.15, -0.50], [-0.15, 0.50], [-0.15, -0.50]]",
+            "wheels_xy_m = [[0.0, 0.0], [1.0, 0.0], [0.5, 0.0015]]",
+            "footprint: wheels_xy_m: the wheels lie nearly on one line",
+        ),
         ("controllers", "height_scale_m = 0.02", "height_scale_m = 1e-9", "pfc.height_scale_m"),
         ("controllers", "lambda_u = 0.0", "lambda_u = 1e300", "pfc.lambda_u"),
     ],
@@ -922,3 +950,71 @@ def test_a_core_count_that_is_no_number_is_refused_before_any_work(
     proc = aamr("ingest", str(small_native), "--out", str(run), check=False)
     _refused(proc, f"AAMR_CORES={value!r}")
     assert "not a number of cores" in proc.stderr and not run.exists()
+
+
+@pytest.mark.parametrize(("lat", "km"), [(0.0, "4519 km"), (-90.0, "1.453e+04 km")])
+def test_an_enu_origin_far_from_the_ins_is_refused(good_run, small_native, tmp_path, lat, km):
+    """lat_deg = 0 read a flat lane as a roll of 40.7 deg and beta min -4.9 deg, no word."""
+    import re
+
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    new, n = re.subn(
+        r"(\[frame.enu_origin\]\nlat_deg = )[0-9.e+-]+", rf"\g<1>{lat}", toml.read_text()
+    )
+    assert n == 1
+    toml.write_text(new)
+    run = tmp_path / "run"
+    shutil.copytree(good_run, run)
+    before = _snapshot(run)
+    proc = aamr("run", str(ds), "--out", str(run), check=False)
+    _refused(proc, str(toml), "frame.enu_origin", km, "max_origin_distance_m = 5000")
+    assert _snapshot(run) == before
+
+
+def test_the_origin_distance_is_a_setting(small_native, tmp_path):
+    """An origin 2 km off the run passes the default and is refused below it."""
+    ds = _dataset(small_native, tmp_path)
+    toml = ds / "dataset.toml"
+    text = toml.read_text()
+    lat = float(text.split("[frame.enu_origin]\nlat_deg = ")[1].split("\n")[0])
+    toml.write_text(text.replace(f"lat_deg = {lat}", f"lat_deg = {lat + 0.018}", 1))
+    cfg = _config(
+        tmp_path, "aamr", "max_origin_distance_m = 5000.0", "max_origin_distance_m = 1000"
+    )
+    proc = aamr(
+        "ingest", str(ds), "--out", str(tmp_path / "r1"), "--robot-config", str(cfg), check=False
+    )
+    _refused(
+        proc, "frame.enu_origin", "is 1.996 km", "max_origin_distance_m = 1000", "tilts 0.0179 deg"
+    )
+    assert not (tmp_path / "r1").exists()
+    aamr("ingest", str(ds), "--out", str(tmp_path / "r2"))
+
+
+@pytest.mark.parametrize(
+    ("column", "row", "value", "fragment"),
+    [
+        ("roll", 100, float("nan"), "column roll is nan in row 100"),
+        ("l", 3, float("inf"), "column l is inf in row 3"),
+        ("l", 5, "the row before's", "in row 5, not above the row before"),
+    ],
+)
+def test_a_damaged_truth_is_refused_by_the_truth_plant(
+    good_run, small_native, tmp_path, column, row, value, fragment
+):
+    """A NaN in truth/planes.parquet gave `simulate --plant truth` a Table 1 of NaN, exit 0."""
+    ds = _dataset(small_native, tmp_path)
+    run = tmp_path / "run"
+    aamr("run", str(ds), "--out", str(run))
+    planes = ds / "truth" / "planes.parquet"
+    t = pq.read_table(planes).to_pandas()
+    if isinstance(value, str):
+        value = t[column].iloc[row - 1]
+    t.loc[t.index[row], column] = value
+    pq.write_table(pq.read_table(planes).from_pandas(t, preserve_index=False), planes)
+    before = _snapshot(run)
+    proc = aamr("simulate", str(run), "--plant", "truth", check=False)
+    _refused(proc, str(planes), fragment)
+    _refused(aamr("report", str(run), check=False), str(planes), fragment)
+    assert _snapshot(run) == before

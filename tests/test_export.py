@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import BUNDLED, aamr
+from conftest import BUNDLED, ROOT, aamr
 from pyproj import CRS, Transformer
 
 from aamr_pipeline.config import load_named
@@ -289,14 +289,90 @@ def test_export_cli_refuses_bad_input_and_keeps_the_earlier_export(exported, tmp
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert _hashes(exported / "export") == before
 
-    p = aamr("export", str(exported), "--to", str(tmp_path / "utm18"), "--crs", "EPSG:32618")
-    man = json.loads((tmp_path / "utm18" / "manifest.json").read_text())
-    assert man["crs"]["epsg"] == 32618
-    with rasterio.open(tmp_path / "utm18" / "dem.tif") as src:
-        assert src.crs.to_epsg() == 32618
+    p = aamr("export", str(exported), "--to", str(tmp_path / "nad83"), "--crs", "EPSG:6346")
+    man = json.loads((tmp_path / "nad83" / "manifest.json").read_text())
+    assert man["crs"]["epsg"] == 6346
+    with rasterio.open(tmp_path / "nad83" / "dem.tif") as src:
+        assert src.crs.to_epsg() == 6346
     p = aamr("run", str(BUNDLED), "--out", str(exported), "--export")
     assert "export    skipped" in p.stderr
     assert _hashes(exported / "export") == before
+
+
+def _run_hashes(run):
+    return {
+        str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in run.rglob("*")
+        if p.is_file()
+    }
+
+
+@pytest.mark.parametrize(
+    ("crs", "fragments"),
+    [
+        # UTM 57S: northings of 23 439 961 m at the site.
+        ("EPSG:32757", ("area of use", "lon 156..162", "(40.63590, -80.06840)")),
+        # Antarctic polar stereographic: x = -26 392 217 m, a DEM of 1.6 M pixels.
+        ("EPSG:3031", ("area of use", "Antarctica")),
+        # UTM 1N: scale factor 1.516, grid 100.5 deg from north.
+        ("EPSG:32601", ("area of use", "lon -180..-174")),
+        # The adjacent zone: 2 deg beyond its edge, 1860 ppm.
+        ("EPSG:32618", ("area of use", "lon -78..-72")),
+        # Web Mercator: made for the whole world, 32 % off at 40.6 N.
+        ("EPSG:3857", ("scale factor", "1.321", "+32.10%", "max_scale_error = 0.0015")),
+        # Conus Albers: made for the site's country, 0.86 % off (equal-area, not conformal).
+        ("EPSG:5070", ("scale factor", "+8625 ppm")),
+    ],
+)
+def test_a_crs_not_made_for_the_site_is_refused(exported, crs, fragments):
+    """Each of these used to export without a word."""
+    before = _run_hashes(exported)
+    p = aamr("export", str(exported), "--crs", crs, "--to", str(exported / "x"), check=False)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode == 2 and len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert "--crs / [export] crs" in lines[0] and crs in lines[0]
+    for f in fragments:
+        assert f in lines[0], lines[0]
+    assert _run_hashes(exported) == before
+
+
+def test_the_scale_bound_is_a_setting(exported, tmp_path):
+    """[export] max_scale_error names the bound; raised, Web Mercator's grid is taken;
+    [export] crs refuses as --crs does."""
+    text = (ROOT / "configs" / "aamr.toml").read_text()
+    assert "max_scale_error = 0.0015" in text and 'crs = "auto"' in text
+    cfg = tmp_path / "aamr.toml"
+    cfg.write_text(text.replace('crs = "auto"', 'crs = "EPSG:32601"'))
+    before = _run_hashes(exported)
+    p = aamr("export", str(exported), "--robot-config", str(cfg), check=False)
+    assert p.returncode == 2 and "'EPSG:32601'" in p.stderr and "area of use" in p.stderr
+    assert _run_hashes(exported) == before
+    cfg.write_text(text.replace("max_scale_error = 0.0015", "max_scale_error = 0.4"))
+    to = tmp_path / "mercator"
+    aamr("export", str(exported), "--crs", "EPSG:3857", "--to", str(to), "--robot-config", str(cfg))
+    assert json.loads((to / "manifest.json").read_text())["crs"]["epsg"] == 3857
+
+
+def test_every_utm_zone_passes_the_scale_bound_over_its_own_area():
+    """The default bound lets every UTM zone's CRS through wherever EPSG says it is
+    used (and auto's zone 32V over south-west Norway); a point just beyond a zone's
+    edge at the equator is over it."""
+    from aamr_pipeline.config import ExportConfig
+    from aamr_pipeline.geodesy import crs_area_problem, scale_error
+
+    bound = ExportConfig().max_scale_error
+    worst = 0.0
+    for code in (*range(32601, 32661), *range(32701, 32761)):
+        crs = CRS.from_epsg(code)
+        w, s, e, n = crs.area_of_use.bounds
+        for lat in np.linspace(s, n, 9):
+            for lon in (w, e):
+                assert crs_area_problem(crs, lat, lon) is None
+                worst = max(worst, abs(scale_error(crs, lat, lon)))
+    assert 0.0009 < worst < bound
+    origin = EnuOrigin(56.0, 3.0, 0.0)
+    assert abs(scale_error(projected_crs(origin), 56.0, 3.0)) < bound
+    assert abs(scale_error(CRS.from_epsg(32631), 0.0, 7.0)) > bound  # 4 deg off its meridian
 
 
 def test_report_names_files_relative_to_the_run_directory(exported):

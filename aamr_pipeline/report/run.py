@@ -14,7 +14,7 @@ from .. import table1 as t1
 from ..control.registry import serving
 from ..errors import DataError
 from ..io import write_text
-from ..rundir import RunDir, read_table, read_truth_planes, stage_config
+from ..rundir import RunDir, read_truth_planes, stage_config
 from . import figures
 from .recording import ReportData, read_ply_mesh, write_recording
 

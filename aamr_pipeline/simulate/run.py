@@ -33,7 +33,7 @@ from ..robot.model import (
     terrain_motion,
     tipover_angles,
 )
-from ..rundir import TIMESERIES, RunDir, read_table, read_truth_planes, stage_config
+from ..rundir import TIMESERIES, RunDir, read_truth_planes, stage_config
 from ..table1 import dataset_compares_with_paper
 
 
