@@ -464,8 +464,8 @@ def probe_scheduler(address: str, security, timeout_s: float) -> None:
         answer = asyncio.run(ask())
     except TimeoutError:
         raise DataError(
-            f"{address}: nothing answered as a Dask scheduler within {timeout_s:g} s (a "
-            "server that does not speak Dask, or none that answers)"
+            f"{address}: no Dask scheduler answers within {timeout_s:g} s (nothing there, "
+            "or a server that does not speak Dask)"
         ) from None
     except ValueError as err:
         if stage[0] == "connect":

@@ -218,7 +218,7 @@ def test_schedulers_that_do_not_speak_dask(tmp_path):
     import time
 
     for reply, fragment in (
-        (None, "nothing answered as a Dask scheduler within 5 s"),
+        (None, "no Dask scheduler answers within 5 s"),
         (b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n", "does not speak Dask"),
     ):
         port, stop = _server(reply)
