@@ -173,17 +173,22 @@ def test_the_planes_known_are_enveloped_once_an_update_and_sliced_at_each_cycle(
 REPLAY_CONTROLLERS = ("pfc-stability", "pfc-orientation")
 
 
-def _offline_and_replayed(tmp, cfg, names):
-    """The bundled sample through the offline pipeline simulated with the sensor
-    preview (only the planes the laser had seen), and replayed under each of ``names``."""
-    from aamr_pipeline.pipeline import run_pipeline
+def _offline_and_replayed(tmp, cfg, names, record=True):
+    """The bundled sample through the offline pipeline's ingest and model, simulated with
+    the sensor preview (only the planes the laser had seen), and replayed under each of
+    ``names`` (with the recording or without: the planes and the loop are the same,
+    test_replay_is_the_same_at_any_rate_and_with_any_number_of_ground_processes)."""
+    from aamr_pipeline.model.run import run_model
     from aamr_pipeline.replay.run import run_replay
     from aamr_pipeline.simulate.run import run_simulate
 
     ccfg = load_named("controllers")
-    run_pipeline(BUNDLED, tmp / "offline", cfg, ccfg, force=True)
+    run_ingest(BUNDLED, tmp / "offline", cfg)
+    run_model(tmp / "offline", cfg)
     offline = run_simulate(tmp / "offline", cfg, ccfg, list(names) + ["std"], preview="sensor")
-    replays = {n: (tmp / n, run_replay(BUNDLED, tmp / n, cfg, ccfg, n)) for n in names}
+    replays = {
+        n: (tmp / n, run_replay(BUNDLED, tmp / n, cfg, ccfg, n, record=record)) for n in names
+    }
     return offline, replays
 
 
@@ -210,7 +215,7 @@ def test_replay_with_a_band_of_its_own_equals_the_offline_sensor_preview(tmp_pat
     periods and latencies)."""
     terrain = CFG.terrain.model_copy(update={"fit_band_sigma": 1e-9})
     cfg = CFG.model_copy(update={"terrain": terrain})
-    offline, replays = _offline_and_replayed(tmp_path, cfg, ["pfc-stability"])
+    offline, replays = _offline_and_replayed(tmp_path, cfg, ["pfc-stability"], record=False)
     _, s = replays["pfc-stability"]
     for name in ("pfc-stability", "std"):
         gap = _table1_gap(offline, s, name)
@@ -381,7 +386,9 @@ def test_replay_goes_on_when_the_laser_stops_for_a_second(tmp_path):
     t0 = scans.stamp.iloc[len(scans) // 2]
     keep = (scans.stamp < t0) | (scans.stamp >= t0 + 1.5)
     scans[keep].reset_index(drop=True).to_parquet(ds / "scans.parquet")
-    s = run_replay(ds, tmp_path / "run", CFG, load_named("controllers"), "pfc-stability")
+    s = run_replay(
+        ds, tmp_path / "run", CFG, load_named("controllers"), "pfc-stability", record=False
+    )
     assert s["counts"]["scans"] == int(keep.sum())
     assert 0 < s["counts"]["steps_without_laser"] <= 0.5 / CFG.simulation.step_s + 1
     c = s["controllers"]["pfc-stability"]

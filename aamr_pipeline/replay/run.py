@@ -497,6 +497,11 @@ class Replay:
                     "solve_s": solve,
                 }
         span = (lat.t.iloc[-1] - lat.t.iloc[0] + T) if len(lat) else 0.0
+        # The kernel's high-water mark and the resident set sampled each cycle are both
+        # read from its per-CPU counters, each within a few dozen pages: the peak is no
+        # less than any sample.
+        sampled = float(lat.rss_mb.max()) if len(lat) else float("nan")
+        loop_peak = max(peak_rss_mb(), sampled) if np.isfinite(sampled) else peak_rss_mb()
         summary = {
             "dataset": str(self.src.ds.toml.parent),
             "controller": self.name,
@@ -509,8 +514,8 @@ class Replay:
             "wall_s": wall,
             "real_time_factor": span / wall if wall > 0 else None,
             "loop_real_time_factor": loop_rtf(span, wall, lat, self.tail_s, rate),
-            "peak_rss_mb": peak_rss_mb() + self.ground.peak_rss_mb,
-            "peak_rss_mb_loop": peak_rss_mb(),
+            "peak_rss_mb": loop_peak + self.ground.peak_rss_mb,
+            "peak_rss_mb_loop": loop_peak,
             "peak_rss_mb_ground": self.ground.peak_rss_mb,
             "ground_start_s": self.ground.start_s,
             "ground_processes": self.ground.processes,
