@@ -12,6 +12,41 @@ ROOT = Path(__file__).resolve().parent.parent
 BUNDLED = ROOT / "data" / "soergel-sim"
 
 
+# The files that take longest, longest first (measured on two workers; the replays' wall
+# time grows most when the other worker is busy). With `--dist loadfile` each file goes
+# whole to the next free worker in this order (pyproject.toml turns off xdist's own
+# order, by number of tests, which left a single test of minutes for the end), so the
+# two workers end together; the other files follow, the most tests first.
+SLOWEST_FIRST = (
+    "test_replay.py",
+    "test_pipeline.py",
+    "test_bench.py",
+    "test_bad_inputs.py",
+    "test_replay_cli.py",
+    "test_cli.py",
+    "test_rundir.py",
+    "test_rigs.py",
+    "test_model.py",
+    "test_ingest.py",
+    "test_synth.py",
+    "test_rosbag.py",
+    "test_pfc.py",
+    "test_simulate.py",
+    "test_export.py",
+    "test_formats.py",
+    "test_qp.py",
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+    count: dict[str, int] = {}
+    for item in items:
+        count[item.path.name] = count.get(item.path.name, 0) + 1
+    # A stable sort: within a file the tests keep their order.
+    items.sort(key=lambda it: (rank.get(it.path.name, len(rank)), -count[it.path.name]))
+
+
 def aamr(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     """Run the CLI as a user would (a subprocess of the installed entry point)."""
     proc = subprocess.run(
