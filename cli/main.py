@@ -350,9 +350,7 @@ def preview(
         _fail(f"{dataset}: not a dataset folder (no dataset.toml)")
     target = out if out is not None else Path("runs") / dataset.name / "dataset-preview.rrd"
     if target.is_dir():
-        _fail(
-            f"--out {target}: a folder; the preview is one file (e.g. {target}/preview.rrd)"
-        )
+        _fail(f"--out {target}: a folder; the preview is one file (e.g. {target}/preview.rrd)")
     try:
         write_preview(dataset, target)
     except AamrError as err:
