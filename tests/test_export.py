@@ -246,9 +246,24 @@ def test_the_mesh_and_geopackage_overlay_in_the_same_crs(exported):
     _, _, geom, fields = pyogrio.raw.read(out / "run.gpkg", layer="trajectory_vertices")
     assert len(geom) == len(traj)
     assert np.array_equal(fields[0], traj.t.to_numpy()) and np.array_equal(fields[1], traj.l)
+    _, _, _, tfields = pyogrio.raw.read(out / "run.gpkg", layer="trajectory")
+    # The path's length, run-in included (the last l alone left out the run-in).
+    assert tfields[0][0] == pytest.approx(float(traj.l.iloc[-1] - traj.l.iloc[0]), abs=1e-9)
+    assert traj.l.iloc[0] < 0 and tfields[0][0] > traj.l.iloc[-1]
     meta, _, geom, fields = pyogrio.raw.read(out / "run.gpkg", layer="planes")
     cols = list(meta["fields"])
     assert len(geom) == len(planes)
+    # An invalid plane has no point (it was put at the origin's height); a valid one is
+    # at its reference position and height, projected independently.
+    valid = planes.valid.to_numpy()
+    assert (~valid).any() and all(g is None for g in geom[~valid])
+    import shapely
+
+    xyz = shapely.get_coordinates(shapely.from_wkb(list(geom[valid])), include_z=True)
+    ve, vn, vh = Independent(_origin(exported), 32617).projected(
+        planes.x[valid].to_numpy(), planes.y[valid].to_numpy(), planes.h[valid].to_numpy()
+    )
+    assert np.abs(xyz - np.column_stack([ve, vn, vh])).max() < 1e-3
     for c in ("l", "h", "roll", "pitch", "observed_at"):
         want = planes[c].to_numpy(dtype=float)
         have = np.asarray(fields[cols.index(c)], dtype=float)

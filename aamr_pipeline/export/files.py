@@ -306,9 +306,10 @@ def write_geopackage(
     table1: dict,
     stamp: str,
 ) -> dict:
-    """The trajectory (a 3D line, and its vertices as points with t, l and attitude),
-    the planes ϑ(l) (points at their reference positions with l, t, h, roll, pitch,
-    valid, observed_at; SI units) and Table 1 (one row per controller, no geometry) as
+    """The trajectory (a 3D line with its length along the path, and its vertices as
+    points with t, l and attitude), the planes ϑ(l) (points at their reference positions
+    and heights with l, t, h, roll, pitch, valid, observed_at, SI units; an invalid plane
+    has a NULL geometry and NULL h) and Table 1 (one row per controller, no geometry) as
     layers of one GeoPackage. Its contents' dates are ``stamp`` (the log's start, not
     the clock's: the same run gives the same bytes)."""
     import pyogrio
@@ -332,7 +333,9 @@ def _write_layers(path, frame, traj, planes, table1) -> dict:
         path,
         np.array([line], dtype=object),
         [
-            np.array([float(traj.l.iloc[-1])]),
+            # The path's length: the travelled distance l from its first pose to its last
+            # (l is negative in the run-in, so its last value alone is not the length).
+            np.array([float(traj.l.iloc[-1] - traj.l.iloc[0])]),
             np.array([float(traj.t.iloc[0])]),
             np.array([float(traj.t.iloc[-1])]),
         ],
@@ -355,10 +358,15 @@ def _write_layers(path, frame, traj, planes, table1) -> dict:
         crs=crs,
         append=True,
     )
-    pe, pn, ph = frame.from_enu(
-        planes.x.to_numpy(), planes.y.to_numpy(), np.nan_to_num(planes.h.to_numpy())
-    )
-    ppts = shapely.to_wkb(shapely.points(np.column_stack([pe, pn, ph])), output_dimension=3)
+    # A plane whose ground is unknown has no point (a NULL geometry, and a NULL h): no
+    # height is made up for it.
+    ok = planes.valid.to_numpy(dtype=bool) & np.isfinite(planes.h.to_numpy(dtype=float))
+    ppts = np.full(len(planes), None, dtype=object)
+    if ok.any():
+        pe, pn, ph = frame.from_enu(
+            planes.x.to_numpy()[ok], planes.y.to_numpy()[ok], planes.h.to_numpy()[ok]
+        )
+        ppts[ok] = shapely.to_wkb(shapely.points(np.column_stack([pe, pn, ph])), output_dimension=3)
     pcols = ["l", "t", "h", "roll", "pitch", "valid", "observed_at"]
     pdata = [planes[c].to_numpy(dtype=float) for c in pcols]
     pdata[pcols.index("valid")] = planes.valid.to_numpy(dtype=np.int32)
