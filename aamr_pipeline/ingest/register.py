@@ -331,11 +331,9 @@ def register_block(block: ScanBlock, reg: Registration, compiled: bool = False) 
     return RegisteredBlock(points, dropped, s * b, (float(tb.min()), float(tb.max())), first_gap)
 
 
-def _register_compiled(block: ScanBlock, reg: Registration) -> RegisteredBlock:
-    from .register_kernels import register
-
-    s, b = block.ranges.shape
-    ip = reg.interp
+def _kernel_arrays(ip: PoseInterpolator):
+    """The interpolator's positions, their steps and the quaternions at both ends of
+    each pose interval as (N, 3) / (N, 4) arrays, made once and kept on it."""
     if ip.kernel_arrays is None:
         ip.kernel_arrays = (
             np.column_stack([ip.px, ip.py, ip.pz]),
@@ -343,22 +341,35 @@ def _register_compiled(block: ScanBlock, reg: Registration) -> RegisteredBlock:
             np.column_stack(ip.q0),
             np.column_stack(ip.q1),
         )
-    pos, dpos, q0, q1 = ip.kernel_arrays
+    return ip.kernel_arrays
+
+
+def _point_buffers(n: int) -> dict[str, np.ndarray]:
+    """The kernel's output columns for at most ``n`` points, in its argument order."""
+    return {
+        "t": np.empty(n),
+        "xyz": np.empty((n, 3)),
+        "range": np.empty(n, dtype=np.float32),
+        "bearing": np.empty(n, dtype=np.float32),
+        "intensity": np.empty(n, dtype=np.float32),
+        "scan": np.empty(n, dtype=np.int32),
+        "beam": np.empty(n, dtype=np.int16),
+    }
+
+
+def _register_compiled(block: ScanBlock, reg: Registration) -> RegisteredBlock:
+    from .register_kernels import register
+
+    s, b = block.ranges.shape
+    ip = reg.interp
+    pos, dpos, q0, q1 = _kernel_arrays(ip)
 
     def per_scan(a):
         return np.ascontiguousarray(a, dtype=float)
 
     counts = np.zeros(len(RANGE_REASONS) + len(TIME_REASONS), dtype=np.int64)
     gap, span = np.empty(2), np.empty(2)
-    out = {
-        "t": np.empty(s * b),
-        "xyz": np.empty((s * b, 3)),
-        "range": np.empty(s * b, dtype=np.float32),
-        "bearing": np.empty(s * b, dtype=np.float32),
-        "intensity": np.empty(s * b, dtype=np.float32),
-        "scan": np.empty(s * b, dtype=np.int32),
-        "beam": np.empty(s * b, dtype=np.int16),
-    }
+    out = _point_buffers(s * b)
     # mypy cannot match a star argument of unknown length against a jitted signature
     m = register(  # type: ignore[call-arg]
         per_scan(reg.clock.to_ins(block.stamps)),
@@ -389,6 +400,20 @@ def _register_compiled(block: ScanBlock, reg: Registration) -> RegisteredBlock:
         gap,
         span,
     )
+    return _compiled_block(out, m, counts, gap, span, s * b)
+
+
+def _compiled_block(
+    out: dict[str, np.ndarray],
+    m: int,
+    counts: np.ndarray,
+    gap: np.ndarray,
+    span: np.ndarray,
+    beams: int,
+) -> RegisteredBlock:
+    """The RegisteredBlock of the kernel's outputs: its first ``m`` points, the counts
+    of the beams dropped for each reason, the first pose gap (NaN: none) and the time
+    span of the ``beams`` beams of the block."""
     xyz = out.pop("xyz")[:m]
     points = {k: v[:m] for k, v in out.items()}
     points |= {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
@@ -396,4 +421,4 @@ def _register_compiled(block: ScanBlock, reg: Registration) -> RegisteredBlock:
     names = RANGE_REASONS + TIME_REASONS
     dropped = {name: int(c) for name, c in zip(names, counts, strict=True)}
     first_gap = None if np.isnan(gap[0]) else (float(gap[0]), float(gap[1]))
-    return RegisteredBlock(points, dropped, s * b, (float(span[0]), float(span[1])), first_gap)
+    return RegisteredBlock(points, dropped, beams, (float(span[0]), float(span[1])), first_gap)
