@@ -27,7 +27,7 @@ from benchkit import parser, synth, work_dir
 
 ONE = """
 import json, sys
-import aamr_pipeline.ingest.readers.rosbag as rb
+import aamr_pipeline.ingest.readers.rosbag_chunks as rb
 if sys.argv[3] == "rosbags":
     def message_by_message(reader, conns):
         return False

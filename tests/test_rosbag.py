@@ -480,7 +480,7 @@ def test_ros1_messages_read_from_the_chunks_are_rosbags_own(bags, tmp_path, comp
     are not as expected, the rest comes through rosbags, still all of it in order."""
     from rosbags.highlevel import AnyReader
 
-    import aamr_pipeline.ingest.readers.rosbag as rb
+    import aamr_pipeline.ingest.readers.rosbag_chunks as rb
 
     src, _ = bags[1, "sqlite3", "navsat_imu"]
     path = _rechunked(src, tmp_path / "many.bag", 20_000, compression)
@@ -540,7 +540,7 @@ def test_mcap_messages_read_from_the_chunks_are_rosbags_own(tmp_path, compressed
     chunk's records are not as its index says, the rest comes through rosbags."""
     from rosbags.highlevel import AnyReader
 
-    import aamr_pipeline.ingest.readers.rosbag as rb
+    import aamr_pipeline.ingest.readers.rosbag_chunks as rb
 
     path = _mcap_bag(tmp_path / "many", compressed)
     with AnyReader([path]) as reader:
@@ -574,7 +574,7 @@ def test_sqlite3_bags_are_read_through_rosbags(bags):
     """ROS 2 sqlite3 bags are not read from chunks: rosbags reads them."""
     from rosbags.highlevel import AnyReader
 
-    import aamr_pipeline.ingest.readers.rosbag as rb
+    import aamr_pipeline.ingest.readers.rosbag_chunks as rb
 
     path, _ = bags[2, "sqlite3", "navsat_imu"]
     with AnyReader([path]) as reader:

@@ -116,7 +116,7 @@ def find_logs(root: Path) -> list[Path]:
 def inspect_bag(path: Path) -> Found:
     """Topics, counts, rates, gaps, frames and scan geometry of a ROS bag; a message the
     bag cannot give is a DataError naming the topic."""
-    from .readers.rosbag import _open
+    from .readers.rosbag_open import _open
 
     found = Found(path, "rosbag")
     with _open(path) as reader:
@@ -136,7 +136,8 @@ def inspect_bag(path: Path) -> Found:
 
 def _inspect_topic(reader, path: Path, name: str, info, found: Found) -> None:
     """One topic of an open bag into ``found``."""
-    from .readers.rosbag import _chunks, _raws, decode_bulk
+    from .readers.rosbag_chunks import _chunks, _raws
+    from .readers.rosbag_decode import decode_bulk
 
     conns = [c for c in reader.connections if c.topic == name]
     t = TopicInfo(name, info.msgtype, sum(c.msgcount for c in conns))
