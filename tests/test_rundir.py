@@ -1,4 +1,4 @@
-"""The run directory's contract (aamr_pipeline/rundir.py): one owner of the paths, edited
+"""The run directory's contract (aamr_pipeline/rundir/): one owner of the paths, edited
 or mismatched stage outputs refused by every later stage, `aamr run` redoing exactly
 what depends on a change, and the report drawing the poses the simulator computed."""
 
@@ -20,11 +20,11 @@ STAGE_PATH = re.compile(r"""/\s*["'](ingest|model|simulate|report)["']""")
 
 
 def test_no_stage_path_is_built_outside_the_run_directory_module():
-    """Every `run / "stage"` path of the package and the CLI lives in rundir.py."""
+    """Every `run / "stage"` path of the package and the CLI lives in the rundir package."""
     offenders = []
     for folder in ("aamr_pipeline", "cli", "bench"):
         for f in (ROOT / folder).rglob("*.py"):
-            if f.name == "rundir.py":
+            if "rundir" in f.relative_to(ROOT).parts:
                 continue
             for i, line in enumerate(f.read_text().splitlines(), 1):
                 if STAGE_PATH.search(line):
