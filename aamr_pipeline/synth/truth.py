@@ -161,11 +161,43 @@ def true_wheel_contacts(
 
 def _block_contacts(height, cx, cy, yaw, u, v, radius_m, width_m, k, margin_m, halvings):
     """Contacts of a block of poses: (contact z, touch u, touch v, valid), each (nb, W)."""
-    nb, w = cx.shape
-    n_u, n_v = u.size, v.size
     cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    # 1. Brute force on the lattice: f (nb, W, n_u, n_v), the centre height if the disc
-    # touched the ground at that node.
+    f, ok = _lattice_heights(height, cx, cy, cos, sin, u, v, radius_m)
+    idx, cand_f, keep = _candidates(f, ok, k, margin_m)
+    wi, wj, kk = np.nonzero(keep)
+    iu, iv = np.divmod(idx[wi, wj, kk], v.size)
+    tu, tv, tf = _refine(
+        height,
+        cx[wi, wj],
+        cy[wi, wj],
+        cos[wi, 0],
+        sin[wi, 0],
+        u[iu],
+        v[iv],
+        cand_f[wi, wj, kk],
+        u,
+        v,
+        radius_m,
+        width_m,
+        halvings,
+    )
+    nb, w = cx.shape
+    top = np.full((nb, w, idx.shape[-1]), -np.inf)
+    top_u = np.zeros(top.shape)
+    top_v = np.zeros(top.shape)
+    top[wi, wj, kk], top_u[wi, wj, kk], top_v[wi, wj, kk] = tf, tu, tv
+    j = np.argmax(top, axis=-1)[..., None]
+    zc = np.take_along_axis(top, j, axis=-1)[..., 0] - radius_m
+    touch_u = np.take_along_axis(top_u, j, axis=-1)[..., 0]
+    touch_v = np.take_along_axis(top_v, j, axis=-1)[..., 0]
+    nan = np.where(ok, 0.0, np.nan)
+    return zc + nan, touch_u + nan, touch_v + nan, ok
+
+
+def _lattice_heights(height, cx, cy, cos, sin, u, v, radius_m):
+    """Brute force on the lattice: f (nb, W, n_u, n_v), the centre height if the disc
+    touched the ground at that node (-inf off the surface), and whether each wheel's
+    lattice is all on it (nb, W)."""
     uu, vv = u[:, None], v[None, :]
     c4, s4 = cos[..., None, None], sin[..., None, None]
     px = cx[..., None, None] + c4 * uu - s4 * vv
@@ -173,9 +205,15 @@ def _block_contacts(height, cx, cy, yaw, u, v, radius_m, width_m, k, margin_m, h
     f = height(px, py) + disc_lift(u, radius_m)[:, None]
     ok = np.isfinite(f).all(axis=(-2, -1))
     f = np.where(np.isfinite(f), f, -np.inf)
-    # 2. Candidates: the k best lattice nodes that are local maxima (8-neighbourhood)
-    # and within margin_m of the wheel's best node. A second hump whose top falls
-    # between nodes can be the higher one; it is refined too.
+    return f, ok
+
+
+def _candidates(f, ok, k, margin_m):
+    """The k best lattice nodes that are local maxima (8-neighbourhood) and within
+    margin_m of the wheel's best node. A second hump whose top falls between nodes can
+    be the higher one; it is refined too. Returns (flat node indices, their f, which
+    to refine), each (nb, W, k)."""
+    nb, w, n_u, n_v = f.shape
     pad = np.pad(f, [(0, 0), (0, 0), (1, 1), (1, 1)], constant_values=-np.inf)
     peak = np.ones(f.shape, dtype=bool)
     for du in (-1, 0, 1):
@@ -193,33 +231,7 @@ def _block_contacts(height, cx, cy, yaw, u, v, radius_m, width_m, k, margin_m, h
     keep = np.isfinite(cand_f) & (cand_f >= best - margin_m)
     # The best node is a local maximum of the lattice, so every wheel keeps one.
     keep |= (cand_f == best) & ok[..., None]
-    wi, wj, kk = np.nonzero(keep)
-    iu, iv = np.divmod(idx[wi, wj, kk], n_v)
-    tu, tv, tf = _refine(
-        height,
-        cx[wi, wj],
-        cy[wi, wj],
-        cos[wi, 0],
-        sin[wi, 0],
-        u[iu],
-        v[iv],
-        cand_f[wi, wj, kk],
-        u,
-        v,
-        radius_m,
-        width_m,
-        halvings,
-    )
-    top = np.full((nb, w, idx.shape[-1]), -np.inf)
-    top_u = np.zeros(top.shape)
-    top_v = np.zeros(top.shape)
-    top[wi, wj, kk], top_u[wi, wj, kk], top_v[wi, wj, kk] = tf, tu, tv
-    j = np.argmax(top, axis=-1)[..., None]
-    zc = np.take_along_axis(top, j, axis=-1)[..., 0] - radius_m
-    touch_u = np.take_along_axis(top_u, j, axis=-1)[..., 0]
-    touch_v = np.take_along_axis(top_v, j, axis=-1)[..., 0]
-    nan = np.where(ok, 0.0, np.nan)
-    return zc + nan, touch_u + nan, touch_v + nan, ok
+    return idx, cand_f, keep
 
 
 # The 3 x 3 stencil without its centre, in units of its step; a climb ends after this
