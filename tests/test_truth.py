@@ -290,7 +290,7 @@ def _imported_names(path) -> set[str]:
 def test_generator_and_calibration_take_the_truth_from_synth_truth():
     """truth/planes.parquet and the bank calibration are computed by synth.truth, not
     by the model stage's contact, plane-fit or plane-angle functions."""
-    for module in ("generate", "scenarios"):
+    for module in ("truth_files", "scenarios"):
         names = _imported_names(ROOT / "aamr_pipeline" / "synth" / f"{module}.py")
         assert "true_planes" in names, module
         shared = names & {"plane_sequence", "wheel_contacts", "fit_planes", "plane_angles"}
