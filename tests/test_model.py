@@ -175,9 +175,9 @@ def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell
     diagonal strip (packed as bands of rows; with a narrow packing, several rows of
     bands): the same as the weighted least-squares plane written out cell by cell, to
     the rounding of the float32 window sums; compiled (numba) and NumPy."""
-    from aamr_pipeline.model import ground
+    from aamr_pipeline.model import ground, ground_grid
 
-    monkeypatch.setattr(ground, "_PACKED_WIDTH", packed_width)
+    monkeypatch.setattr(ground_grid, "_PACKED_WIDTH", packed_width)
     rng = np.random.default_rng(3)
     p = GroundParams()
     c, (ny, nx) = p.cell_m, (60, 64)
