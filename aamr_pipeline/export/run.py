@@ -13,7 +13,7 @@ Coordinates go ENU -> geodetic (WGS 84) -> projected through pyproj
 (geodesy.ProjectedFrame); every file declares a 3D CRS: the projected CRS's 3D form,
 heights WGS 84 ellipsoidal heights, or a compound CRS named with --crs, heights
 transformed into its vertical datum (refused where PROJ's data lacks the grid). Times
-are GPS time as in the LAZ (files.gps_time). The folder is built
+are GPS time as in the LAZ (files.las_gps_time). The folder is built
 under a temporary name and renamed when complete, manifest last.
 """
 
@@ -32,6 +32,9 @@ from ..io import foreign_entry
 from ..rundir import MANIFEST, STAGES, RunDir, load_strict_json, stage_config
 from . import files
 from .classify import CLASS_NAMES, classify
+from .geotiff import write_dem_cog
+from .gpkg import write_geopackage
+from .laz import write_laz
 
 
 def export_config(cfg: AamrConfig, crs_spec: str) -> dict:
@@ -189,7 +192,6 @@ def run_export(
 
 def _export(run: RunDir, cfg: AamrConfig, to: Path | None, spec: str) -> dict:
     from ..model.core import read_cloud
-    from ..report.recording import read_ply_mesh
 
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -198,85 +200,119 @@ def _export(run: RunDir, cfg: AamrConfig, to: Path | None, spec: str) -> dict:
     frame = export_frame(origin, crs, spec)
     if to is not None:
         check_destination(run, to)
-    ingest = run.verified("ingest")
-    table1 = run.read_json("simulate/summary.json")["controllers"]
-    traj = run.read_table("ingest/trajectory.parquet")
-    planes = run.read_table("model/planes.parquet")
-    run.verified("model")  # every input checked before the first file is written
-    verts, tris = read_ply_mesh(run.file("model/terrain_simplified.ply"))
+    ingest, traj, planes, table1, (verts, tris) = _read_results(run)
     timings["read_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     cloud = read_cloud(run)
     classes = classify(cloud, cfg)
     timings["classify_s"] = time.perf_counter() - t1
-    more = run.read_table("ingest/points.parquet", columns=["intensity", "bearing", "beam"])
-    pts = {k: getattr(cloud, k) for k in ("t", "x", "y", "z", "scan")}
-    pts |= {k: more[k].to_numpy() for k in more.columns}
-    del cloud, more
+    pts = _points(run, cloud)
+    del cloud
+    time_base = ingest.get("time_base", {})
     replaces = None if to is None else (lambda path: check_destination(run, path))
     with run.writer("export", to=to, replaces=replaces) as out:
         t1 = time.perf_counter()
-        laz = files.write_laz(
+        laz = write_laz(
             out.path("cloud.laz"),
             frame,
             pts,
             classes.code,
             classes.above_ground_m,
             cfg.export.scale_m,
-            ingest.get("time_base", {}),
+            time_base,
         )
         timings["laz_s"] = time.perf_counter() - t1
         del pts  # the cloud is written: its memory goes before the grids are read
+        dem = _write_grid_and_mesh(out, run, frame, verts, tris, laz["offsets"], timings)
         t1 = time.perf_counter()
-        dem = files.write_dem_cog(
-            out.path("dem.tif"), frame, run.read_dem(), out.folder / ".dem-scratch.tif"
-        )
-        (out.folder / ".dem-scratch.tif").unlink(missing_ok=True)
-        timings["dem_s"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        files.write_mesh(
-            out.path("terrain_simplified.ply"),
-            out.path("terrain_simplified.json"),
-            frame,
-            verts,
-            tris,
-            laz["offsets"],
-        )
-        timings["mesh_s"] = time.perf_counter() - t1
-        t1 = time.perf_counter()
-        stamp = files.log_start_utc(float(traj.t.iloc[0]), ingest.get("time_base", {}))
-        layers = files.write_geopackage(
-            out.path("run.gpkg"), frame, traj, planes, table1, stamp, ingest.get("time_base", {})
+        stamp = files.log_start_utc(float(traj.t.iloc[0]), time_base)
+        layers = write_geopackage(
+            out.path("run.gpkg"), frame, traj, planes, table1, stamp, time_base
         )
         timings["gpkg_s"] = time.perf_counter() - t1
         sizes = {
             n: out.path(n).stat().st_size
             for n in ("cloud.laz", "dem.tif", "terrain_simplified.ply", "run.gpkg")
         }
-        code = classes.code
         timings["export_s"] = time.perf_counter() - t0
         return out.finish(
             inputs,
             export_config(cfg, spec),
-            {
-                "points": int(code.size),
-                "classes": {str(k): int(np.count_nonzero(code == k)) for k in CLASS_NAMES},
-                "class_grids": classes.grids,
-                "dem_valid_pixels": dem["valid_pixels"],
-                **layers,
-            },
+            _counts(classes, dem, layers),
             timings,
-            crs={
-                "name": crs.name,
-                "epsg": frame.horizontal.to_epsg(),
-                "vertical_epsg": None if frame.ellipsoidal else crs.sub_crs_list[1].to_epsg(),
-                "wkt": frame.crs3d.to_wkt(),
-                "wkt1": frame.wkt1(),
-                "vertical": frame.vertical,
-            },
+            crs=_crs_record(crs, frame),
             enu_origin=origin.as_dict(),
             class_names={str(k): v for k, v in CLASS_NAMES.items()},
             laz=laz,
             dem=dem,
             bytes=sizes,
         )
+
+
+def _points(run: RunDir, cloud) -> dict:
+    """The LAZ's arrays of every return: the cloud's t, x, y, z, scan and the ingest's
+    intensity, bearing and beam."""
+    more = run.read_table("ingest/points.parquet", columns=["intensity", "bearing", "beam"])
+    pts = {k: getattr(cloud, k) for k in ("t", "x", "y", "z", "scan")}
+    pts |= {k: more[k].to_numpy() for k in more.columns}
+    return pts
+
+
+def _counts(classes, dem: dict, layers: dict) -> dict:
+    """The manifest's counts: the returns and their classes, the GeoTIFF's pixels with
+    ground and the GeoPackage's rows."""
+    code = classes.code
+    return {
+        "points": int(code.size),
+        "classes": {str(k): int(np.count_nonzero(code == k)) for k in CLASS_NAMES},
+        "class_grids": classes.grids,
+        "dem_valid_pixels": dem["valid_pixels"],
+        **layers,
+    }
+
+
+def _read_results(run: RunDir):
+    """What the export reads besides the cloud, every input checked before the first
+    file is written: the ingest's manifest, the trajectory, the planes, Table 1's rows
+    and the simplified mesh (vertices, triangles)."""
+    from ..report.recording import read_ply_mesh
+
+    ingest = run.verified("ingest")
+    table1 = run.read_json("simulate/summary.json")["controllers"]
+    traj = run.read_table("ingest/trajectory.parquet")
+    planes = run.read_table("model/planes.parquet")
+    run.verified("model")  # every input checked before the first file is written
+    mesh = read_ply_mesh(run.file("model/terrain_simplified.ply"))
+    return ingest, traj, planes, table1, mesh
+
+
+def _write_grid_and_mesh(out, run: RunDir, frame, verts, tris, offsets, timings: dict) -> dict:
+    """dem.tif (from the model's grids, through a scratch GeoTIFF) and the simplified
+    mesh less the LAZ's ``offsets``; returns the GeoTIFF's record."""
+    t1 = time.perf_counter()
+    dem = write_dem_cog(out.path("dem.tif"), frame, run.read_dem(), out.folder / ".dem-scratch.tif")
+    (out.folder / ".dem-scratch.tif").unlink(missing_ok=True)
+    timings["dem_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    files.write_mesh(
+        out.path("terrain_simplified.ply"),
+        out.path("terrain_simplified.json"),
+        frame,
+        verts,
+        tris,
+        offsets,
+    )
+    timings["mesh_s"] = time.perf_counter() - t1
+    return dem
+
+
+def _crs_record(crs, frame: ProjectedFrame) -> dict:
+    """The manifest's record of the export's CRS."""
+    return {
+        "name": crs.name,
+        "epsg": frame.horizontal.to_epsg(),
+        "vertical_epsg": None if frame.ellipsoidal else crs.sub_crs_list[1].to_epsg(),
+        "wkt": frame.crs3d.to_wkt(),
+        "wkt1": frame.wkt1(),
+        "vertical": frame.vertical,
+    }
