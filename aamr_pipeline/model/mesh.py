@@ -1,6 +1,6 @@
 """Terrain meshes: two triangles per grid cell, simplification (a right-triangulated
 irregular network of the grid, or quadric decimation of its mesh), repair, and the
-vertical error of the simplified mesh against the full one.
+vertical error of the simplified mesh against the full one (model.mesh_error).
 
 World coordinates stay float64; a simplifier that works in float32 (pymartini,
 meshoptimizer, Open3D) only ever sees heights or coordinates with a local origin
@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .contacts import HeightGrid
+from .mesh_error import surface_at_nodes as surface_at_nodes
+from .mesh_error import vertical_error
 
 # The simplifiers `[terrain] simplifier` names (config.TerrainConfig).
 SIMPLIFIERS = ("rtin", "meshoptimizer", "fast-simplification", "open3d")
@@ -246,84 +248,6 @@ def repair(verts, tris):
             "flipped": int(down.sum()),
         },
     )
-
-
-def surface_at_nodes(u, w, z, tris, shape, chunk: int = 1 << 20):
-    """The height of a mesh over each node of a grid, as a vertical ray cast from above
-    would find it (the highest triangle over the node, edges included); NaN where no
-    triangle lies over it. The mesh's vertices at fractional node coordinates (u, w)
-    (HeightGrid.grid_coords) and heights z.
-
-    Exact in float64 and vectorised: each triangle is cut by the grid rows it crosses,
-    each cut gives the nodes of that row inside the triangle, and each node takes the
-    height of the triangle's plane there (``chunk`` nodes at a time).
-    """
-    ny, nx = shape
-    out = np.full(ny * nx, -np.inf)
-    t = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-    if len(t) == 0:
-        return np.full(shape, np.nan)
-    tu, tw, tz = u[t], w[t], z[t]
-    d1u, d1w, dz1 = tu[:, 1] - tu[:, 0], tw[:, 1] - tw[:, 0], tz[:, 1] - tz[:, 0]
-    d2u, d2w, dz2 = tu[:, 2] - tu[:, 0], tw[:, 2] - tw[:, 0], tz[:, 2] - tz[:, 0]
-    det = d1u * d2w - d2u * d1w
-    # A triangle seen edge-on from above (det 0) hides nothing its neighbours do not.
-    seen = np.abs(det) > 1e-12
-    det = np.where(seen, det, 1.0)
-    # Its plane z = a + b u + c w.
-    b = (dz1 * d2w - dz2 * d1w) / det
-    c = (d1u * dz2 - d2u * dz1) / det
-    a = tz[:, 0] - b * tu[:, 0] - c * tw[:, 0]
-    eps = 1e-9
-    j0 = np.maximum(np.ceil(tw.min(axis=1) - eps), 0).astype(np.int64)
-    j1 = np.minimum(np.floor(tw.max(axis=1) + eps), ny - 1).astype(np.int64)
-    rows = np.where(seen, np.maximum(j1 - j0 + 1, 0), 0)
-    cut = np.repeat(np.arange(len(t)), rows)  # one cut per (triangle, row crossed)
-    row = j0[cut] + (np.arange(cut.size) - np.repeat(np.cumsum(rows) - rows, rows))
-    lo = np.full(cut.size, np.inf)
-    hi = np.full(cut.size, -np.inf)
-    for p, q in ((0, 1), (1, 2), (2, 0)):
-        up, wp, uq, wq = tu[cut, p], tw[cut, p], tu[cut, q], tw[cut, q]
-        dw = wq - wp
-        level = np.abs(dw) < 1e-12
-        s = (row - wp) / np.where(level, 1.0, dw)
-        cross = ~level & (s >= -eps) & (s <= 1 + eps)
-        x = np.where(cross, up + np.clip(s, 0, 1) * (uq - up), np.nan)
-        lo, hi = np.fmin(lo, x), np.fmax(hi, x)
-        on = level & (np.abs(row - wp) <= eps)  # an edge along the row
-        lo = np.where(on, np.fmin(lo, np.minimum(up, uq)), lo)
-        hi = np.where(on, np.fmax(hi, np.maximum(up, uq)), hi)
-    i0 = np.maximum(np.ceil(lo - eps), 0)
-    i1 = np.minimum(np.floor(hi + eps), nx - 1)
-    n = np.where(np.isfinite(i0) & np.isfinite(i1), np.maximum(i1 - i0 + 1, 0), 0)
-    n = n.astype(np.int64)
-    i0 = np.where(n > 0, i0, 0).astype(np.int64)
-    live = np.flatnonzero(n)
-    ends = np.cumsum(n[live])
-    k0 = 0
-    while k0 < live.size:
-        base = ends[k0 - 1] if k0 else 0
-        k1 = max(int(np.searchsorted(ends, base + chunk, side="right")), k0 + 1)
-        k = live[k0:k1]
-        m = n[k]
-        pc = np.repeat(k, m)
-        ii = i0[pc] + (np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m))
-        jj = row[pc]
-        tt = cut[pc]
-        np.maximum.at(out, jj * nx + ii, a[tt] + b[tt] * ii + c[tt] * jj)
-        k0 = k1
-    out[np.isinf(out)] = np.nan
-    return out.reshape(shape)
-
-
-def vertical_error(grid: HeightGrid, verts_a, nodes_a, verts_b, tris_b):
-    """Vertical distance from each vertex of the full mesh of ``grid`` (``verts_a`` at
-    the nodes ``nodes_a``, flat indices, as :func:`grid_mesh` gives them) down to the
-    mesh (verts_b, tris_b), world coordinates; NaN where no triangle of it lies over
-    the vertex."""
-    u, w = grid.grid_coords(verts_b[:, 0], verts_b[:, 1])
-    z_b = surface_at_nodes(u, w, verts_b[:, 2], tris_b, grid.shape).ravel()[nodes_a]
-    return verts_a[:, 2] - z_b
 
 
 def _decimate(local, tris, fraction: float, method: str):

@@ -233,16 +233,7 @@ def run_model(
             timings["tiles_s"] = time.perf_counter() - t1
             planes = pd.concat([q.planes for q in parts], ignore_index=True)
             planes, gaps = bridge(planes, parts, cfg)
-            win = analysed_window(run, cfg, window)
-            if win is None:
-                win = known_stretch(planes, cloud)
-                warnings_win = [
-                    f"analysed window not set (--window, [analysis] window_l_m in "
-                    f"dataset.toml, [simulation] window_l_m): the longest stretch of known "
-                    f"ground, l in [{win[0]:.2f}, {win[1]:.2f}] m"
-                ]
-            else:
-                warnings_win = []
+            win, warnings_win = _window(run, cfg, window, planes, cloud)
             check_window(planes, win, cloud, cfg.terrain.plane_step_m)
             contacts = contacts_table(planes, parts, len(cfg.footprint.wheels_xy_m))
             mesh, warnings = mesh_summary(parts, cfg.terrain)
@@ -252,7 +243,6 @@ def run_model(
             for f in written:
                 f.result()
         timings["write_s"] = time.perf_counter() - t1
-        dems = [q.dem for q in parts]
         length = float(np.ptp(cloud.traj.l.to_numpy()))
         timings["total_s"] = time.perf_counter() - t0
         return out.finish(
@@ -262,27 +252,50 @@ def run_model(
             timings,
             warnings,
             window_l_m=list(win),
-            dem={
-                "tiles": len(dems),
-                "cell_m": p.cell_m,
-                "shapes": [list(d.heights.shape) for d in dems],
-                "cells": {
-                    k: sum(d.label_counts()[k] for d in dems) for k in dems[0].label_counts()
-                },
-                "returns_used": int(sum(q.n_points for q in parts)),
-            },
+            dem=dem_summary(parts, p.cell_m),
             mesh=mesh,
-            planes={
-                "count": int(len(planes)),
-                "valid": int(planes.valid.sum()),
-                "l_range_m": [float(planes.l.min()), float(planes.l.max())],
-                "bridged": int(np.count_nonzero(planes.bridged)),
-                "bridged_gaps": len(gaps),
-                "longest_bridged_gap_m": float(max(gaps, default=0.0)),
-                "bridge_max_m": cfg.terrain.bridge_max_m,
-            },
+            planes=planes_summary(planes, gaps, cfg.terrain.bridge_max_m),
             seconds_per_metre={k: v / max(length, 1e-9) for k, v in timings.items()},
         )
+
+
+def _window(run: RunDir, cfg: AamrConfig, window, planes: pd.DataFrame, cloud: Cloud):
+    """The analysed window (:func:`analysed_window`, else :func:`known_stretch`) and
+    the warning that says so where none was set."""
+    win = analysed_window(run, cfg, window)
+    if win is not None:
+        return win, []
+    win = known_stretch(planes, cloud)
+    return win, [
+        f"analysed window not set (--window, [analysis] window_l_m in "
+        f"dataset.toml, [simulation] window_l_m): the longest stretch of known "
+        f"ground, l in [{win[0]:.2f}, {win[1]:.2f}] m"
+    ]
+
+
+def dem_summary(parts, cell_m: float) -> dict:
+    """The manifest's record of the tiles' ground grids."""
+    dems = [q.dem for q in parts]
+    return {
+        "tiles": len(dems),
+        "cell_m": cell_m,
+        "shapes": [list(d.heights.shape) for d in dems],
+        "cells": {k: sum(d.label_counts()[k] for d in dems) for k in dems[0].label_counts()},
+        "returns_used": int(sum(q.n_points for q in parts)),
+    }
+
+
+def planes_summary(planes: pd.DataFrame, gaps: list[float], bridge_max_m: float) -> dict:
+    """The manifest's record of the planes and the occlusion gaps bridged under them."""
+    return {
+        "count": int(len(planes)),
+        "valid": int(planes.valid.sum()),
+        "l_range_m": [float(planes.l.min()), float(planes.l.max())],
+        "bridged": int(np.count_nonzero(planes.bridged)),
+        "bridged_gaps": len(gaps),
+        "longest_bridged_gap_m": float(max(gaps, default=0.0)),
+        "bridge_max_m": bridge_max_m,
+    }
 
 
 @dataclass
