@@ -75,7 +75,7 @@ def _window_sums(m: dict, sigma_cells: float, c: float | np.float32) -> dict:
     faster than scipy.ndimage.correlate1d); the x passes that share a y pass are added
     first. The sums are float32 (three times faster than float64): the moments are of
     offsets within a window and of heights about a reference near them
-    (:func:`_local_planes`), so the rounding stays below a micrometre.
+    (model.ground._local_planes), so the rounding stays below a micrometre.
     """
     cv2 = _cv2()
     k = [_kernel(sigma_cells, n).astype(np.float32) for n in range(3)]
