@@ -3,6 +3,8 @@ shape of Table 1 on the bundled sample."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -365,8 +367,8 @@ def test_constrained_gauss_newton_step_meets_the_kkt_conditions(solver):
     ("name", "prediction"),
     [("pfc-orientation", "dynamic"), ("pfc-stability", "dynamic"), ("pfc-stability", "static")],
 )
-def test_compiled_solve_equals_the_numpy_reference(monkeypatch, name, prediction):
-    """The compiled kernels (control.pfc_kernels) against the NumPy path (PFC.reference)
+def test_compiled_solve_equals_the_numpy_reference(name, prediction):
+    """The compiled kernels (control.pfc_kernels) against the NumPy path (kernels = "numpy")
     in the closed loop over a 25 degree roll step (the speed bound binding, the stroke
     nearly): the same coincident points, and the legs to rounding."""
     from aamr_pipeline.control.pfc import PFC
@@ -382,17 +384,16 @@ def test_compiled_solve_equals_the_numpy_reference(monkeypatch, name, prediction
     pfc.reset(ctx, np.array([0.6, 0.6]))
     for k, d in ((0, (0.6, 0.6)), (150, (0.5, 0.7)), (199, (0.75, 0.4)), (399, (0.6, 0.6))):
         got = pfc.problem(k, np.array(d))
-        pfc.reference = True
+        pfc.kernels = "numpy"
         want = pfc.problem(k, np.array(d))
-        pfc.reference = False
+        pfc.kernels = "compiled"
         for key in ("points", "starts", "lengths", "A"):
             assert np.array_equal(getattr(got, key), getattr(want, key)), key
         np.testing.assert_allclose(got.w_ref, want.w_ref, rtol=4e-16, atol=0)
         assert got.terrain.keys() == want.terrain.keys()
         assert all(np.array_equal(got.terrain[t], want.terrain[t]) for t in got.terrain)
     fast = simulate_one(name, ctx, plant, CFG.robot, ccfg)
-    monkeypatch.setattr(PFC, "reference", True)
-    ref = simulate_one(name, ctx, plant, CFG.robot, ccfg)
+    ref = simulate_one(name, replace(ctx, kernels="numpy"), plant, CFG.robot, ccfg)
     assert fast["coincident"] == ref["coincident"]
     for key in ("d1", "d2", "u1", "u2"):
         assert np.abs(fast[key] - ref[key]).max() <= 1e-9
@@ -516,7 +517,7 @@ def test_compiled_coincident_points_and_warm_start_equal_the_numpy_ones():
         )
         pfc.prev_u = rng.uniform(-0.1, 0.1, (pfc.N, 2))
         got = pfc.warm_start(prob)
-        pfc.reference = True
+        pfc.kernels = "numpy"
         want = pfc.warm_start(prob)
-        pfc.reference = False
+        pfc.kernels = "compiled"
         assert np.allclose(got, want, rtol=1e-13, atol=1e-16)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -52,6 +53,8 @@ class Context:
     x: np.ndarray | None = None  # (K,) planar path (E^I); integrated from l, yaw if absent
     y: np.ndarray | None = None
     contact: ContactConfig = field(default_factory=ContactConfig)  # the body on its tyres
+    # How the PFC solves its steps ([compute] kernels): "compiled" (numba) or "numpy".
+    kernels: Literal["compiled", "numpy"] = "compiled"
 
     def path_xy(self):
         """The planar path at the steps: (x, y) as given, else integrated from l and yaw."""
