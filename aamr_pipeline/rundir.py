@@ -182,7 +182,12 @@ class Stage:
 STAGES: dict[str, Stage] = {
     s.name: s
     for s in (
-        Stage("ingest", ("points.parquet", "trajectory.parquet", "cloud.ply"), (), ("ingest",)),
+        Stage(
+            "ingest",
+            ("points.parquet", "trajectory.parquet", "cloud.ply"),
+            (),
+            ("ingest", "compute"),
+        ),
         Stage(
             "model",
             (
@@ -193,13 +198,13 @@ STAGES: dict[str, Stage] = {
                 "planes.parquet",
             ),
             ("ingest/points.parquet", "ingest/trajectory.parquet", "ingest/manifest.json"),
-            ("terrain", "footprint", "simulation"),
+            ("terrain", "footprint", "simulation", "compute"),
         ),
         Stage(
             "simulate",
             ("timeseries.parquet", "summary.json"),
             ("ingest/trajectory.parquet", "ingest/manifest.json", "model/planes.parquet"),
-            ("robot", "simulation", "contact", "footprint", "controllers"),
+            ("robot", "simulation", "contact", "footprint", "compute", "controllers"),
         ),
         Stage(
             "report",
@@ -241,7 +246,7 @@ STAGES: dict[str, Stage] = {
                 "simulate/summary.json",
                 "simulate/manifest.json",
             ),
-            ("terrain", "export"),
+            ("terrain", "export", "compute"),
         ),
     )
 }

@@ -10,8 +10,8 @@ max cannot go faster), and how far its last planes lie from the default's (large
 |dh| in mm and |droll|, |dpitch| in degrees over the analysed window). The default runs
 first and last (its two medians show the host's drift within the run); the last but one
 variant makes every cheaper choice at once. The ground model runs the local planes'
-compiled kernels, as the replay's process does (model.ground.use_compiled_kernels); the
-second variant is the default on the NumPy path (the model stage's), the same planes.
+compiled kernels, as the replay's process does (model.ground.load_compiled_kernels); the
+second variant is the default on the NumPy path (`kernels = "numpy"`), the same planes.
 
 --quick: the default on both paths (compiled, NumPy), on the bundled sample cut down to the
 scans of a 2.5 m window (benchkit.quick_sample), its first 2 s of returns.
@@ -114,10 +114,15 @@ def main() -> None:
             f"  {'variant':<38} {'updates':>7} {'median':>7} {'p99':>7} {'RTF bound':>9}"
             f"  {'|dh| mm':>7} {'|droll|':>7} {'|dpitch|':>8}"
         )
-        ground.use_compiled_kernels()
+        ground.load_compiled_kernels()
         for name, t_over, g_over, reach in variants:
-            cfg = base.model_copy(update={"terrain": base.terrain.model_copy(update=t_over)})
-            ground.COMPILED = "NumPy" not in name
+            kernels = "numpy" if "NumPy" in name else "compiled"
+            cfg = base.model_copy(
+                update={
+                    "terrain": base.terrain.model_copy(update=t_over),
+                    "compute": base.compute.model_copy(update={"kernels": kernels}),
+                }
+            )
             took, og = feed(points, plan, cfg, g_over, reach, args.period)
             inside = (og.l >= window[0]) & (og.l <= window[1])
             planes = np.column_stack([og.h, np.degrees(og.roll), np.degrees(og.pitch)])[inside]

@@ -4,7 +4,7 @@ coincident points, same segments) under the same bounds (|u| <= u_max, the leg s
 the clearance band at every segment end, as hard constraints). Problems are taken every
 10th step of the PFC's own closed loop on the bundled sample; cost reached and time per
 solve are printed as ratios (PFC / IPOPT). Every step is also solved by the PFC's NumPy
-reference path (PFC.reference) on the same state: the whole step's time (problem, warm
+reference path (kernels = "numpy") on the same state: the whole step's time (problem, warm
 start, solve; median, 99th percentile) of both, their ratio, and how far apart the
 solutions are.
 
@@ -121,7 +121,7 @@ def main() -> None:
                     # The whole step (problem, warm start, solve) by the NumPy reference
                     # path, then by the compiled kernels, on the same state.
                     for reference in (True, False):
-                        pfc.reference = reference
+                        pfc.kernels = "numpy" if reference else "compiled"
                         t0 = time.perf_counter()
                         prob = pfc.problem(k, d)
                         u0 = pfc.warm_start(prob)

@@ -4,7 +4,7 @@ controller over the analysed window, and the per-step cost (controller + model
 step (median, 99th percentile) over three repeats, and against p-stability's controller
 time in the same process (this machine's timings drift by up to 2x between runs).
 Each repeat runs the PFCs twice, with the compiled kernels (control.pfc_kernels, the
-default) and with the NumPy reference path (PFC.reference, the implementation before
+default) and with the NumPy reference path (`[compute] kernels = "numpy"`, the implementation before
 them), and prints the two side by side with their ratio; the target (issue 16): median
 <= 0.25 ms, p99 <= 1 ms per step on a quiet machine.
 
@@ -16,12 +16,10 @@ Usage: python bench/bench_simulate.py [--quick] [--work DIR]
 from __future__ import annotations
 
 import time
-from unittest import mock
 
 from benchkit import QUICK_WINDOW, parser, prepared, work_dir
 
 from aamr_pipeline.config import load_named
-from aamr_pipeline.control.pfc import PFC
 from aamr_pipeline.robot.model import pose, static_wrench, tipover_angles
 from aamr_pipeline.simulate.run import run_simulate
 
@@ -49,11 +47,13 @@ def main() -> None:
                 f"{s['solve_s_max'] * 1e3:.3f} ms"
             )
         pfcs = ("pfc-orientation", "pfc-stability")
+        numpy = cfg.model_copy(
+            update={"compute": cfg.compute.model_copy(update={"kernels": "numpy"})}
+        )
         for rep in range(1 if args.quick else 3):
             c = run_simulate(run, cfg, ccfg, ["p-stability", *pfcs], window=window)
             c = c["controllers"]
-            with mock.patch.object(PFC, "reference", True):
-                ref = run_simulate(run, cfg, ccfg, list(pfcs), window=window)["controllers"]
+            ref = run_simulate(run, numpy, ccfg, list(pfcs), window=window)["controllers"]
             base = c["p-stability"]["solve_s_median"]
             print(
                 f"  repeat {rep + 1}: "

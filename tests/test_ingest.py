@@ -522,10 +522,14 @@ def test_the_compiled_core_equals_the_numpy_core_field_by_field(seed):
 
 
 def test_ingest_with_the_compiled_core_writes_the_same_cloud(tmp_path):
-    """`[ingest] compiled_core = true`: the bundled sample's points.parquet holds the
-    same rows as with the NumPy core (coordinates and times to 1e-9, the rest exactly)."""
-    fast = CFG.model_copy(update={"ingest": CFG.ingest.model_copy(update={"compiled_core": True})})
-    run_ingest(BUNDLED, tmp_path / "numpy", CFG, IngestOptions())
+    """`[compute] kernels = "compiled"`: the bundled sample's points.parquet holds the
+    same rows as with the NumPy core (`"numpy"`; coordinates and times to 1e-9, the rest
+    exactly)."""
+    fast = CFG.model_copy(
+        update={"compute": CFG.compute.model_copy(update={"kernels": "compiled"})}
+    )
+    ref = CFG.model_copy(update={"compute": CFG.compute.model_copy(update={"kernels": "numpy"})})
+    run_ingest(BUNDLED, tmp_path / "numpy", ref, IngestOptions())
     run_ingest(BUNDLED, tmp_path / "compiled", fast, IngestOptions())
     a = pd.read_parquet(tmp_path / "numpy" / "ingest" / "points.parquet")
     b = pd.read_parquet(tmp_path / "compiled" / "ingest" / "points.parquet")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -221,7 +222,7 @@ def test_the_local_planes_on_packed_bands_equal_a_least_squares_fit_cell_by_cell
     assert worst[0] <= 1e-5 and worst[1] <= 1e-5 and worst[2] <= 2e-6
 
 
-def test_the_compiled_estimator_equals_the_numpy_one_to_the_last_bit(monkeypatch):
+def test_the_compiled_estimator_equals_the_numpy_one_to_the_last_bit():
     """The whole estimator (scan lines levelled, bands per line group, grass rejected,
     twicing) with the local planes' moments and solve compiled, and with NumPy's: the
     same heights, bit for bit, on a sloping, wavy ground with lifted lines and grass."""
@@ -238,8 +239,8 @@ def test_the_compiled_estimator_equals_the_numpy_one_to_the_last_bit(monkeypatch
     p = GroundParams(fit_band_lines=100)
     out = {}
     for compiled in (True, False):
-        monkeypatch.setattr(ground, "COMPILED", compiled)
-        out[compiled] = build_dem(x, y, z, x0, y0, shape, p, line).heights
+        kernels = "compiled" if compiled else "numpy"
+        out[compiled] = build_dem(x, y, z, x0, y0, shape, replace(p, kernels=kernels), line).heights
     assert np.isfinite(out[True]).mean() > 0.6
     np.testing.assert_array_equal(out[True], out[False])
 

@@ -42,6 +42,8 @@ from .robot import (
 )
 from .sensors import InsConfig, LaserConfig, VehicleConfig, VehicleSensorsConfig
 from .stages import (
+    KERNELS,
+    ComputeConfig,
     ExportConfig,
     IngestConfig,
     SimulationConfig,
@@ -50,6 +52,7 @@ from .stages import (
 
 __all__ = [
     "CONFIG_DIR",
+    "KERNELS",
     "CONTACT_MODELS",
     "DEFAULT_FILES",
     "MAX_TOML_BYTES",
@@ -57,6 +60,7 @@ __all__ = [
     "PER_MODE_KEYS",
     "AamrConfig",
     "Angles3",
+    "ComputeConfig",
     "ConfigError",
     "ContactConfig",
     "ControllersConfig",

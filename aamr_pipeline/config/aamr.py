@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
+from typing import Any
+
 from pydantic import model_validator
 
 from .base import _Model
 from .robot import ContactConfig, FootprintConfig, RobotConfig, TyresConfig
-from .stages import ExportConfig, IngestConfig, SimulationConfig, TerrainConfig
+from .stages import ComputeConfig, ExportConfig, IngestConfig, SimulationConfig, TerrainConfig
 
 
 class AamrConfig(_Model):
@@ -20,6 +23,31 @@ class AamrConfig(_Model):
     simulation: SimulationConfig = SimulationConfig()
     ingest: IngestConfig = IngestConfig()
     export: ExportConfig = ExportConfig()
+    compute: ComputeConfig = ComputeConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _deprecated_keys(cls, data: Any) -> Any:
+        """``[ingest] compiled_core`` (deprecated) read as ``[compute] kernels`` (true:
+        "compiled", false: "numpy"), unless [compute] sets kernels itself."""
+        ingest = data.get("ingest") if isinstance(data, dict) else None
+        if not isinstance(ingest, dict) or "compiled_core" not in ingest:
+            return data
+        ingest = dict(ingest)
+        old = ingest.pop("compiled_core")
+        compute = data.get("compute")
+        compute = dict(compute) if isinstance(compute, dict) else {}
+        warnings.warn(
+            "ingest.compiled_core is deprecated: set [compute] kernels "
+            '("compiled" or "numpy") instead',
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        if isinstance(old, bool):
+            compute.setdefault("kernels", "compiled" if old else "numpy")
+        else:
+            ingest["compiled_core"] = old  # refused as it was: not a boolean
+        return {**data, "ingest": ingest, "compute": compute}
 
     @model_validator(mode="after")
     def _check(self) -> AamrConfig:

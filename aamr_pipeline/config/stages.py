@@ -1,5 +1,5 @@
 """The stages' sections of `configs/aamr.toml`: the terrain model, the simulation,
-the ingest and the export."""
+the ingest, the export, and how they compute (``[compute]``)."""
 
 from __future__ import annotations
 
@@ -77,9 +77,6 @@ class IngestConfig(_Model):
     min_down_share: float = Field(0.01, ge=0.0, le=1.0)
     # ... and turning faster than this between two records is an attitude jump, refused.
     max_rate_deg_s: float = Field(360.0, gt=0.0, le=100000.0)
-    # The registration core compiled (numba) instead of NumPy: 3 times faster, but
-    # loading it costs about half a second a command (ingest.register_kernels).
-    compiled_core: bool = False
 
 
 class ExportConfig(_Model):
@@ -122,3 +119,21 @@ class ExportConfig(_Model):
         if self.obstacle_top_m <= self.obstacle_base_m:
             raise ValueError("obstacle_top_m must be above obstacle_base_m")
         return self
+
+
+KERNELS = ("compiled", "numpy")
+
+
+class ComputeConfig(_Model):
+    """``[compute]``: which of two implementations with the same results every stage and
+    the replay runs. ``kernels = "compiled"`` (the default): the numba-compiled kernels,
+    compiled once per machine and loaded from numba's cache (about half a second a
+    command): ingest's registration core (ingest.register_kernels, 3 times the NumPy
+    core's speed), the ground model's local planes (model.ground_kernels; the model
+    stage, the export's classes and the replay's ground model) and the PFC's step
+    (control.pfc_kernels). ``"numpy"``: the NumPy code they are tested against, the
+    reference: the same points, the same grids to the last bit, the PFC's legs equal to
+    rounding. Replaces ``[ingest] compiled_core``, still read (deprecated): true is
+    ``kernels = "compiled"``, false ``"numpy"``."""
+
+    kernels: Literal["compiled", "numpy"] = "compiled"

@@ -117,6 +117,8 @@ def register_scans(
     out: StageWriter,
     progress,
     gap_rule: str = "",
+    *,
+    compiled: bool,
 ):
     """Every block of scans registered and written to points.parquet and cloud.ply;
     the outcome checked before the cloud is complete. A block is written on a second
@@ -146,7 +148,7 @@ def register_scans(
                     check_step(src, block)
                 tally.order(block.stamps)
                 t0 = time.perf_counter()
-                r = register_block(block, reg, compiled=icfg.compiled_core)
+                r = register_block(block, reg, compiled=compiled)
                 tally.core_s += time.perf_counter() - t0
                 tally.add(len(block), r)
                 tally.look(r, reg, vehicle_box(src))
@@ -367,7 +369,8 @@ def _ingest_sources(src: Sources, run_dir, cfg: AamrConfig, opts, progress, t0: 
     reg = registration(src, nav, cfg.ingest, opts)
     with RunDir(run_dir).writer("ingest") as out:
         t1 = time.perf_counter()
-        tally = register_scans(src, reg, cfg.ingest, out, progress, nav.gap_rule)
+        compiled = cfg.compute.kernels == "compiled"  # [compute] kernels
+        tally = register_scans(src, reg, cfg.ingest, out, progress, nav.gap_rule, compiled=compiled)
         timings |= {"laser_s": time.perf_counter() - t1, "core_s": tally.core_s}
         out.table("trajectory.parquet", trajectory_table(nav, src, cfg.ingest))
         total = time.perf_counter() - t0

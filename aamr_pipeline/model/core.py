@@ -43,6 +43,7 @@ def ground_params(cfg: AamrConfig, reject: bool = True) -> GroundParams:
         fit_band_lines=t.fit_band_lines,
         level_lines=t.level_scan_lines,
         level_highpass_lines=t.level_highpass_lines,
+        kernels=cfg.compute.kernels,
     )
 
 

@@ -37,14 +37,6 @@ from scipy import ndimage
 
 from .contacts import HeightGrid
 
-# The local planes' moments and solve compiled (model.ground_kernels, numba), the same
-# to the last bit, or NumPy's (the reference, the default). The model stage keeps NumPy:
-# there the local planes are a small part of a grid, and loading numba in a command that
-# has not loaded it would cost more than it saves (`aamr model` of the bundled sample
-# took 1.43x as long). The replay's ground model, which redoes grids many times a second,
-# turns them on (use_compiled_kernels).
-COMPILED = False
-
 # Cell labels in the `label` layer.
 EMPTY, GROUND, FILLED, REJECTED_ABOVE, REJECTED_STEP, UNVERIFIED = 0, 1, 2, 3, 4, 5
 LABEL_NAMES = {
@@ -84,6 +76,12 @@ class GroundParams:
     level_sigma_cells: float = 3.0
     level_iterations: int = 3
     level_highpass_lines: float = 3.0  # keep the line-to-line part of the offsets
+    # The local planes' moments and solve compiled (model.ground_kernels, numba), the
+    # same to the last bit, or "numpy" (the reference) ([compute] kernels). Loading numba
+    # in a command that has not loaded it costs more than the compiled planes save on
+    # one grid (`aamr model` of the bundled sample alone took 1.43x as long); the
+    # replay's ground model, which redoes grids many times a second, gains.
+    kernels: str = "compiled"
 
 
 @dataclass
@@ -539,14 +537,14 @@ def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams, compiled=N
     enough returns only. Returns (a, b, c), flat over the packed bands, NaN where the
     window's Gaussian-weighted count of returns is below ``fit_min_weight`` (a return
     at the centre counts 1), where they do not span a plane and off the bands' own
-    rows. ``compiled`` (default :data:`COMPILED`): the moments and the solve in
+    rows. ``compiled`` (default: ``p.kernels`` is "compiled"): the moments and the solve in
     model.ground_kernels (numba), the same to the last bit; False: the NumPy reference.
     """
 
     # Heights about a reference within the returns' range: the window sums are float32.
     z_ref = 0.5 * (float(np.min(z)) + float(np.max(z))) if z.size else 0.0
     z = z - z_ref
-    if COMPILED if compiled is None else compiled:
+    if p.kernels == "compiled" if compiled is None else compiled:
         from .ground_kernels import moments, plane_solve
 
         sums = moments(pidx, dx, dy, z, w, bands.core.size)
@@ -599,14 +597,12 @@ def _local_planes(bands: _Bands, pidx, dx, dy, z, w, p: GroundParams, compiled=N
     return a, b, c
 
 
-def use_compiled_kernels() -> None:
-    """The local planes' moments and solve compiled from now on in this process
-    (:data:`COMPILED`), loaded now (from numba's cache, or compiled once) so that the
-    first grid does not pay for it: the replay's ground model, before its loop starts."""
-    global COMPILED
+def load_compiled_kernels() -> None:
+    """The local planes' compiled moments and solve (``kernels = "compiled"``) loaded
+    now (from numba's cache, or compiled once) so that the first grid does not pay for
+    it: the replay's ground model, before its loop starts."""
     from .ground_kernels import moments, plane_solve
 
-    COMPILED = True
     one = np.zeros(1)
     moments(np.zeros(1, dtype=np.int64), one, one, one, one, 1)
     f = np.zeros(1, dtype=np.float32)

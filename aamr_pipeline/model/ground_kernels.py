@@ -5,8 +5,8 @@ model.ground's NumPy code (nine weighted bincounts, then the cofactor solve over
 cells with enough returns) written out return by return and cell by cell, with the same
 operations in the same order and without fast-math: the sums and the planes equal the
 NumPy path's to the last bit (tests/test_model.py compares them), which stays the
-reference and the model stage's default (``model.ground.COMPILED``; the replay's ground
-model turns them on). The NumPy path makes some twenty temporaries of every return or
+reference (``[compute] kernels = "numpy"``, model.ground.GroundParams.kernels). The
+NumPy path makes some twenty temporaries of every return or
 cell per call.
 
 Compiled on first use and cached on disk (numba's cache, beside this file or under

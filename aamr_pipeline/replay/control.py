@@ -137,6 +137,7 @@ def online_context(t, l, x, y, yaw, cfg) -> OnlineContext:
         x=x,
         y=y,
         contact=cfg.contact,
+        kernels=cfg.compute.kernels,
     )
     ctx.path_terms = path_derivatives(x, y, np.unwrap(yaw), ctx.T, cfg.contact.path_window_s)
     return ctx

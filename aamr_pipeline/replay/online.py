@@ -78,6 +78,7 @@ class OnlineRegistration:
 
     reg: Registration
     keep: int = 4096
+    compiled: bool = True  # ingest's compiled core ([compute] kernels), else NumPy's
 
     def __post_init__(self) -> None:
         # The poses received, in arrays of twice ``keep`` rows: appended in place, the
@@ -117,11 +118,14 @@ class OnlineRegistration:
         if t_w.size == 1:  # one pose: an interval of none (every beam off it)
             t_w, p, q = np.repeat(t_w, 2), np.repeat(p, 2, axis=0), np.repeat(q, 2, axis=0)
         reg = replace(self.reg, pose_t=t_w.copy(), interp=PoseInterpolator(p, q))
-        return register_block(block, reg, compiled=True)
+        return register_block(block, reg, compiled=self.compiled)
 
     def warm_up(self) -> None:
         """The compiled core loaded (one beam registered on two poses, the result
-        discarded) before the loop's first timed scan, as a robot does when it starts."""
+        discarded) before the loop's first timed scan, as a robot does when it starts
+        (nothing to load for the NumPy core)."""
+        if not self.compiled:
+            return
         one = np.ones(1)
         block = ScanBlock(
             stamps=np.zeros(1),

@@ -188,7 +188,7 @@ class Replay:
         # row of int32 a step (68 bytes; a list of ints a step had been 120).
         self.coincident = np.full((K, ccfg.pfc.max_points + 1), -1, dtype=np.int32)
         self.body = BodyState(T, cfg.contact)
-        self.online = OnlineRegistration(self.reg)
+        self.online = OnlineRegistration(self.reg, compiled=cfg.compute.kernels == "compiled")
         horizon = max(ccfg.pfc.horizon_orientation_s, ccfg.pfc.horizon_stability_s)
         self.N = int(round(horizon / T))
         latency = ground_update_s if ground_latency_s is None else ground_latency_s

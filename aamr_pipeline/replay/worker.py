@@ -151,12 +151,13 @@ def serve(fd: int) -> None:
     _lower_priority()
     conn = Connection(fd)
     try:
-        from ..model.ground import use_compiled_kernels
+        from ..model.ground import load_compiled_kernels
         from .ground import OnlineGround
 
         plan, cfg, reach_m, with_dem, index, count = conn.recv()
         ground = OnlineGround(plan, cfg, reach_m=reach_m)
-        use_compiled_kernels()  # loaded before the loop starts, not in its first update
+        if ground.p.kernels == "compiled":  # loaded before the loop, not in its first update
+            load_compiled_kernels()
         extra_s = float(os.environ.get(DELAY_ENV) or 0.0)
         conn.send(("ready", ground.l.size))
         inbox = _drained(conn)

@@ -255,6 +255,7 @@ def make_context(t_grid, terrain: Terrain, cfg: AamrConfig) -> Context:
         x=seen["x"],
         y=seen["y"],
         contact=cfg.contact,
+        kernels=cfg.compute.kernels,
     )
 
 
