@@ -102,39 +102,8 @@ def tyre_modes(robot, footprint, tyres) -> TyreModes:
     G = np.diag([0.0, mgh, mgh])
     Mq = np.diag([M, I[0] + M * h * h, I[1] + M * h * h])
     Kp = K - G
-    modes = {}
-    for j, name in enumerate(MODES):
-        if Kp[j, j] <= 0.0:
-            raise TyreError(
-                f"tyres.stiffness_n_m: the body tips over at rest in {name}: the tyres' "
-                f"{name} stiffness {K[j, j]:.4g} N m/rad is not more than gravity's "
-                f"M g h* = {mgh:.4g} N m/rad (stiffer tyres or wheels further apart)"
-            )
-        w = math.sqrt(Kp[j, j] / Mq[j, j])
-        zeta = C[j, j] / (2.0 * math.sqrt(Kp[j, j] * Mq[j, j]))
-        if not 0.0 < zeta < 1.0:
-            raise TyreError(
-                f"tyres.damping_n_s_m: the {name} mode's damping ratio is {zeta:.3g}; "
-                "the contact model needs an underdamped mode (0 < ratio < 1)"
-            )
-        modes[name] = Mode(w / (2.0 * math.pi), zeta, K[j, j] / Kp[j, j], G[j, j] / K[j, j])
-    # Static loads on level ground: K d = (M g, 0, 0), F_i = k_i a_i . d.
-    d = np.linalg.solve(K, np.array([M * G_N_KG, 0.0, 0.0]))
-    loads = k * (a @ d)
-    if (loads <= 0.0).any():
-        i = int(np.argmin(loads))
-        raise TyreError(
-            f"footprint.wheels_xy_m: wheel {i} at {xy[i].tolist()} carries no load at rest "
-            "(the centre of mass is outside the wheels' support)"
-        )
-    defl = loads / k
-    R = float(tyres.unloaded_radius_m)
-    if (defl >= R).any():
-        raise TyreError(
-            f"tyres.stiffness_n_m: a static deflection of {defl.max():.3g} m reaches the "
-            f"unloaded radius {R:g} m (the tyre is flat)"
-        )
-    patch = float(np.mean(2.0 * np.sqrt(2.0 * R * defl)))
+    modes = _modes(K, C, G, Mq, mgh)
+    loads, defl, patch = _static_contact(K, k, a, xy, M, float(tyres.unloaded_radius_m))
     s = 1.0 / np.sqrt(np.diag(Mq))
     coupled = np.sort(np.sqrt(np.clip(np.linalg.eigvalsh(s[:, None] * Kp * s[None, :]), 0, None)))
     dk = np.sqrt(np.diag(Kp))
@@ -159,6 +128,54 @@ def tyre_modes(robot, footprint, tyres) -> TyreModes:
 
 def _rows(A) -> tuple:
     return tuple(tuple(float(v) for v in row) for row in A)
+
+
+def _modes(K, C, G, Mq, mgh: float) -> dict[str, Mode]:
+    """Each mode's frequency, damping ratio, static gain and gravity's share from the
+    diagonal of the stiffness K, damping C, gravity G and mass Mq; :class:`TyreError`
+    where the body tips over at rest (K_jj - M g h* <= 0) or a mode is not underdamped."""
+    Kp = K - G
+    modes = {}
+    for j, name in enumerate(MODES):
+        if Kp[j, j] <= 0.0:
+            raise TyreError(
+                f"tyres.stiffness_n_m: the body tips over at rest in {name}: the tyres' "
+                f"{name} stiffness {K[j, j]:.4g} N m/rad is not more than gravity's "
+                f"M g h* = {mgh:.4g} N m/rad (stiffer tyres or wheels further apart)"
+            )
+        w = math.sqrt(Kp[j, j] / Mq[j, j])
+        zeta = C[j, j] / (2.0 * math.sqrt(Kp[j, j] * Mq[j, j]))
+        if not 0.0 < zeta < 1.0:
+            raise TyreError(
+                f"tyres.damping_n_s_m: the {name} mode's damping ratio is {zeta:.3g}; "
+                "the contact model needs an underdamped mode (0 < ratio < 1)"
+            )
+        modes[name] = Mode(w / (2.0 * math.pi), zeta, K[j, j] / Kp[j, j], G[j, j] / K[j, j])
+    return modes
+
+
+def _static_contact(K, k, a, xy, M: float, R: float):
+    """(loads N, deflections m, patch m) of the wheels at rest on level ground: K d =
+    (M g, 0, 0), F_i = k_i a_i . d, the patch the mean chord 2 sqrt(2 R defl) of the
+    tyres of unloaded radius R; :class:`TyreError` where a wheel carries no load or a
+    tyre is flat."""
+    # Static loads on level ground: K d = (M g, 0, 0), F_i = k_i a_i . d.
+    d = np.linalg.solve(K, np.array([M * G_N_KG, 0.0, 0.0]))
+    loads = k * (a @ d)
+    if (loads <= 0.0).any():
+        i = int(np.argmin(loads))
+        raise TyreError(
+            f"footprint.wheels_xy_m: wheel {i} at {xy[i].tolist()} carries no load at rest "
+            "(the centre of mass is outside the wheels' support)"
+        )
+    defl = loads / k
+    if (defl >= R).any():
+        raise TyreError(
+            f"tyres.stiffness_n_m: a static deflection of {defl.max():.3g} m reaches the "
+            f"unloaded radius {R:g} m (the tyre is flat)"
+        )
+    patch = float(np.mean(2.0 * np.sqrt(2.0 * R * defl)))
+    return loads, defl, patch
 
 
 def describe(tm: TyreModes) -> list[str]:
