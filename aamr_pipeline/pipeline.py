@@ -31,6 +31,7 @@ from .cores import share as cores_share
 from .errors import AamrError, ConfigError, DataError
 from .io import atomic_path, sweep_stale
 from .preflight import dataset_folder
+from .results import PipelineResult, StageRun
 from .rundir import ORDER, RunDir, fingerprint, stage_config
 
 
@@ -74,7 +75,7 @@ def run_pipeline(
     progress=None,
     export: bool = False,
     crs: str | None = None,
-) -> dict:
+) -> PipelineResult:
     """All stages on one dataset; returns what ran, what was skipped, timings, Table 1.
     ``export``: the export stage too (RUN/export/, in ``crs`` or ``[export] crs``).
 
@@ -101,13 +102,13 @@ def run_pipeline(
             funcs["export"] = lambda: _stage("export").run_export(root, cfg, crs=crs)
         status = _run_stages(rd, dataset, cfg, ccfg, force, funcs, progress, crs)
         summary = rd.read_json("simulate/summary.json")
-    return {
-        "dataset": str(dataset),
-        "run": str(root),
-        "stages": status,
-        "controllers": summary["controllers"],
-        "compare_with_paper": summary.get("compare_with_paper") is True,
-    }
+    return PipelineResult(
+        dataset=str(dataset),
+        run=str(root),
+        stages={stage: StageRun(**s) for stage, s in status.items()},
+        controllers=summary["controllers"],
+        compare_with_paper=summary.get("compare_with_paper") is True,
+    )
 
 
 def _stage(name: str):
@@ -169,7 +170,7 @@ def _task(
     try:
         cfg = AamrConfig.model_validate(cfg_plain)
         ccfg = ControllersConfig.model_validate(ccfg_plain)
-        out = run_pipeline(dataset, run, cfg, ccfg, force, export=export, crs=crs)
+        out = run_pipeline(dataset, run, cfg, ccfg, force, export=export, crs=crs).to_dict()
         out.update(status="ok", error="", seconds=time.perf_counter() - t0)
         return out
     except AamrError as err:

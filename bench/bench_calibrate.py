@@ -57,9 +57,9 @@ def draw(seed: int) -> dict:
 def errors(ds: Path, out: Path, measure: str = "plane", **opts) -> tuple[list, dict]:
     r = run_calibrate(ds, load_named("aamr"), CalibrationOptions(measure=measure, **opts), out=out)
     truth = json.loads((ds / "truth" / "calibration.json").read_text())["true"]
-    est = [r["time_offset_s"]["value"], *r["mount_rpy_deg"]["value"], *r["mount_xyz_m"]["value"]]
-    ok = [r["time_offset_s"]["constrained"], *r["mount_rpy_deg"]["constrained"]]
-    ok += r["mount_xyz_m"]["constrained"]
+    est = [r.time_offset_s["value"], *r.mount_rpy_deg["value"], *r.mount_xyz_m["value"]]
+    ok = [r.time_offset_s["constrained"], *r.mount_rpy_deg["constrained"]]
+    ok += r.mount_xyz_m["constrained"]
     tru = [truth["time_offset_s"], *truth["mount_rpy_deg"], *truth["mount_xyz_m"]]
     row = [(e - t) * f if c else None for e, t, c, (_, f) in zip(est, tru, ok, UNITS, strict=True)]
     return row, r
@@ -91,8 +91,8 @@ def main() -> None:
                     print(f"seed {seed}: {err}")
                     continue
                 rows.append((seed, noise, row, r))
-                t = r["timings"]["total_s"]
-                m = r["measure"]
+                t = r.timings["total_s"]
+                m = r.measure
                 print(
                     f"seed {seed} noise {int(noise)}: "
                     + " ".join(f"{n}={fmt(v)}" for (n, _), v in zip(UNITS, row, strict=True))
@@ -131,9 +131,9 @@ def main() -> None:
             meta = json.loads((ds / "truth" / "meta.json").read_text())["summary"]
             print(
                 f"speed: {meta['duration_s']:.1f} s of log, {meta['scans']} scans: "
-                f"calibrated in {wall:.1f} s (load {r['timings']['load_s']:.1f} s, "
-                f"estimate {r['timings']['estimate_s']:.1f} s, figures "
-                f"{r['timings']['figures_s']:.1f} s)",
+                f"calibrated in {wall:.1f} s (load {r.timings['load_s']:.1f} s, "
+                f"estimate {r.timings['estimate_s']:.1f} s, figures "
+                f"{r.timings['figures_s']:.1f} s)",
                 flush=True,
             )
         except Exception as err:

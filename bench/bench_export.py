@@ -29,7 +29,7 @@ import json, sys
 from aamr_pipeline.memory import peak_rss_mb
 from aamr_pipeline.config import load_named
 from aamr_pipeline.export.run import run_export
-m = run_export(sys.argv[1], load_named("aamr"), to=sys.argv[2])
+m = run_export(sys.argv[1], load_named("aamr"), to=sys.argv[2]).to_dict()
 m["peak_rss_mb"] = peak_rss_mb()
 print(json.dumps({k: m[k] for k in ("timings", "bytes", "counts", "peak_rss_mb")}))
 """

@@ -58,8 +58,8 @@ t0 = time.perf_counter()
 m = run_ingest(sys.argv[1], sys.argv[2], load_named("aamr"))
 wall = time.perf_counter() - t0
 rss = peak_rss_mb()
-print(json.dumps({"wall_s": wall, "peak_rss_mb": rss, "points": m["counts"]["points"],
-                  "core_s": m["timings"]["core_s"]}))
+print(json.dumps({"wall_s": wall, "peak_rss_mb": rss, "points": m.counts["points"],
+                  "core_s": m.timings["core_s"]}))
 """
 
 

@@ -61,7 +61,7 @@ def main() -> None:
     with work_dir(args.work) as tmp:
         run = prepared(tmp / "run", cfg, quick=args.quick)
         ref = run_simulate(run, cfg, base, ["std", "p-orientation", "p-stability"], window=window)
-        ref = ref["controllers"]
+        ref = ref.controllers
         print(
             f"std: roll max {ref['std']['roll_max_deg']:.2f} deg, beta min "
             f"{ref['std']['beta_min_deg']:.2f} deg; p-orientation roll max "
@@ -77,12 +77,12 @@ def main() -> None:
             c = _with(
                 base, coincident_policy=pol, uniform_points=nu, max_points=cap, min_spacing_s=sp
             )
-            o = run_simulate(run, cfg, c, pfcs, window=window)["controllers"]
+            o = run_simulate(run, cfg, c, pfcs, window=window).controllers
             print(f"{pol:<16} {nu:>4} {cap:>4} {sp:>7.2f} | {_row(o, ref)}")
         print(f"\n{'height scale m':>14} {'prediction':>18} | (columns as above)")
         for hs, pred in scales:
             c = _with(base, height_scale_m=hs, stability_prediction=pred)
-            o = run_simulate(run, cfg, c, pfcs, window=window)["controllers"]
+            o = run_simulate(run, cfg, c, pfcs, window=window).controllers
             print(f"{hs:>14.2f} {pred:>18} | {_row(o, ref)}")
 
 

@@ -42,7 +42,7 @@ n = None if sys.argv[8] == "auto" else int(sys.argv[8])
 s = run_replay(sys.argv[1], sys.argv[2], load_named("aamr"), load_named("controllers"),
                sys.argv[4], rate=rate, record=sys.argv[7] == "record",
                realtime=sys.argv[6] == "fifo", ground_processes=n)
-print(json.dumps(s))
+print(json.dumps(s.to_dict()))
 """
 
 

@@ -36,8 +36,8 @@ if sys.argv[3] == "rosbags":
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
 m = run_ingest(sys.argv[1], sys.argv[2], load_named("aamr"))
-print(json.dumps({"points": m["counts"]["points"], "timings": m["timings"],
-                  "rate": m["throughput"]["end_to_end_points_per_s"]}))
+print(json.dumps({"points": m.counts["points"], "timings": m.timings,
+                  "rate": m.throughput["end_to_end_points_per_s"]}))
 """
 
 

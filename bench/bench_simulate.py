@@ -35,13 +35,13 @@ def main() -> None:
         t0 = time.perf_counter()
         out = run_simulate(run, cfg, ccfg, window=window)
         wall = time.perf_counter() - t0
-        steps = out["steps"]
+        steps = out.steps
         print(
-            f"simulate all controllers over l in {out['window_l_m']} m: "
-            f"{steps} steps of {out['step_s'] * 1e3:.0f} ms, {wall:.2f} s in all"
+            f"simulate all controllers over l in {out.window_l_m} m: "
+            f"{steps} steps of {out.step_s * 1e3:.0f} ms, {wall:.2f} s in all"
         )
-        for name, s in out["controllers"].items():
-            per = out["timings"][f"{name}_s"] / steps
+        for name, s in out.controllers.items():
+            per = out.timings[f"{name}_s"] / steps
             print(
                 f"  {name:<14} {per * 1e3:7.3f} ms per step ({per / 0.02:.4f} x the 20 ms "
                 f"budget); controller alone mean {s['solve_s_mean'] * 1e3:.3f} ms, median "
@@ -51,9 +51,9 @@ def main() -> None:
         pfcs = ("pfc-orientation", "pfc-stability")
         for rep in range(1 if args.quick else 3):
             c = run_simulate(run, cfg, ccfg, ["p-stability", *pfcs], window=window)
-            c = c["controllers"]
+            c = c.controllers
             with mock.patch.object(PFC, "reference", True):
-                ref = run_simulate(run, cfg, ccfg, list(pfcs), window=window)["controllers"]
+                ref = run_simulate(run, cfg, ccfg, list(pfcs), window=window).controllers
             base = c["p-stability"]["solve_s_median"]
             print(
                 f"  repeat {rep + 1}: "

@@ -78,7 +78,7 @@ def main() -> None:
         run = prepared(tmp / "run", cfg, dataset, quick=args.quick)
         rd = RunDir(run)
         for plant in ("estimate", "truth"):
-            out = run_simulate(run, cfg, ccfg, plant=plant, window=window)["controllers"]
+            out = run_simulate(run, cfg, ccfg, plant=plant, window=window).controllers
             # The plant's terrain as the simulator rode it (enveloped by the tyres).
             chosen = load_terrain(rd, cfg, Options.checked(plant=plant, window=window))
             ts = rd.read_table("simulate/timeseries.parquet")

@@ -35,8 +35,8 @@ s = run_synth(Path(sys.argv[1]), SynthOptions(**json.loads(sys.argv[2])),
               load_named("laurel"), load_named("aamr"))
 wall = time.perf_counter() - t0
 rss = peak_rss_mb()
-print(json.dumps({"wall_s": wall, "peak_rss_mb": rss, "returns": s["returns"],
-                  "timings": s["timings"]}))
+print(json.dumps({"wall_s": wall, "peak_rss_mb": rss, "returns": s.returns,
+                  "timings": s.timings}))
 """
 
 

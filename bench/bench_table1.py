@@ -42,8 +42,8 @@ HEADER = (
 )
 
 
-def row(label: str, out: dict) -> str:
-    c = out["controllers"]
+def row(label: str, out) -> str:
+    c = out.controllers
     ratios = [r.ours for r in shape_ratios(c)]
     dh = 100 * max(c["pfc-orientation"]["dh_max_m"], c["pfc-stability"]["dh_max_m"])
     cells = [
@@ -55,7 +55,7 @@ def row(label: str, out: dict) -> str:
         c["pfc-orientation"]["roll_max_deg"],
         c["pfc-stability"]["beta_min_deg"],
         dh,
-        out["ceiling"]["beta_min_deg"],
+        out.ceiling.beta_min_deg,
     ]
     text = [f"{v:.1f}" for v in cells] + ["–" if r is None else f"{r:.2f}" for r in ratios]
     return f"| {label} | " + " | ".join(text) + " |"

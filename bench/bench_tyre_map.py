@@ -448,7 +448,7 @@ def main() -> None:
                     s = run_simulate(run, cfg, ccfg, plant=plant, window=window)
                     r = {"seed": seed, "plant": plant, "wheelbase_m": wb, "h_star_m": h,
                          "k_kn_m": k, "zeta": z, "speed_m_s": v, "a_max_m_s2": a}  # fmt: skip
-                    r.update(judge(s["controllers"], cfg.robot.u_max_m_s))
+                    r.update(judge(s.controllers, cfg.robot.u_max_m_s))
                     r["seconds"] = time.perf_counter() - t0
                     rows.append(r)
                     show = ("seed", "plant", "wheelbase_m", "h_star_m", "k_kn_m", "zeta",

@@ -169,8 +169,8 @@ def test_exact_data_registers_to_the_truth(soergel_exact, tmp_path):
     m = ingest(soergel_exact, tmp_path / "run")
     err = registration_error(soergel_exact, tmp_path / "run")
     assert np.median(err) <= 1e-3 and np.quantile(err, 0.999) <= 5e-3
-    assert m["counts"]["dropped"]["outside_span"] == 0
-    assert m["counts"]["points"] == len(err)
+    assert m.counts["dropped"]["outside_span"] == 0
+    assert m.counts["points"] == len(err)
     out = tmp_path / "run" / "ingest"
     assert sorted(p.name for p in out.iterdir()) == [
         "cloud.ply",
@@ -252,7 +252,7 @@ def test_shuffled_ins_file_ingests_with_a_warning(small, tmp_path):
     ins.sample(frac=1.0, random_state=1).to_csv(ds / "ins.csv", index=False)
     ingest(small, tmp_path / "a")
     m = ingest(ds, tmp_path / "b")
-    assert any("sorted" in w for w in m["warnings"])
+    assert any("sorted" in w for w in m.warnings)
     a = pd.read_parquet(tmp_path / "a" / "ingest" / "points.parquet")
     b = pd.read_parquet(tmp_path / "b" / "ingest" / "points.parquet")
     assert np.allclose(a[["x", "y", "z"]], b[["x", "y", "z"]], atol=1e-9)
@@ -398,7 +398,7 @@ def test_a_run_across_a_gps_week_boundary(small, tmp_path):
         edit_toml(target, to_sow)
     assert (np.diff(np.mod(ins.time_sow_s + shift, week_s)) < 0).any()  # it does wrap
     m = ingest(ds, tmp_path / "a")
-    assert any("week boundary" in w for w in m["warnings"])
+    assert any("week boundary" in w for w in m.warnings)
     ingest(ref, tmp_path / "b")
     a = pd.read_parquet(tmp_path / "a" / "ingest" / "points.parquet")
     b = pd.read_parquet(tmp_path / "b" / "ingest" / "points.parquet")
@@ -660,16 +660,16 @@ def test_returns_on_the_vehicle_itself(small_native, tmp_path):
     t["ranges"] = [np.r_[0.3, r[1:]] for r in t.ranges]
     pq.write_table(pa.Table.from_pandas(t, preserve_index=False), ds / "scans.parquet")
     m = ingest(ds, tmp_path / "a")
-    assert m["counts"]["returns_on_vehicle"] == len(t)
-    said = [w for w in m["warnings"] if "on the vehicle itself" in w]
+    assert m.counts["returns_on_vehicle"] == len(t)
+    said = [w for w in m.warnings if "on the vehicle itself" in w]
     assert len(said) == 1 and "sensors.laser.range_min_m" in said[0]
     doc = tomllib.loads((ds / "dataset.toml").read_text())
     doc["sensors"]["laser"]["range_min_m"] = 0.5
     (ds / "dataset.toml").write_text(tomli_w.dumps(doc))
     m = ingest(ds, tmp_path / "b")
-    assert m["counts"]["returns_on_vehicle"] == 0
-    assert m["counts"]["dropped"]["below_min"] >= len(t)
-    assert not [w for w in m["warnings"] if "on the vehicle itself" in w]
+    assert m.counts["returns_on_vehicle"] == 0
+    assert m.counts["dropped"]["below_min"] >= len(t)
+    assert not [w for w in m.warnings if "on the vehicle itself" in w]
 
 
 def test_scans_as_they_are_written(small_native, tmp_path):
@@ -693,7 +693,7 @@ def test_scans_as_they_are_written(small_native, tmp_path):
     other = p[p.scan == 4]
     want = keep[4][other.beam.to_numpy()]
     np.testing.assert_allclose(other.intensity.to_numpy(), want.astype(np.float32))
-    said = [w for w in m["warnings"] if "stamped before the scan ahead" in w]
+    said = [w for w in m.warnings if "stamped before the scan ahead" in w]
     assert len(said) == 1 and said[0].split(":")[1].strip().startswith("1 scans")
     assert "and 1 with its stamp" in said[0]
     toml = ds / "dataset.toml"

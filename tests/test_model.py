@@ -278,12 +278,12 @@ def test_an_occlusion_shadow_behind_a_bank_is_bridged(tmp_path):
     run = tmp_path / "run"
     run_ingest(ds, run, CFG)
     man = run_model(run, CFG, window=(0.0, 9.0))
-    assert man["planes"]["bridged_gaps"] >= 1
-    assert 0.2 <= man["planes"]["longest_bridged_gap_m"] <= 0.5
+    assert man.planes["bridged_gaps"] >= 1
+    assert 0.2 <= man.planes["longest_bridged_gap_m"] <= 0.5
     m = plane_errors(run, ds, (0.0, 9.0))
     assert m.valid.all()
     b = m[m.bridged > 0]
-    assert len(b) == man["planes"]["bridged"] > 0
+    assert len(b) == man.planes["bridged"] > 0
     assert set(np.unique(b.bridged)) <= {1, 4, 5}  # wheels 0 and 2: the left ones
     assert np.degrees(np.abs(b.roll - b.roll_true)).max() <= 1.0
     assert np.degrees(np.abs(b.pitch - b.pitch_true)).max() <= 2.0
@@ -403,8 +403,8 @@ def test_a_run_modelled_in_tiles_matches_one_grid(soergel_run, tmp_path):
     terrain = CFG.terrain.model_copy(update={"tile_length_m": 4.0, "max_single_grid_cells": 60_000})
     manifest = run_model(run, CFG.model_copy(update={"terrain": terrain}))
     one = json.loads((soergel_run / "model" / "manifest.json").read_text())
-    assert manifest["dem"]["tiles"] >= 4
-    ratio = manifest["dem"]["returns_used"] / one["dem"]["returns_used"]
+    assert manifest.dem["tiles"] >= 4
+    ratio = manifest.dem["returns_used"] / one["dem"]["returns_used"]
     a = pd.read_parquet(soergel_run / "model" / "planes.parquet")
     b = pd.read_parquet(run / "model" / "planes.parquet")
     assert np.array_equal(a.l, b.l) and np.array_equal(a.valid, b.valid)

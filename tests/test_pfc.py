@@ -114,13 +114,12 @@ def bundled(tmp_path_factory):
     out = {}
     for plant in ("truth", "estimate"):
         out[plant] = run_simulate(run, CFG, CCFG, plant=plant, ceiling_dh_m=0.02)
-        out[plant]["series"] = pd.read_parquet(run / "simulate" / "timeseries.parquet")
     return run, out
 
 
 @pytest.fixture(scope="module")
 def table(bundled):
-    return bundled[1]["estimate"]["controllers"]
+    return bundled[1]["estimate"].controllers
 
 
 def test_soergel_std_column_is_the_papers(table):
@@ -140,7 +139,7 @@ def test_soergel_has_the_shape_of_table_1(bundled, plant):
     """The PFCs ahead of P and std as in the paper, on either plant. Measured (estimate,
     truth): PFC h&o roll 0.52 / 0.53 x P's and 0.33 / 0.35 x std's; PFC h&s beta 3.32 /
     3.11 x std's and 2.77 / 2.44 x P stability's; |dh| 0.06 and 1.98 cm."""
-    t = bundled[1][plant]["controllers"]
+    t = bundled[1][plant].controllers
     std, po, ps = t["std"], t["p-orientation"], t["p-stability"]
     fo, fs = t["pfc-orientation"], t["pfc-stability"]
     assert fo["roll_max_deg"] <= 0.70 * po["roll_max_deg"]
@@ -166,7 +165,7 @@ def _ceiling_holds(run_out, terrain, T):
 
     cache = {}
     worst = -np.inf
-    for s in run_out["controllers"].values():
+    for s in run_out.controllers.values():
         band = max(0.02, round(s["dh_max_m"] + 5e-4, 3))
         if band not in cache:
             cache[band] = np.degrees(
@@ -184,8 +183,8 @@ def test_soergel_stability_ceiling_bounds_every_controller(bundled, plant):
     T = CFG.simulation.step_s
     terrain = _plant(run, plant)
     assert _ceiling_holds(out[plant], terrain, T) <= 0.01
-    ceil = out[plant]["ceiling"]["beta_min_deg"]
-    assert out[plant]["controllers"]["pfc-stability"]["beta_min_deg"] >= 0.9 * ceil
+    ceil = out[plant].ceiling.beta_min_deg
+    assert out[plant].controllers["pfc-stability"]["beta_min_deg"] >= 0.9 * ceil
 
 
 def _plant(run, plant="estimate"):
@@ -266,7 +265,7 @@ def test_gentle_lane_is_within_reach_of_p(gentle_lane):
     (measured: roll 16.1 -> P 7.9 -> PFC 4.4 deg; beta 16.1 -> P 18.7 -> PFC 22.4, ceiling
     25.0); the ceiling holds there too."""
     run, out = gentle_lane
-    t = out["controllers"]
+    t = out.controllers
     std, po, fo = t["std"], t["p-orientation"], t["pfc-orientation"]
     assert fo["roll_max_deg"] <= 0.70 * po["roll_max_deg"] < 0.70 * std["roll_max_deg"]
     assert t["pfc-stability"]["beta_min_deg"] > t["p-stability"]["beta_min_deg"]
@@ -281,8 +280,8 @@ def test_dynamic_prediction_beats_gravity_alone(bundled):
     static = CCFG.model_copy(
         update={"pfc": CCFG.pfc.model_copy(update={"stability_prediction": "static"})}
     )
-    got = run_simulate(run, CFG, static, ["pfc-stability"])["controllers"]["pfc-stability"]
-    dyn = out["estimate"]["controllers"]["pfc-stability"]["beta_min_deg"]
+    got = run_simulate(run, CFG, static, ["pfc-stability"]).controllers["pfc-stability"]
+    dyn = out["estimate"].controllers["pfc-stability"]["beta_min_deg"]
     # Measured: 14.7 deg with gravity alone against 16.0 with the terrain's wrench.
     assert dyn > got["beta_min_deg"] + 1.0
 
@@ -292,7 +291,7 @@ def test_clearance_band_holds_without_the_height_term(bundled):
     the band alone keeps |dh| within 2 cm (without it: 8.5 cm)."""
     run, _ = bundled
     weak = CCFG.model_copy(update={"pfc": CCFG.pfc.model_copy(update={"height_scale_m": 1.0})})
-    got = run_simulate(run, CFG, weak, ["pfc-stability"])["controllers"]["pfc-stability"]
+    got = run_simulate(run, CFG, weak, ["pfc-stability"]).controllers["pfc-stability"]
     assert got["dh_max_m"] <= CCFG.pfc.clearance_band_m + 1e-4
 
 

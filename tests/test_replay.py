@@ -198,7 +198,7 @@ def replayed(tmp_path_factory):
 
 
 def _table1_gap(offline, s, name) -> dict:
-    want, got = offline["controllers"][name], s["controllers"][name]
+    want, got = offline.controllers[name], s.controllers[name]
     out = {m: abs(got[m] - want[m]) for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")}
     out["dh_max_m"] = abs(got["dh_max_m"] - want["dh_max_m"])
     return out
@@ -238,7 +238,7 @@ def test_replay_table1_beside_the_offline_sensor_preview(replayed, name):
         gap = _table1_gap(offline, s, ctrl)
         assert max(gap[m] for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")) <= tol, gap
         assert gap["dh_max_m"] <= 1e-3, gap
-    assert s["counts"]["late_poses"] == 0 and s["counts"]["steps_without_laser"] == 0
+    assert s.counts["late_poses"] == 0 and s.counts["steps_without_laser"] == 0
 
 
 def test_replay_writes_its_latency_and_recording(replayed):
@@ -250,36 +250,36 @@ def test_replay_writes_its_latency_and_recording(replayed):
     lat = pd.read_parquet(folder / "latency.parquet")
     assert np.allclose(np.diff(lat.t), CFG.simulation.step_s)
     steps = lat[lat.step >= 0]
-    assert steps.step.tolist() == list(range(s["counts"]["steps"]))
+    assert steps.step.tolist() == list(range(s.counts["steps"]))
     assert (steps.controller_s > 0).all() and (lat[lat.step < 0].controller_s == 0).all()
-    assert lat.scans.sum() == s["counts"]["scans"] == 1125
+    assert lat.scans.sum() == s.counts["scans"] == 1125
     assert (
         lat.cycle_s >= lat.registration_s + lat.wait_s + lat.theta_s + lat.controller_s - 1e-12
     ).all()
     # The ground model's updates, in its own process: one used every 0.2 s of log from
     # the cycle 0.4 s after it started, each timed there (the grid, the planes refitted).
     used = lat[lat.update_s > 0]
-    assert len(used) == s["counts"]["ground_updates"] > 0.9 * len(lat) * 0.02 / 0.2
+    assert len(used) == s.counts["ground_updates"] > 0.9 * len(lat) * 0.02 / 0.2
     assert (used.update_s >= used.ground_s + used.refit_s).all() and (used.ground_s > 0).all()
     assert (np.diff(used.t) >= 0.2 - 1e-9).all()
-    assert s["latency"]["ground"]["n"] == len(used)
-    assert s["latency"]["controller"]["median_ms"] == pytest.approx(
+    assert s.latency["ground"]["n"] == len(used)
+    assert s.latency["controller"]["median_ms"] == pytest.approx(
         np.median(steps.controller_s) * 1e3
     )
-    assert s["latency"]["cycles_past_deadline"] == int((lat.cycle_s > 0.02).sum())
-    assert s["real_time_factor"] > 0 and s["peak_rss_mb"] > 0
-    assert s["rate"] == "max" and s["loop_scheduling"] == "normal"  # no deadline there
+    assert s.latency["cycles_past_deadline"] == int((lat.cycle_s > 0.02).sum())
+    assert s.real_time_factor > 0 and s.peak_rss_mb > 0
+    assert s.rate == "max" and s.loop_scheduling == "normal"  # no deadline there
     # The loop alone: the wall time less its waits for the ground model holds at least
     # every cycle's own work, and goes faster than the replay with its waits.
-    own = s["log_s"] / s["loop_real_time_factor"]
-    assert (lat.cycle_s - lat.wait_s).sum() <= own + 1e-9 <= s["wall_s"] - lat.wait_s.sum() + 1e-9
-    assert s["loop_real_time_factor"] > s["real_time_factor"]
+    own = s.log_s / s.loop_real_time_factor
+    assert (lat.cycle_s - lat.wait_s).sum() <= own + 1e-9 <= s.wall_s - lat.wait_s.sum() + 1e-9
+    assert s.loop_real_time_factor > s.real_time_factor
     assert (folder / "recording.rrd").stat().st_size > 100_000
     # The recording drawn after each cycle's work, timed apart from it: at every
     # control step (the robot) and at every update used (its grid).
     drawn = lat.view_s > 0
     assert drawn[lat.step >= 0].all() and drawn[lat.update_s > 0].all()
-    assert s["latency"]["view"]["n"] == int(drawn.sum())
+    assert s.latency["view"]["n"] == int(drawn.sum())
     # The time series, sent a few steps at a time, hold one value per control step.
     import re
     import subprocess
@@ -294,7 +294,7 @@ def test_replay_writes_its_latency_and_recording(replayed):
     ).stdout
     for entity in ("/plots/latency/controller", "/plots/legs/d1", "/plots/roll/pfc-stability"):
         chunks = re.findall(rf"with (\d+) rows .* - {entity} - data columns: \[Scalars", printed)
-        assert sum(map(int, chunks)) == s["counts"]["steps"], entity
+        assert sum(map(int, chunks)) == s.counts["steps"], entity
     # The robot and its legs, sent a few steps at a time too: one pose and one pair of
     # legs per control step; the planes ahead and the coincident points where there were.
     for entity, kind, most in (
@@ -308,22 +308,22 @@ def test_replay_writes_its_latency_and_recording(replayed):
                 int, re.findall(rf"with (\d+) rows .* - {entity} - data columns: \[{kind}", printed)
             )
         )
-        assert rows == s["counts"]["steps"] if most else 0 < rows <= s["counts"]["steps"], entity
+        assert rows == s.counts["steps"] if most else 0 < rows <= s.counts["steps"], entity
     # The ground model's updates on a plot of their own: one value per update used at a
     # control step.
     chunks = re.findall(r"with (\d+) rows .* - /plots/ground/update - data columns: \[Sc", printed)
     assert sum(map(int, chunks)) == int(((lat.step >= 0) & (lat.update_s > 0)).sum()) > 0
     planes = pd.read_parquet(folder / "planes.parquet")
-    w = s["window_l_m"]
+    w = s.window_l_m
     inside = planes[(planes.l >= w[0]) & (planes.l <= w[1])]
     assert inside.valid.all() and (inside.observed_at <= lat.t.iloc[-1]).all()
     # The returns held stay bounded: the window around the robot, not the run.
-    assert lat.returns_held.max() < 0.8 * s["counts"]["points"]
+    assert lat.returns_held.max() < 0.8 * s.counts["points"]
     # Each process's resident set at every cycle, within its own peak.
-    assert (lat.rss_mb > 50).all() and lat.rss_mb.max() <= s["peak_rss_mb_loop"] + 1e-9
+    assert (lat.rss_mb > 50).all() and lat.rss_mb.max() <= s.peak_rss_mb_loop + 1e-9
     reported = lat.ground_rss_mb.dropna()
     assert len(reported) >= len(lat) - len(lat[lat.t < used.t.iloc[0]])
-    assert (reported > 50).all() and reported.max() <= s["peak_rss_mb_ground"] + 1e-9
+    assert (reported > 50).all() and reported.max() <= s.peak_rss_mb_ground + 1e-9
 
 
 def test_replay_is_the_same_at_any_rate_and_with_any_number_of_ground_processes(
@@ -342,30 +342,30 @@ def test_replay_is_the_same_at_any_rate_and_with_any_number_of_ground_processes(
 
     monkeypatch.setenv("AAMR_REPLAY_GROUND_DELAY_S", "0.3")
     run, fast = replayed[1]["pfc-stability"]
-    assert fast["ground_processes"] == ground_processes()
+    assert fast.ground_processes == ground_processes()
     slow = run_replay(
         BUNDLED, tmp_path / "slow", CFG, load_named("controllers"), record=False, ground_processes=3
     )
-    assert slow["ground_processes"] == 3
+    assert slow.ground_processes == 3
     waits = [
         pd.read_parquet(r / "replay" / "latency.parquet").wait_s for r in (run, tmp_path / "slow")
     ]
-    n = slow["counts"]["ground_updates"]
-    assert n == fast["counts"]["ground_updates"] and slow["counts"]["updates_waited_for"] > 0
+    n = slow.counts["ground_updates"]
+    assert n == fast.counts["ground_updates"] and slow.counts["updates_waited_for"] > 0
     # The loop waited for the workers: two updates in flight at most, each 0.3 s longer
     # (a bound the delays themselves guarantee; how long the full-speed replay waited
     # depends on the host's load, so the two are not compared: bench/bench_replay.py).
-    assert slow["wall_s"] > n * 0.3 / 2 and waits[1].sum() > 0
-    assert slow["latency"]["wait"]["max_ms"] == pytest.approx(waits[1].max() * 1e3)
+    assert slow.wall_s > n * 0.3 / 2 and waits[1].sum() > 0
+    assert slow.latency["wait"]["max_ms"] == pytest.approx(waits[1].max() * 1e3)
     for name in ("pfc-stability", "std"):
-        table1 = {k: v for k, v in fast["controllers"][name].items() if not k.startswith("solve")}
-        assert table1 == {k: slow["controllers"][name][k] for k in table1}
+        table1 = {k: v for k, v in fast.controllers[name].items() if not k.startswith("solve")}
+        assert table1 == {k: slow.controllers[name][k] for k in table1}
     for table in ("timeseries.parquet", "planes.parquet"):
         a, b = (pd.read_parquet(r / "replay" / table) for r in (run, tmp_path / "slow"))
         cols = [c for c in a.columns if c != "solve_s"]
         pd.testing.assert_frame_equal(a[cols], b[cols])
-    per_process = fast["peak_rss_mb_ground"] / fast["ground_processes"]
-    assert slow["peak_rss_mb_ground"] > 2.0 * per_process
+    per_process = fast.peak_rss_mb_ground / fast.ground_processes
+    assert slow.peak_rss_mb_ground > 2.0 * per_process
 
 
 def _copy_dataset(dst):
@@ -389,9 +389,9 @@ def test_replay_goes_on_when_the_laser_stops_for_a_second(tmp_path):
     s = run_replay(
         ds, tmp_path / "run", CFG, load_named("controllers"), "pfc-stability", record=False
     )
-    assert s["counts"]["scans"] == int(keep.sum())
-    assert 0 < s["counts"]["steps_without_laser"] <= 0.5 / CFG.simulation.step_s + 1
-    c = s["controllers"]["pfc-stability"]
+    assert s.counts["scans"] == int(keep.sum())
+    assert 0 < s.counts["steps_without_laser"] <= 0.5 / CFG.simulation.step_s + 1
+    c = s.controllers["pfc-stability"]
     assert np.isfinite([c["roll_max_deg"], c["beta_min_deg"]]).all()
 
 

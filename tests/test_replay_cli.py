@@ -226,6 +226,6 @@ def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path):
         s = run_replay(BUNDLED, tmp_path / str(realtime), CFG, ccfg, rate=50.0,
                        ground_update_s=0.8, ground_latency_s=None,
                        realtime=realtime, record=False)  # fmt: skip
-        assert s["loop_scheduling"] == want, realtime
-        assert s["loop_real_time_factor"] is None  # the loop sleeps between cycles there
+        assert s.loop_scheduling == want, realtime
+        assert s.loop_real_time_factor is None  # the loop sleeps between cycles there
     assert os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER

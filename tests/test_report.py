@@ -16,6 +16,7 @@ from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
 from aamr_pipeline.model.run import run_model
 from aamr_pipeline.report.run import run_report
+from aamr_pipeline.results import ReportResult
 from aamr_pipeline.simulate.run import run_simulate
 from tests.conftest import BUNDLED, aamr
 
@@ -23,7 +24,7 @@ CFG, CCFG = load_named("aamr"), load_named("controllers")
 
 
 @pytest.fixture(scope="module")
-def reported(tmp_path_factory) -> tuple[Path, dict]:
+def reported(tmp_path_factory) -> tuple[Path, ReportResult]:
     run = tmp_path_factory.mktemp("report-run")
     run_ingest(BUNDLED, run, CFG)
     run_model(run, CFG)
@@ -43,7 +44,7 @@ def test_recording_verifies_and_is_small(reported):
     assert proc.returncode == 0, proc.stderr
     assert rrd.stat().st_size <= 50e6
     # The stage's time is a figure of bench/, not of a test (a loaded machine).
-    assert out["timings"]["total_s"] > 0
+    assert out.timings["total_s"] > 0
 
 
 def test_recording_read_back(reported):

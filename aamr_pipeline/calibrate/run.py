@@ -15,6 +15,7 @@ import numpy as np
 from ..config import AamrConfig
 from ..errors import DataError
 from ..io import atomic_path, write_json, write_text
+from ..results import CalibrationResult
 from .core import (
     NAMES,
     CalibrationOptions,
@@ -68,7 +69,7 @@ def run_calibrate(
     out: Path | str | None = None,
     write: bool = False,
     figures: bool = True,
-) -> dict:
+) -> CalibrationResult:
     """Calibrate ``dataset``; returns what calibration.json holds."""
     t0 = time.perf_counter()
     opts = opts or CalibrationOptions()
@@ -93,7 +94,7 @@ def run_calibrate(
     if write:
         result["wrote"] = write_dataset_toml(src.ds.toml, result)
     write_json(folder / FILES[0], result)
-    return result
+    return CalibrationResult.of(result)
 
 
 def describe(est: Estimate, problem: Problem, src, opts: CalibrationOptions, step: int) -> dict:

@@ -29,6 +29,7 @@ from ..config import AamrConfig, ExportConfig, to_plain
 from ..errors import ConfigError, DataError
 from ..geodesy import EnuOrigin, ProjectedFrame, projected_crs
 from ..io import foreign_entry
+from ..results import ExportResult
 from ..rundir import MANIFEST, STAGES, RunDir, load_strict_json, stage_config
 from . import files
 from .classify import CLASS_NAMES, classify
@@ -179,12 +180,12 @@ def check_destination(run: RunDir, to: Path) -> None:
 
 def run_export(
     run_dir: Path | str, cfg: AamrConfig, to: Path | str | None = None, crs: str | None = None
-) -> dict:
+) -> ExportResult:
     """Export the checked results of ``run_dir``; returns the manifest."""
     run = RunDir(run_dir)
     with run.lock():
         spec = cfg.export.crs if crs is None else crs
-        return _export(run, cfg, None if to is None else Path(to), spec)
+        return ExportResult.of(_export(run, cfg, None if to is None else Path(to), spec))
 
 
 def _export(run: RunDir, cfg: AamrConfig, to: Path | None, spec: str) -> dict:

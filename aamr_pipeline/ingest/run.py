@@ -20,6 +20,7 @@ import pyarrow as pa
 from ..config import AamrConfig, IngestConfig, to_plain
 from ..errors import DataError
 from ..io import ChunkedParquetWriter, PlyPointWriter
+from ..results import IngestResult
 from ..rundir import POINTS, STAGES, RunDir, StageWriter, stage_config
 from .core import (
     IngestOptions,
@@ -341,13 +342,13 @@ def run_ingest(
     cfg: AamrConfig,
     opts: IngestOptions | None = None,
     progress=None,
-) -> dict:
+) -> IngestResult:
     """Ingest ``dataset_dir`` into ``run_dir/ingest``; returns the manifest."""
     opts = opts or IngestOptions()
     check_apart(dataset_dir, run_dir)
     # From the first read of an existing run directory: a second command fails at once.
     with RunDir(run_dir).lock():
-        return _ingest(dataset_dir, run_dir, cfg, opts, progress)
+        return IngestResult.of(_ingest(dataset_dir, run_dir, cfg, opts, progress))
 
 
 def _ingest(dataset_dir, run_dir, cfg: AamrConfig, opts: IngestOptions, progress) -> dict:

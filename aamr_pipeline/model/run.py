@@ -20,6 +20,7 @@ from ..config import AamrConfig, to_plain
 from ..cores import cores
 from ..errors import DataError
 from ..io import write_ply_meshes
+from ..results import ModelResult
 from ..rundir import RunDir, StageWriter, dem_writer, stage_config
 from .contacts import (
     bridge_gaps,
@@ -203,7 +204,7 @@ def run_model(
     cfg: AamrConfig,
     window: tuple[float, float] | None = None,
     reject: bool = True,
-) -> dict:
+) -> ModelResult:
     """Model the terrain of ``run_dir/ingest``; returns the manifest."""
     run = RunDir(run_dir)
     timings: dict[str, float] = {}
@@ -255,7 +256,7 @@ def run_model(
         dems = [q.dem for q in parts]
         length = float(np.ptp(cloud.traj.l.to_numpy()))
         timings["total_s"] = time.perf_counter() - t0
-        return out.finish(
+        man = out.finish(
             inputs,
             model_config(cfg, window, reject),
             {"planes": int(len(planes)), "planes_valid": int(planes.valid.sum())},
@@ -283,6 +284,7 @@ def run_model(
             },
             seconds_per_metre={k: v / max(length, 1e-9) for k, v in timings.items()},
         )
+        return ModelResult.of(man)
 
 
 @dataclass

@@ -54,6 +54,7 @@ from ..config import AamrConfig, ControllersConfig
 from ..errors import DataError
 from ..io import atomic_dir, write_json, write_parquet
 from ..memory import peak_rss_mb, rss_mb
+from ..results import ReplayResult
 from ..rundir import RunDir
 from .control import BodyState, online_context, online_controller
 from .online import POSE, OnlineRegistration, scan_rows, scan_span
@@ -617,7 +618,7 @@ def run_replay(
     serve=None,
     ground_processes: int | None = None,
     on_start=None,
-) -> dict:
+) -> ReplayResult:
     """Replay ``dataset`` into ``run_dir``/replay/; returns the summary (summary.json).
     ``live``: None, "view" (a viewer spawned) or "web" (the web viewer served);
     ``ground_update_s``: an update of the ground model starts this often;
@@ -680,7 +681,7 @@ def run_replay(
                 serve(rp.view.web_url)
         finally:
             rp.view.disconnect()
-    return summary
+    return ReplayResult.of(summary)
 
 
 def summary_markdown(s: dict) -> str:

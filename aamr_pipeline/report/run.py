@@ -14,6 +14,7 @@ from .. import table1 as t1
 from ..control.registry import serving
 from ..errors import DataError
 from ..io import write_text
+from ..results import ReportResult
 from ..rundir import RunDir, read_truth_planes, stage_config
 from . import figures
 from .recording import ReportData, read_ply_mesh, write_recording
@@ -192,12 +193,12 @@ def report_markdown(inp: Inputs, title: str, table: str, figs: list[Path], run_r
     return "\n".join(md) + "\n"
 
 
-def run_report(run_dir: Path | str) -> dict:
+def run_report(run_dir: Path | str) -> ReportResult:
     """RUN/report/ from the checked ingest, model and simulate results; returns the
     manifest."""
     run = RunDir(run_dir)
     with run.lock():  # from the first read: a second command on the run fails at once
-        return _report(run)
+        return ReportResult.of(_report(run))
 
 
 def _report(run: RunDir) -> dict:

@@ -26,6 +26,7 @@ from ..config import AamrConfig, ControllersConfig, to_plain
 from ..control.controllers import Context
 from ..control.registry import Plant, Preview, check_names, make
 from ..errors import DataError
+from ..results import Ceiling, SimulateResult
 from ..rundir import RunDir, read_truth_planes, stage_config
 from ..table1 import dataset_compares_with_paper
 from .core import (
@@ -258,19 +259,19 @@ def make_context(t_grid, terrain: Terrain, cfg: AamrConfig) -> Context:
     )
 
 
-def ceiling_summary(plant_terrain: dict, t_grid, cfg: AamrConfig, dh_m: float) -> dict:
+def ceiling_summary(plant_terrain: dict, t_grid, cfg: AamrConfig, dh_m: float) -> Ceiling:
     """The stability ceiling (simulate.ceiling) for clearance errors up to ``dh_m``."""
     from .ceiling import stability_ceiling  # scipy.ndimage: only when it is asked for
 
     c = stability_ceiling(plant_terrain, cfg.simulation.step_s, cfg.robot, cfg.contact, dh_m)
-    return {
-        "beta_min_deg": float(np.degrees(c["beta_min_rad"])),
-        "dh_max_m": dh_m,
-        "l_m": float(plant_terrain["l"][c["k"]]),
-        "t_s": float(t_grid[c["k"]]),
-        "lattice_m": c["grid_m"],
+    return Ceiling(
+        beta_min_deg=float(np.degrees(c["beta_min_rad"])),
+        dh_max_m=dh_m,
+        l_m=float(plant_terrain["l"][c["k"]]),
+        t_s=float(t_grid[c["k"]]),
+        lattice_m=c["grid_m"],
         # What it is a bound on (simulate.ceiling's scope).
-        "bounds": (
+        bounds=(
             "leg paths on this lattice, bilateral contact (robot.contact's linear modes), "
             "legs quasi-static"
             + (
@@ -279,7 +280,7 @@ def ceiling_summary(plant_terrain: dict, t_grid, cfg: AamrConfig, dh_m: float) -
                 else ""
             )
         ),
-    }
+    )
 
 
 def run_simulate(
@@ -291,18 +292,21 @@ def run_simulate(
     window: tuple[float, float] | None = None,
     preview: str = "oracle",
     ceiling_dh_m: float | None = None,
-) -> dict:
+) -> SimulateResult:
     """Simulate ``controllers`` (default: all) over the window; write RUN/simulate/.
 
     ``ceiling_dh_m``: also compute the stability ceiling (simulate.ceiling) for clearance
-    errors up to that bound, stored in summary.json as ``ceiling``. Returns summary.json."""
+    errors up to that bound, stored in summary.json as ``ceiling``. Returns summary.json
+    (SimulateResult.to_dict)."""
     opts = Options.checked(controllers, plant, window, preview, ceiling_dh_m)
     run = RunDir(run_dir)
     with run.lock():  # from the first read: a second command on the run fails at once
         return _simulate(run, cfg, ccfg, opts)
 
 
-def _simulate(run: RunDir, cfg: AamrConfig, ccfg: ControllersConfig, opts: Options) -> dict:
+def _simulate(
+    run: RunDir, cfg: AamrConfig, ccfg: ControllersConfig, opts: Options
+) -> SimulateResult:
     terrain = load_terrain(run, cfg, opts)
     t_grid = time_grid(terrain.traj, terrain.window, cfg.simulation.step_s)
     if t_grid.size < 2:
@@ -319,28 +323,29 @@ def _simulate(run: RunDir, cfg: AamrConfig, ccfg: ControllersConfig, opts: Optio
         ts = time.perf_counter()
         series[n] = simulate_one(n, ctx, plant_terrain, cfg.robot, ccfg, opts.preview)
         timings[f"{n}_s"] = time.perf_counter() - ts
-    summary = {
-        "stage": "simulate",
-        "controllers": summarise(series, cfg.robot),
-        "window_l_m": list(terrain.window),
-        "plant": str(opts.plant),
-        "preview": str(opts.preview),
-        # Whether Table 1 is shown beside the paper's (the dataset's [analysis] claim).
-        "compare_with_paper": dataset_compares_with_paper(run.verified("ingest")),
-        "steps": int(t_grid.size),
-        "step_s": cfg.simulation.step_s,
-        "timings": timings,
-    }
+    ceiling = None
     if opts.ceiling_dh_m is not None:
         ts = time.perf_counter()
-        summary["ceiling"] = ceiling_summary(plant_terrain, t_grid, cfg, opts.ceiling_dh_m)
+        ceiling = ceiling_summary(plant_terrain, t_grid, cfg, opts.ceiling_dh_m)
         timings["ceiling_s"] = time.perf_counter() - ts
+    summary = SimulateResult(
+        controllers=summarise(series, cfg.robot),
+        window_l_m=list(terrain.window),
+        plant=str(opts.plant),
+        preview=str(opts.preview),
+        # Whether Table 1 is shown beside the paper's (the dataset's [analysis] claim).
+        compare_with_paper=dataset_compares_with_paper(run.verified("ingest")),
+        steps=int(t_grid.size),
+        step_s=cfg.simulation.step_s,
+        timings=timings,
+        ceiling=ceiling,
+    )
     with run.writer("simulate") as out:
         out.table(
             "timeseries.parquet",
             pd.concat([series_table(n, ctx, s) for n, s in series.items()], ignore_index=True),
         )
-        out.json("summary.json", summary)
+        out.json("summary.json", summary.to_dict())
         out.finish(
             terrain.inputs,
             simulate_config(cfg, ccfg, opts),

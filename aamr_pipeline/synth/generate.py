@@ -35,6 +35,7 @@ from ..io import (
     write_parquet,
 )
 from ..model.contacts import first_seen_grid, observed_at, uniform_l_grid, wheel_first_seen
+from ..results import SynthResult
 from ..sensors import beam_bearings, beam_directions, beam_time_offsets, scan_geometry
 from ..timebase import gps_sow_to_unix, gps_week_of_unix, unix_to_gps_sow
 from .choices import PAPER_SCENARIOS
@@ -87,7 +88,7 @@ def run_synth(
     force: bool = False,
     progress=None,
     world_footprint=None,
-) -> dict:
+) -> SynthResult:
     """Write the dataset folder ``out`` and return a summary (counts, timings).
     ``world_footprint``: the footprint the scenario's event is calibrated on (None: the
     robot's); the truth's planes are always the robot's footprint's, so that one world
@@ -139,7 +140,7 @@ def run_synth(
         summary["format"] = opts.format
     timings["total_s"] = time.perf_counter() - t_start
     summary["timings"] = timings
-    return summary
+    return SynthResult.of(summary)
 
 
 def check_replaceable(out: Path | str) -> None:

@@ -20,33 +20,54 @@ from ..render import (
     render_batch,
 )
 
+WorkersOpt = Annotated[int, typer.Option(min=1, max=256, help="LocalCluster worker processes.")]
+SchedulerOpt = Annotated[
+    str | None,
+    typer.Option(help="Address of an existing Dask scheduler (tcp:// or tls://host:port)."),
+]
+TlsCaOpt = Annotated[Path | None, typer.Option(help="TLS scheduler: the CA certificate (PEM).")]
+TlsCertOpt = Annotated[Path | None, typer.Option(help="TLS scheduler: this client's certificate.")]
+TlsKeyOpt = Annotated[Path | None, typer.Option(help="TLS scheduler: this client's key.")]
+DashboardOpt = Annotated[
+    bool,
+    typer.Option(help="Serve Dask's dashboard of the LocalCluster on 127.0.0.1:8787."),
+]
+ExportOpt = Annotated[
+    bool, typer.Option(help="Export each run too: LAZ, GeoTIFF, PLY, GeoPackage.")
+]
+
+
+def _tls(ca_file: Path | None, cert: Path | None, key: Path | None):
+    """The TLS files of a tls:// scheduler: all three or none."""
+    from aamr_pipeline.pipeline import TlsFiles
+
+    files = (ca_file, cert, key)
+    if any(files) and not all(files):
+        fail("--tls-ca-file, --tls-cert and --tls-key: give all three or none")
+    return TlsFiles(ca_file, cert, key) if ca_file and cert and key else None
+
+
+def _tell_result(r: dict) -> None:
+    """One line per dataset as it ends."""
+    typer.echo(
+        f"{Path(r['dataset']).name}: {r['status']} ({r['seconds']:.1f} s)"
+        + (f" — {r['error'].splitlines()[0]}" if r["error"] else ""),
+        err=True,
+    )
+
 
 @app.command(rich_help_panel="Pipeline")
 def batch(
     root: Annotated[Path, typer.Argument(help="Folder of datasets (folders with dataset.toml).")],
     out: Annotated[Path, typer.Option(help="Folder of run directories.")] = Path("runs"),
-    workers: Annotated[
-        int, typer.Option(min=1, max=256, help="LocalCluster worker processes.")
-    ] = 2,
-    scheduler: Annotated[
-        str | None,
-        typer.Option(help="Address of an existing Dask scheduler (tcp:// or tls://host:port)."),
-    ] = None,
-    tls_ca_file: Annotated[
-        Path | None, typer.Option(help="TLS scheduler: the CA certificate (PEM).")
-    ] = None,
-    tls_cert: Annotated[
-        Path | None, typer.Option(help="TLS scheduler: this client's certificate.")
-    ] = None,
-    tls_key: Annotated[Path | None, typer.Option(help="TLS scheduler: this client's key.")] = None,
+    workers: WorkersOpt = 2,
+    scheduler: SchedulerOpt = None,
+    tls_ca_file: TlsCaOpt = None,
+    tls_cert: TlsCertOpt = None,
+    tls_key: TlsKeyOpt = None,
     force: Annotated[bool, typer.Option(help="Redo every stage of every dataset.")] = False,
-    dashboard: Annotated[
-        bool,
-        typer.Option(help="Serve Dask's dashboard of the LocalCluster on 127.0.0.1:8787."),
-    ] = False,
-    export: Annotated[
-        bool, typer.Option(help="Export each run too: LAZ, GeoTIFF, PLY, GeoPackage.")
-    ] = False,
+    dashboard: DashboardOpt = False,
+    export: ExportOpt = False,
     crs: CrsOpt = None,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
@@ -55,12 +76,9 @@ def batch(
     from rich.console import Console
 
     from aamr_pipeline.config import load_named
-    from aamr_pipeline.pipeline import TlsFiles, run_batch
+    from aamr_pipeline.pipeline import run_batch
 
-    files = (tls_ca_file, tls_cert, tls_key)
-    if any(files) and not all(files):
-        fail("--tls-ca-file, --tls-cert and --tls-key: give all three or none")
-    tls = TlsFiles(tls_ca_file, tls_cert, tls_key) if tls_ca_file and tls_cert and tls_key else None
+    tls = _tls(tls_ca_file, tls_cert, tls_key)
     console = Console(stderr=True)
     try:
         cfg = load_named("aamr", robot_config)
@@ -73,11 +91,7 @@ def batch(
             workers,
             scheduler,
             force,
-            on_result=lambda r: typer.echo(
-                f"{Path(r['dataset']).name}: {r['status']} ({r['seconds']:.1f} s)"
-                + (f" — {r['error'].splitlines()[0]}" if r["error"] else ""),
-                err=True,
-            ),
+            on_result=_tell_result,
             tls=tls,
             dashboard=dashboard,
             on_dashboard=lambda link: typer.echo(f"Dask dashboard: {link}", err=True),

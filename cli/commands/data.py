@@ -24,77 +24,90 @@ from ..app import (
     parse_triple,
 )
 from ..render import (
+    calibration_lines,
+    render_calibration,
     render_synth,
 )
+
+ScenarioOpt = Annotated[Scenario, typer.Option(help="World to make.")]
+SeedOpt = Annotated[int, typer.Option(min=0, help="Random seed (same seed, same files).")]
+LengthOpt = Annotated[
+    float | None,
+    typer.Option(min=0.5, max=100000.0, help="Analysed window length in m (default: 13.4)."),
+]
+NoiseOpt = Annotated[
+    int, typer.Option(min=0, max=1, help="1: realistic sensor errors; 0: exact data.")
+]
+CrossSlopeOpt = Annotated[
+    float, typer.Option(min=-45.0, max=45.0, help="Cross slope of the `slope` scenario.")
+]
+SpeedOpt = Annotated[float | None, typer.Option(min=0.05, max=10.0, help="Mean speed in m/s.")]
+ResolutionOpt = Annotated[
+    float | None, typer.Option(help="Laser angular resolution: 1.0 or 0.5 (interlaced).")
+]
+TerrainCellOpt = Annotated[
+    float, typer.Option(min=0.005, max=0.2, help="Cell of the true terrain grid in m.")
+]
+OriginOpt = Annotated[
+    str | None,
+    typer.Option(help="ENU origin 'LAT,LON,H' (deg, deg, m) (default: Soergel orchard)."),
+]
+FormatOpt = Annotated[SynthFormat, typer.Option("--format", help="Raw log format.")]
+RosInsOpt = Annotated[RosIns, typer.Option(help="INS messages in ROS bags.")]
+ChunkOpt = Annotated[
+    float, typer.Option(min=1.0, max=600.0, help="Seconds of scans per processing chunk.")
+]
+VehicleConfigOpt = Annotated[
+    Path | None, typer.Option(help="Vehicle and sensors TOML (default: configs/laurel.toml).")
+]
+PathOpt = Annotated[
+    DrivePath, typer.Option(help="How the lane is driven: once, or out, a U-turn and back.")
+]
+TurnRadiusOpt = Annotated[
+    float, typer.Option(min=0.5, max=5.0, help="out-and-back: the U-turn's radius (m).")
+]
+ReturnSpeedOpt = Annotated[
+    float, typer.Option(min=0.2, max=5.0, help="out-and-back: speed back / speed out.")
+]
+InjectRpyOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="Simulate the laser's orientation off dataset.toml's by 'R,P,Y' deg "
+        "(recorded in truth/calibration.json)."
+    ),
+]
+InjectXyzOpt = Annotated[
+    str | None,
+    typer.Option(help="Simulate the laser's position off dataset.toml's by 'X,Y,Z' m."),
+]
+InjectClockOpt = Annotated[
+    float | None,
+    typer.Option(help="Simulate the laser's clock offset off dataset.toml's by S seconds."),
+]
 
 
 @app.command(rich_help_panel="Data")
 def synth(
     out: Annotated[Path, typer.Argument(help="Dataset folder to write.")],
-    scenario: Annotated[Scenario, typer.Option(help="World to make.")] = Scenario("soergel"),
-    seed: Annotated[int, typer.Option(min=0, help="Random seed (same seed, same files).")] = 7,
-    length: Annotated[
-        float | None,
-        typer.Option(min=0.5, max=100000.0, help="Analysed window length in m (default: 13.4)."),
-    ] = None,
-    noise: Annotated[
-        int, typer.Option(min=0, max=1, help="1: realistic sensor errors; 0: exact data.")
-    ] = 1,
-    cross_slope_deg: Annotated[
-        float, typer.Option(min=-45.0, max=45.0, help="Cross slope of the `slope` scenario.")
-    ] = 10.0,
-    speed: Annotated[
-        float | None, typer.Option(min=0.05, max=10.0, help="Mean speed in m/s.")
-    ] = None,
-    resolution_deg: Annotated[
-        float | None, typer.Option(help="Laser angular resolution: 1.0 or 0.5 (interlaced).")
-    ] = None,
-    terrain_cell: Annotated[
-        float, typer.Option(min=0.005, max=0.2, help="Cell of the true terrain grid in m.")
-    ] = 0.02,
-    origin: Annotated[
-        str | None,
-        typer.Option(help="ENU origin 'LAT,LON,H' (deg, deg, m) (default: Soergel orchard)."),
-    ] = None,
-    format: Annotated[
-        SynthFormat,
-        typer.Option("--format", help="Raw log format."),
-    ] = SynthFormat("native"),
-    ros_ins: Annotated[
-        RosIns,
-        typer.Option(help="INS messages in ROS bags."),
-    ] = RosIns("navsat_imu"),
-    chunk_s: Annotated[
-        float, typer.Option(min=1.0, max=600.0, help="Seconds of scans per processing chunk.")
-    ] = 20.0,
-    vehicle_config: Annotated[
-        Path | None, typer.Option(help="Vehicle and sensors TOML (default: configs/laurel.toml).")
-    ] = None,
-    path: Annotated[
-        DrivePath,
-        typer.Option(help="How the lane is driven: once, or out, a U-turn and back."),
-    ] = DrivePath("single"),
-    turn_radius: Annotated[
-        float, typer.Option(min=0.5, max=5.0, help="out-and-back: the U-turn's radius (m).")
-    ] = 1.0,
-    return_speed_ratio: Annotated[
-        float, typer.Option(min=0.2, max=5.0, help="out-and-back: speed back / speed out.")
-    ] = 1.5,
-    inject_mount_rpy: Annotated[
-        str | None,
-        typer.Option(
-            help="Simulate the laser's orientation off dataset.toml's by 'R,P,Y' deg "
-            "(recorded in truth/calibration.json)."
-        ),
-    ] = None,
-    inject_mount_xyz: Annotated[
-        str | None,
-        typer.Option(help="Simulate the laser's position off dataset.toml's by 'X,Y,Z' m."),
-    ] = None,
-    inject_clock: Annotated[
-        float | None,
-        typer.Option(help="Simulate the laser's clock offset off dataset.toml's by S seconds."),
-    ] = None,
+    scenario: ScenarioOpt = Scenario("soergel"),
+    seed: SeedOpt = 7,
+    length: LengthOpt = None,
+    noise: NoiseOpt = 1,
+    cross_slope_deg: CrossSlopeOpt = 10.0,
+    speed: SpeedOpt = None,
+    resolution_deg: ResolutionOpt = None,
+    terrain_cell: TerrainCellOpt = 0.02,
+    origin: OriginOpt = None,
+    format: FormatOpt = SynthFormat("native"),
+    ros_ins: RosInsOpt = RosIns("navsat_imu"),
+    chunk_s: ChunkOpt = 20.0,
+    vehicle_config: VehicleConfigOpt = None,
+    path: PathOpt = DrivePath("single"),
+    turn_radius: TurnRadiusOpt = 1.0,
+    return_speed_ratio: ReturnSpeedOpt = 1.5,
+    inject_mount_rpy: InjectRpyOpt = None,
+    inject_mount_xyz: InjectXyzOpt = None,
+    inject_clock: InjectClockOpt = None,
     robot_config: RobotConfigOpt = None,
     force: Annotated[bool, typer.Option(help="Replace OUT if it exists.")] = False,
 ) -> None:
@@ -116,25 +129,13 @@ def synth(
         fail(f"{out}: already exists (use --force to replace it)")
     try:
         opts = SynthOptions(
-            scenario=str(scenario),
-            seed=seed,
-            length_m=length,
-            noise=bool(noise),
-            cross_slope_deg=cross_slope_deg,
-            speed_m_s=speed,
-            terrain_cell_m=terrain_cell,
-            chunk_s=chunk_s,
-            resolution_deg=resolution_deg,
-            origin=origin_t,
-            format=str(format),
-            ros_ins=str(ros_ins),
-            path=str(path),
-            turn_radius_m=turn_radius,
-            return_speed_ratio=return_speed_ratio,
-            inject_mount_rpy_deg=d_rpy,
-            inject_mount_xyz_m=d_xyz,
-            inject_clock_s=inject_clock,
-        )
+            scenario=str(scenario), seed=seed, length_m=length, noise=bool(noise),
+            cross_slope_deg=cross_slope_deg, speed_m_s=speed, terrain_cell_m=terrain_cell,
+            chunk_s=chunk_s, resolution_deg=resolution_deg, origin=origin_t,
+            format=str(format), ros_ins=str(ros_ins), path=str(path),
+            turn_radius_m=turn_radius, return_speed_ratio=return_speed_ratio,
+            inject_mount_rpy_deg=d_rpy, inject_mount_xyz_m=d_xyz, inject_clock_s=inject_clock,
+        )  # fmt: skip
         sensors = load_named("laurel", vehicle_config)
         robot = load_named("aamr", robot_config)
         summary = run_synth(out, opts, sensors, robot, force=force)
@@ -183,7 +184,6 @@ def init(
     if toml.exists() and not (force or print_only):
         fail(f"{toml}: already exists (use --force to replace it, --print to see the new one)")
     from aamr_pipeline.ingest.init import init_dataset
-    from aamr_pipeline.io import write_text
 
     try:
         text, found, choice = init_dataset(
@@ -191,6 +191,17 @@ def init(
         )
     except AamrError as exc:
         fail(str(exc))
+    _tell_found(found, choice)
+    if print_only:
+        typer.echo(text, nl=False)
+        return
+    _write_dataset_toml(toml, text)
+    typer.echo(f"wrote {toml}", err=True)
+
+
+def _tell_found(found, choice) -> None:
+    """What `aamr init` found in the log (its topics), its notes, and what the log does
+    not state, on stderr."""
     err = typer.echo
     err(f"{found.path}:", err=True)
     for t in found.topics.values():
@@ -199,17 +210,19 @@ def init(
         err(f"note: {m}", err=True)
     for (section, key), why in choice.missing.items():
         err(f"not stated: {section}.{key}: {why}", err=True)
-    if print_only:
-        typer.echo(text, nl=False)
-        return
+
+
+def _write_dataset_toml(toml: Path, text: str) -> None:
+    """``text`` written as ``toml``; the file it replaces stays readable at the end of
+    the new one, as comments."""
+    from aamr_pipeline.io import write_text
+
     if toml.is_file():
-        # The file replaced stays readable at the end of the new one, as comments.
         old = toml.read_text(encoding="utf-8", errors="replace")
         text += "\n# The dataset.toml this one replaced (aamr init --force):\n" + "".join(
             f"# {line}\n" for line in old.splitlines()
         )
     write_text(toml, text)
-    err(f"wrote {toml}", err=True)
 
 
 @app.command(rich_help_panel="Data")
@@ -261,7 +274,6 @@ def calibrate(
     (the cloud's agreement with itself where it was seen twice)."""
     check_input("dataset", dataset)
     from rich.console import Console
-    from rich.table import Table
 
     from aamr_pipeline.calibrate.core import CalibrationOptions
     from aamr_pipeline.calibrate.run import run_calibrate
@@ -275,45 +287,11 @@ def calibrate(
     except AamrError as err:
         fail(str(err))
     console = Console(stderr=True)
-    table = Table(title=f"aamr calibrate {dataset} ({r['convention']})")
-    for col in ("parameter", "stated", "estimate", "1 sigma", "constrained"):
-        table.add_column(col)
-    for key, labels, unit, f in (
-        ("time_offset_s", ("clock offset",), "ms", 1e3),
-        ("mount_rpy_deg", ("roll", "pitch", "yaw"), "deg", 1.0),
-        ("mount_xyz_m", ("lever x", "lever y", "lever z"), "mm", 1e3),
-    ):
-        e = r[key]
-        rows = zip(
-            *(v if isinstance(v, list) else [v] for v in (e["value"], e["stated"], e["sigma"])),
-            e["estimated"] if isinstance(e["estimated"], list) else [e["estimated"]],
-            e["constrained"] if isinstance(e["constrained"], list) else [e["constrained"]],
-            strict=True,
-        )
-        for label, (v, st, sg, est, ok) in zip(labels, rows, strict=True):
-            table.add_row(
-                f"{label} ({unit})",
-                f"{st * f:.4f}",
-                f"{v * f:.4f}" if ok else "(stated)",
-                f"{sg * f:.4f}" if sg is not None else "-",
-                "yes" if ok else ("not estimated" if not est else "no"),
-            )
-    console.print(table)
-    m = r["measure"]
-    for when in ("before", "after"):
-        v = m[when]["median_point_to_plane_m"]
-        console.print(
-            f"{when}: median point-to-plane {v * 1e3:.2f} mm over {m[when]['pairs']} pairs"
-            if v is not None
-            else f"{when}: no pairs"
-        )
-    for w in r["unconstrained"]:
-        why = w.get("reason", "the log does not constrain them")
-        console.print(
-            f"unconstrained: {', '.join(w['parameters'])} ({why}; left at their stated values)"
-        )
+    console.print(render_calibration(f"aamr calibrate {dataset} ({r.convention})", r))
+    for line in calibration_lines(r):
+        console.print(line)
     where = out if out is not None else dataset
     console.print(f"wrote {where / 'calibration.json'} and its figures")
-    if r.get("wrote"):
-        console.print(f"wrote {', '.join(r['wrote'])} into {dataset / 'dataset.toml'}")
-    console.print(f"time {r['timings']['total_s']:.1f} s")
+    if r.wrote:
+        console.print(f"wrote {', '.join(r.wrote)} into {dataset / 'dataset.toml'}")
+    console.print(f"time {r.timings['total_s']:.1f} s")

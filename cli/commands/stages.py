@@ -26,6 +26,8 @@ from ..app import (
     web_viewer_url,
 )
 from ..render import (
+    render_ingest,
+    render_model,
     render_table1,
 )
 
@@ -51,7 +53,6 @@ def ingest(
     """Register the laser scans with the INS poses into one point cloud."""
     check_input("dataset", dataset)
     from rich.console import Console
-    from rich.table import Table
 
     from aamr_pipeline.config import load_named
     from aamr_pipeline.ingest.run import IngestOptions, run_ingest
@@ -69,28 +70,7 @@ def ingest(
         m = run_ingest(dataset, out, cfg, opts)
     except AamrError as err:
         fail(str(err))
-    console = Console(stderr=True)
-    table = Table(title=f"aamr ingest -> {RunDir(out).folder('ingest')}", show_header=False)
-    c = m["counts"]
-    table.add_row("scans / beams", f"{c['scans']} / {c['beams']}")
-    table.add_row("points", str(c["points"]))
-    table.add_row("dropped", ", ".join(f"{k} {v}" for k, v in c["dropped"].items() if v) or "none")
-    agree = m["consistency"]
-    table.add_row(
-        "consistency",
-        f"median point-to-plane {agree['median_point_to_plane_m'] * 1e3:.1f} mm between "
-        f"passes ({agree['pairs']} pairs)"
-        if agree["median_point_to_plane_m"] is not None
-        else "no overlapping passes to compare",
-    )
-    table.add_row(
-        "time",
-        f"{m['timings']['total_s']:.1f} s "
-        f"({m['throughput']['end_to_end_points_per_s'] / 1e6:.2f} M points/s)",
-    )
-    for w in m["warnings"]:
-        table.add_row("warning", w)
-    console.print(table)
+    Console(stderr=True).print(render_ingest(f"aamr ingest -> {RunDir(out).folder('ingest')}", m))
 
 
 @app.command(rich_help_panel="Pipeline")
@@ -108,7 +88,6 @@ def model(
     """Ground model, simplified mesh, wheel contacts and theta(l)."""
     check_input("run", run)
     from rich.console import Console
-    from rich.table import Table
 
     from aamr_pipeline.config import load_named
     from aamr_pipeline.model.run import run_model
@@ -131,48 +110,49 @@ def model(
             m = run_model(run, cfg, win, reject=not no_reject)
     except AamrError as err:
         fail(str(err))
-    console = Console(stderr=True)
-    table = Table(title=f"aamr model -> {RunDir(run).folder('model')}", show_header=False)
-    table.add_row("ground cells", ", ".join(f"{k} {v}" for k, v in m["dem"]["cells"].items()))
-    me = m["mesh"]
-    table.add_row(
-        "mesh",
-        f"{me['triangles_full']} -> {me['triangles_simplified']} triangles, "
-        f"vertical RMS {me['vertical_rms_m'] * 100:.2f} cm, "
-        f"max {me['vertical_max_m'] * 100:.1f} cm",
-    )
-    table.add_row("planes", f"{m['planes']['valid']} valid of {m['planes']['count']}")
-    table.add_row("time", f"{m['timings']['total_s']:.1f} s")
-    for w in m["warnings"]:
-        table.add_row("warning", w)
-    console.print(table)
+    Console(stderr=True).print(render_model(f"aamr model -> {RunDir(run).folder('model')}", m))
+
+
+ControllersOpt = Annotated[
+    str | None,
+    typer.Option(help=f"Comma-separated, of: {', '.join(CONTROLLERS)} (default: all)."),
+]
+PlantOpt = Annotated[
+    Plant,
+    typer.Option(help="Terrain of the plant: estimate (model/) or truth (synthetic data)."),
+]
+PreviewOpt = Annotated[
+    Preview,
+    typer.Option(
+        help="PFC preview: oracle (theta(l) known ahead) or sensor (only what the laser had seen)."
+    ),
+]
+CeilingOpt = Annotated[
+    float | None,
+    typer.Option(
+        help="Also compute the stability ceiling: the best beta_min any controller with "
+        "these legs could keep with |dh| <= this many cm (summary.json: ceiling)."
+    ),
+]
+
+
+def _controller_names(controllers: str | None) -> list[str] | None:
+    """--controllers as checked names (None: all)."""
+    if controllers is None:
+        return None
+    try:
+        return check_names(controllers.split(","))
+    except ValueError as err:
+        fail(f"--controllers: {err}")
 
 
 @app.command(rich_help_panel="Pipeline")
 def simulate(
     run: Annotated[Path, typer.Argument(help="Run directory (with ingest/ and model/).")],
-    controllers: Annotated[
-        str | None,
-        typer.Option(help=f"Comma-separated, of: {', '.join(CONTROLLERS)} (default: all)."),
-    ] = None,
-    plant: Annotated[
-        Plant,
-        typer.Option(help="Terrain of the plant: estimate (model/) or truth (synthetic data)."),
-    ] = Plant.estimate,
-    preview: Annotated[
-        Preview,
-        typer.Option(
-            help="PFC preview: oracle (theta(l) known ahead) or sensor (only what "
-            "the laser had seen)."
-        ),
-    ] = Preview.oracle,
-    ceiling_cm: Annotated[
-        float | None,
-        typer.Option(
-            help="Also compute the stability ceiling: the best beta_min any controller with "
-            "these legs could keep with |dh| <= this many cm (summary.json: ceiling)."
-        ),
-    ] = None,
+    controllers: ControllersOpt = None,
+    plant: PlantOpt = Plant.estimate,
+    preview: PreviewOpt = Preview.oracle,
+    ceiling_cm: CeilingOpt = None,
     robot_config: RobotConfigOpt = None,
     controllers_config: ControllersConfigOpt = None,
 ) -> None:
@@ -180,16 +160,10 @@ def simulate(
     check_input("run", run)
     from rich.console import Console
 
-    from aamr_pipeline import table1 as t1
     from aamr_pipeline.config import load_named
     from aamr_pipeline.simulate.run import run_simulate
 
-    names = None
-    if controllers is not None:
-        try:
-            names = check_names(controllers.split(","))
-        except ValueError as err:
-            fail(f"--controllers: {err}")
+    names = _controller_names(controllers)
     if ceiling_cm is not None and not 0.0 < ceiling_cm < 100.0:
         fail(f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_cm:g}")
     try:
@@ -210,16 +184,16 @@ def simulate(
     console.print(
         render_table1(
             console,
-            out["controllers"],
+            out.controllers,
             f"Table 1 — {run} (plant: {plant}, preview: {preview})",
-            t1.compares_with_paper(out),
+            out.compare_with_paper is True,
         )
     )
-    if "ceiling" in out:
-        c = out["ceiling"]
+    if out.ceiling is not None:
+        c = out.ceiling
         console.print(
-            f"stability ceiling (|dh| <= {c['dh_max_m'] * 100:g} cm): beta min "
-            f"{c['beta_min_deg']:.2f} deg, bottleneck at l = {c['l_m']:.2f} m"
+            f"stability ceiling (|dh| <= {c.dh_max_m * 100:g} cm): beta min "
+            f"{c.beta_min_deg:.2f} deg, bottleneck at l = {c.l_m:.2f} m"
         )
 
 
@@ -238,8 +212,8 @@ def report(
         fail(str(err))
     typer.echo(
         f"wrote {RunDir(run).folder('report')}: recording.rrd "
-        f"({out['recording_bytes'] / 1e6:.1f} MB), "
-        f"report.md, figures/ ({len(out['figures'])}) in {out['timings']['total_s']:.1f} s"
+        f"({out.recording_bytes / 1e6:.1f} MB), "
+        f"report.md, figures/ ({len(out.figures)}) in {out.timings['total_s']:.1f} s"
         f"; open with: aamr view {run}"
     )
 
@@ -266,10 +240,8 @@ def export(
     except AamrError as err:
         fail(str(err))
     folder = to if to is not None else RunDir(run).folder("export")
-    sizes = ", ".join(f"{n} ({b / 1e6:.1f} MB)" for n, b in out["bytes"].items())
-    typer.echo(
-        f"wrote {folder} in {out['crs']['name']}: {sizes} in {out['timings']['export_s']:.1f} s"
-    )
+    sizes = ", ".join(f"{n} ({b / 1e6:.1f} MB)" for n, b in out.bytes.items())
+    typer.echo(f"wrote {folder} in {out.crs['name']}: {sizes} in {out.timings['export_s']:.1f} s")
 
 
 @app.command(rich_help_panel="Pipeline")
@@ -359,12 +331,11 @@ def run(
             )
     except AamrError as err:
         fail(str(err))
-    for stage, v in res["stages"].items():
+    for stage, v in res.stages.items():
         console.print(
-            f"{stage:<9} "
-            + (f"ran in {v['seconds']:.1f} s" if v["ran"] else "skipped (up to date)")
+            f"{stage:<9} " + (f"ran in {v.seconds:.1f} s" if v.ran else "skipped (up to date)")
         )
     console.print(
-        render_table1(console, res["controllers"], f"Table 1 — {out}", res["compare_with_paper"])
+        render_table1(console, res.controllers, f"Table 1 — {out}", res.compare_with_paper)
     )
     console.print(f"open with: aamr view {out}")
