@@ -80,17 +80,7 @@ def _evaluate(
     tr = terrain
     modes = ride = None
     if contact.model == "tyres":
-        # The unilateral plant (robot.unilateral): the body on wheels that can lift.
-        from ..robot.unilateral import legs_actuated, legs_linear, ride, substeps
-
-        tm = contact.tyres
-        n = substeps(tm, robot.mass_kg, dt)
-        if legs is None:
-            arr = legs_linear(d1, d2, n, L)
-        else:
-            d = np.column_stack([d1, d2])
-            arr = legs_actuated(d, legs[0], legs[1], robot.a_max_m_s2, dt, n, L)
-        ride = ride(tr["h"], tr["roll"], tr["pitch"], dt, tm, robot, arr, state0)
+        ride = _ride(tr, d1, d2, robot, contact, dt, state0, legs)
         modes = {m: ride[m] for m in ("heave", "roll", "pitch")}
     body = terrain_motion(
         tr["x"],
@@ -112,7 +102,33 @@ def _evaluate(
 
         v, acc = step_rates(legs[0], dt)
         rates = (v[:, 0], v[:, 1], acc[:, 0], acc[:, 1])
-    p, R, a, omega, omega_dot = robot_motion(body["body"], d1, d2, L, rates)
+    out = _metrics(robot_motion(body["body"], d1, d2, L, rates), d1, d2, robot, height_scale_m)
+    if ride is not None:  # the unilateral plant's wheels (model = "tyres")
+        out["ride"] = ride
+    return out, body["body"]
+
+
+def _ride(tr, d1, d2, robot, contact, dt, state0, legs) -> dict:
+    """The unilateral plant (robot.unilateral): the body on wheels that can lift, the
+    legs moving linearly over a step or, with ``legs``, at their actuators' rates."""
+    from ..robot.unilateral import legs_actuated, legs_linear, ride, substeps
+
+    L = robot.width_m
+    tm = contact.tyres
+    n = substeps(tm, robot.mass_kg, dt)
+    if legs is None:
+        arr = legs_linear(d1, d2, n, L)
+    else:
+        d = np.column_stack([d1, d2])
+        arr = legs_actuated(d, legs[0], legs[1], robot.a_max_m_s2, dt, n, L)
+    return ride(tr["h"], tr["roll"], tr["pitch"], dt, tm, robot, arr, state0)
+
+
+def _metrics(motion, d1, d2, robot, height_scale_m) -> dict:
+    """The pose, the legs' ends, the force angles, the costs of eq 25 and eq 26 and the
+    wrench from the robot's motion (robot.model.robot_motion: p, R, a, omega, omega')."""
+    L = robot.width_m
+    p, R, a, omega, omega_dot = motion
     f_r, eta_r = motion_wrench(R, a, omega, omega_dot, robot.mass_kg, robot.inertia_kg_m2)
     with np.errstate(invalid="ignore"):  # NaN where the unilateral plant stopped
         g1, g2, dg, beta = tipover_angles(f_r, eta_r, d1, d2, L)
@@ -124,7 +140,7 @@ def _evaluate(
         "c2": np.column_stack([np.zeros_like(d2), np.full_like(d2, -L / 2), -d2]),
     }
     ends = {k: p + np.einsum("nij,nj->ni", R, v) for k, v in legs.items()}
-    out = {
+    return {
         "h": h,
         "x": p[:, 0],
         "y": p[:, 1],
@@ -145,9 +161,6 @@ def _evaluate(
         "f_r": f_r,
         "eta_r": eta_r,
     }
-    if ride is not None:  # the unilateral plant's wheels (model = "tyres")
-        out["ride"] = ride
-    return out, body["body"]
 
 
 def summarise(series: dict[str, dict], robot) -> dict:

@@ -113,6 +113,32 @@ def plant_events(t, l, ride: dict, R, d1, d2, robot, names) -> dict:
     up[ride["steps"] :] = False
     xy = np.asarray(list(names), dtype=object)
     side_of = np.array(["left" in n for n in xy])  # True: leg 1's (left) wheels
+    wx = np.asarray(ride["wheels_x_m"], dtype=float)
+    front, rear = wx > 1e-9, wx < -1e-9
+    # Each side or end whose wheels all lifting is a turn about the edge opposite.
+    sides = ((side_of, "right"), (~side_of, "left"), (rear, "front"), (front, "rear"))
+    beyond = _beyond_edges(ride, R, d1, d2, robot, front, rear)
+    tip, end = _tip_over(t, l, min(K, ride["steps"]), F, sides, beyond)
+    if tip is None:
+        end = int(ride["steps"])
+    up[end:] = False
+    any_up = up.any(axis=1)
+    roll_off = np.abs(ride["roll"]["q"][:end] - ride["terrain_roll"][:end])
+    psi = float(np.degrees(np.nanmax(np.where(any_up[:end], roll_off, 0.0)))) if end else 0.0
+    return {
+        "lift_off": _first_lift(t, l, up, end, xy, sides),
+        "episodes": _episodes(t, l, up, end, xy),
+        "lifted_s": float(any_up[:end].sum() * dt),
+        "tip_over": tip,
+        "psi_max_deg": psi,
+        "end": end,
+    }
+
+
+def _beyond_edges(ride: dict, R, d1, d2, robot, front, rear) -> dict:
+    """Per edge (left, right, front, rear) and step: whether gravity alone would turn
+    the body further about it (its static force angle at or below zero; for the front
+    and rear, the centre of mass beyond the wheels' line)."""
     fs, fe = static_wrench(np.asarray(R), robot.mass_kg)
     with np.errstate(invalid="ignore"):  # NaN where the integration stopped
         g_static = tipover_angles(fs, fe, d1, d2, robot.width_m)[:2]
@@ -122,46 +148,56 @@ def plant_events(t, l, ride: dict, R, d1, d2, robot, names) -> dict:
     # centre of mass is h_R (cos roll sin pitch) ahead of the plane's reference point,
     # a wheel at x on the plane x cos pitch.
     wx = np.asarray(ride["wheels_x_m"], dtype=float)
-    front, rear = wx > 1e-9, wx < -1e-9
     pitch, roll = ride["pitch"]["q"], ride["roll"]["q"]
     x_cm = np.asarray(ride["h_r_m"]) * np.cos(roll) * np.sin(pitch)
     ahead = {
         "front": x_cm - (wx[front].max() if front.any() else np.inf) * np.cos(pitch),
         "rear": (wx[rear].min() if rear.any() else -np.inf) * np.cos(pitch) - x_cm,
     }
-    tip = None
-    for k in range(min(K, ride["steps"])):
-        for lifted, edge in ((side_of, "right"), (~side_of, "left"), (rear, "front"),
-                             (front, "rear")):  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        return {
+            "left": g_static[0] <= 0.0,
+            "right": g_static[1] <= 0.0,
+            "front": ahead["front"] >= 0.0,
+            "rear": ahead["rear"] >= 0.0,
+        }
+
+
+def _tip_over(t, l, steps: int, F, sides, beyond: dict):
+    """The first step at which one side's (or end's) wheels all carry nothing and the
+    body is beyond the edge opposite: (t_s, l_m, edge) and the steps that count up to
+    it; (None, None) when the body never tips over."""
+    for k in range(steps):
+        for lifted, edge in sides:
             if not lifted.any() or (F[k, lifted] > 0.0).any():
                 continue
-            beyond = (
-                g_static[EDGES.index(edge)][k] <= 0.0 if edge in EDGES else ahead[edge][k] >= 0.0
-            )
-            if beyond:
-                tip = {"t_s": float(t[k]), "l_m": float(l[k]), "edge": edge}
-                break
-        if tip is not None:
-            end = k + 1
-            break
-    else:
-        end = int(ride["steps"])
-    up[end:] = False
+            if beyond[edge][k]:
+                return {"t_s": float(t[k]), "l_m": float(l[k]), "edge": edge}, k + 1
+    return None, None
+
+
+def _first_lift(t, l, up, end: int, xy, sides) -> dict | None:
+    """The first lift-off: t_s, l_m, the wheels off the ground then, and the edge the
+    body turned about when a whole side lifted during that first episode (else None)."""
     any_up = up.any(axis=1)
-    lift = None
-    if any_up.any():
-        k = int(np.flatnonzero(any_up)[0])
-        wheels = [str(xy[i]) for i in np.flatnonzero(up[k])]
-        # A whole side off during the first episode: the edge the body turned about.
-        run = k
-        while run < end and any_up[run]:
-            run += 1
-        about: str | None = None
-        for lifted, name in ((side_of, "right"), (~side_of, "left"), (rear, "front"),
-                             (front, "rear")):  # fmt: skip
-            if about is None and lifted.any() and up[k:run][:, lifted].all(axis=1).any():
-                about = name
-        lift = {"t_s": float(t[k]), "l_m": float(l[k]), "wheels": wheels, "edge": about}
+    if not any_up.any():
+        return None
+    k = int(np.flatnonzero(any_up)[0])
+    wheels = [str(xy[i]) for i in np.flatnonzero(up[k])]
+    # A whole side off during the first episode: the edge the body turned about.
+    run = k
+    while run < end and any_up[run]:
+        run += 1
+    about: str | None = None
+    for lifted, name in sides:
+        if about is None and lifted.any() and up[k:run][:, lifted].all(axis=1).any():
+            about = name
+    return {"t_s": float(t[k]), "l_m": float(l[k]), "wheels": wheels, "edge": about}
+
+
+def _episodes(t, l, up, end: int, xy) -> list[dict]:
+    """Each wheel's stretches off the ground up to ``end``: wheel, t_s, l_m, until_s
+    (None where it had not landed at the end), in time order."""
     episodes = []
     for i in range(up.shape[1]):
         col = np.concatenate([[False], up[:end, i], [False]])
@@ -177,13 +213,4 @@ def plant_events(t, l, ride: dict, R, d1, d2, robot, names) -> dict:
                 }
             )
     episodes.sort(key=lambda e: (e["t_s"], e["wheel"]))
-    roll_off = np.abs(ride["roll"]["q"][:end] - ride["terrain_roll"][:end])
-    psi = float(np.degrees(np.nanmax(np.where(any_up[:end], roll_off, 0.0)))) if end else 0.0
-    return {
-        "lift_off": lift,
-        "episodes": episodes,
-        "lifted_s": float(any_up[:end].sum() * dt),
-        "tip_over": tip,
-        "psi_max_deg": psi,
-        "end": end,
-    }
+    return episodes
