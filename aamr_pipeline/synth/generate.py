@@ -24,6 +24,7 @@ from ..config import AamrConfig, VehicleSensorsConfig, to_plain, without_none
 from ..errors import DataError
 from ..geodesy import EnuOrigin, LocalENU
 from ..io import atomic_dir, foreign_entry, write_json
+from ..results import SynthResult
 from .choices import PAPER_SCENARIOS
 from .formats.convert import convert_in_place
 from .ins import ins_records
@@ -45,7 +46,7 @@ def run_synth(
     force: bool = False,
     progress=None,
     world_footprint=None,
-) -> dict:
+) -> SynthResult:
     """Write the dataset folder ``out`` and return a summary (counts, timings).
     ``world_footprint``: the footprint the scenario's event is calibrated on (None: the
     robot's); the truth's planes are always the robot's footprint's, so that one world
@@ -89,7 +90,7 @@ def run_synth(
         summary["format"] = opts.format
     timings["total_s"] = time.perf_counter() - t_start
     summary["timings"] = timings
-    return summary
+    return SynthResult.of(summary)
 
 
 def check_replaceable(out: Path | str) -> None:
