@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -130,3 +131,126 @@ def prepared(run: Path, cfg, dataset: Path | None = None, quick: bool = False, *
     run_ingest(dataset, run, cfg)
     run_model(run, cfg, **model_kw)
     return run
+
+
+# ---------------------------------------------------------------------------------------
+# The figures a bench records: bench/results/<bench>.json, rendered into
+# docs/performance.md by bench/performance.py.
+
+RESULTS = ROOT / "bench" / "results"
+# A figure's fields: (type, required, longest text). A cell of the table is a few words.
+FIELDS: dict[str, tuple[tuple[type, ...], bool, int]] = {
+    "what": ((str,), True, 100),
+    "value": ((int, float, str), True, 24),
+    "unit": ((str,), True, 16),
+    "baseline": ((str,), False, 80),
+    "ratio": ((int, float), False, 0),
+    "note": ((str,), False, 80),
+}
+
+
+def check_figure(row: object) -> dict:
+    """``row`` as a figure (a dict of FIELDS: what, value, unit; baseline, ratio, note
+    optional), or ValueError saying what is wrong with it."""
+    if not isinstance(row, dict):
+        raise ValueError(f"a figure is a dict, not {type(row).__name__}: {row!r}")
+    unknown = set(row) - set(FIELDS)
+    if unknown:
+        raise ValueError(f"figure {row!r}: unknown fields {sorted(unknown)}")
+    for key, (types, required, longest) in FIELDS.items():
+        v = row.get(key)
+        if v is None:
+            if required:
+                raise ValueError(f"figure {row!r}: no {key}")
+            continue
+        if isinstance(v, bool) or not isinstance(v, types):
+            raise ValueError(f"figure {row!r}: {key} is a {type(v).__name__}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"figure {row!r}: {key} is not finite")
+        if isinstance(v, str) and (len(v) > longest or "\n" in v or "|" in v):
+            raise ValueError(f"figure {row!r}: {key} longer than {longest} characters or not a cell")
+    if not row["what"].strip():
+        raise ValueError(f"figure {row!r}: empty what")
+    return {k: row[k] for k in FIELDS if row.get(k) is not None}
+
+
+def machine() -> dict:
+    """This machine: CPU model, cores, RAM, OS, Python."""
+    import os
+    import platform
+
+    def first(path: str, key: str) -> str | None:
+        try:
+            for line in Path(path).read_text().splitlines():
+                if line.startswith(key):
+                    return line.split(":", 1)[1].strip()
+        except OSError:
+            pass
+        return None
+
+    mem = first("/proc/meminfo", "MemTotal")
+    return {
+        "cpu": first("/proc/cpuinfo", "model name") or platform.processor() or "unknown",
+        "cores": os.cpu_count(),
+        "ram_gb": round(int(mem.split()[0]) / 1024**2, 1) if mem else None,
+        "os": f"{platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+    }
+
+
+def revision() -> str:
+    """The checkout's short revision, with "+dirty" when its code has changes (what the
+    benches write, bench/results/ and docs/, left out)."""
+    import subprocess
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True
+        ).stdout.strip()
+
+    try:
+        rev = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--", ".", ":(exclude)bench/results", ":(exclude)docs")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return rev + ("+dirty" if dirty else "")
+
+
+def record(
+    bench: str,
+    figures: list[dict],
+    quick: bool = False,
+    command: str | None = None,
+    results: Path | None = None,
+) -> Path | None:
+    """Record a bench's figures: bench/results/<bench>.json (``results``: another folder),
+    written whole or not at all, with the machine, the date and the revision. ``command``
+    is how the figures are made (default ``bench/<bench>.py``). Under ``quick`` the
+    figures are checked and nothing is written (a quick run's figures are checks, not
+    measurements); returns the file written, or None."""
+    import datetime
+    import json
+    import os
+
+    rows = [check_figure(f) for f in figures]
+    if not rows:
+        raise ValueError(f"{bench}: no figures")
+    if quick:
+        return None
+    doc = {
+        "bench": bench,
+        "command": command or f"bench/{bench}.py",
+        "carried": False,
+        "machine": machine(),
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"),
+        "revision": revision(),
+        "figures": rows,
+    }
+    folder = results or RESULTS
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{bench}.json"
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(doc, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    print(f"figures recorded in {path}")
+    return path
