@@ -20,7 +20,7 @@ import statistics
 import subprocess
 import sys
 
-from benchkit import parser
+from benchkit import fig, parser, record
 
 KERNELS = {
     "pure Python loop": "s = 0\nfor i in range({n}):\n    s += i * i",
@@ -54,6 +54,7 @@ def main() -> None:
     args = ap.parse_args()
     repeat, scale = (1, 0.05) if args.quick else (args.repeat, 1.0)
     print(f"two processes against one, median of {repeat} (range):")
+    figures = []
     for name, body in KERNELS.items():
         code = TIMED.format(body=body.format(n=max(1, int(WORK[name] * scale))))
         ratios, alone = [], []
@@ -66,6 +67,12 @@ def main() -> None:
             f"  {name:38s} {statistics.median(ratios):.2f}x ({min(ratios):.2f}-"
             f"{max(ratios):.2f}); alone {statistics.median(alone):.2f} s"
         )
+        span = f"median of {repeat} ({min(ratios):.2f}–{max(ratios):.2f})"
+        what = f"two processes against one: {name}"
+        figures.append(
+            fig(what, statistics.median(ratios), "x", "2.00x sharing nothing", note=span)
+        )
+    record("bench_cores", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from benchkit import ROOT, parser, synth, work_dir  # noqa: E402
+from benchkit import ROOT, fig, parser, record, synth, work_dir  # noqa: E402
 
 from aamr_pipeline.config import load_named  # noqa: E402
 from aamr_pipeline.frames import euler_to_matrix  # noqa: E402
@@ -259,6 +259,45 @@ def bench(args, work: Path) -> None:
         f"{r['points'] / r['wall_s'] / 1e6:.2f} M points/s; peak RSS {r['peak_rss_mb']:.0f} MB "
         f"({r['peak_rss_mb'] / 2048:.2f} x the 2 GB budget)"
     )
+    rate = r["points"] / r["wall_s"] / 1e6
+    core_s, loop_s = nc / sc / 1e6, nb / sb / 1e6
+    figures = [
+        fig(f"{big.name}: ingest end to end, in the stage", rate, "M points/s"),
+        fig(
+            f"{big.name}: ingest's peak memory",
+            r["peak_rss_mb"],
+            "MB",
+            "the 2 GB budget",
+            r["peak_rss_mb"] / 2048,
+        ),
+        fig(
+            "registration core, NumPy (the default), one core",
+            median[False],
+            "M points/s",
+            note=f"median of {repeats}",
+        ),
+        fig(
+            "registration core, compiled (`compiled_core = true`), one core",
+            median[True],
+            "M points/s",
+            "the NumPy core",
+            median[True] / median[False],
+        ),
+        fig(
+            f"registration core, first {scans} scans",
+            core_s,
+            "M points/s",
+            f"a per-scan loop (RobotCar SDK), {loop_s:.3f}",
+            core_s / loop_s,
+        ),
+        fig(
+            f"registration error on {exact.name}, median",
+            np.median(e_core) * 1e3,
+            "mm",
+            f"the per-scan loop, {np.median(e_loop) * 1e3:.2f} mm",
+        ),
+    ]
+    record("bench_ingest", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchkit import ROOT, parser, quick_sample, work_dir
+from benchkit import ROOT, fig, parser, quick_sample, record, work_dir
 
 from aamr_pipeline.rundir import RunDir
 
@@ -193,6 +193,47 @@ def report(results: list[Result]) -> None:
         )
 
 
+def figures(results: list[Result], dataset: str, rev: str) -> list[dict]:
+    """The figures record() keeps: each stage's wall, CPU and peak memory beside the
+    baseline revision's, the model's grid and simplification per metre, the sum against
+    its target."""
+    new, old = results[-1], (results[0] if len(results) > 1 else None)
+    out = []
+    for stage in ("ingest", "model"):
+        for key, what, unit, scale in (
+            ("wall_s", "wall", "s", 1.0),
+            ("cpu_s", "CPU", "s", 1.0),
+            ("peak_mb", "peak memory", "GB", 1 / 1024),
+        ):
+            v = getattr(getattr(new, stage), key) * scale
+            base = ratio = None
+            if old is not None:
+                o = getattr(getattr(old, stage), key) * scale
+                base, ratio = f"revision {rev}, {o:.3g} {unit}", o / v
+            out.append(fig(f"{dataset}: `aamr {stage}`, {what}", v, unit, base, ratio))
+    out.append(fig(f"{dataset}: the model's grid", new.per_metre_ms("grid_s"), "ms/m"))
+    simplify = new.per_metre_ms("simplify_s")
+    out.append(
+        fig(
+            f"{dataset}: the model's simplification",
+            simplify,
+            "ms/m",
+            "the 5 ms/m target",
+            simplify / TARGETS["simplify_ms_m"],
+        )
+    )
+    out.append(
+        fig(
+            f"{dataset}: ingest + model, wall",
+            new.total_s,
+            "s",
+            "the 20 s target",
+            new.total_s / TARGETS["total_s"],
+        )
+    )
+    return out
+
+
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--length", type=float, default=1000.0)
@@ -216,6 +257,7 @@ def main() -> None:
             results.append(measure("new", ROOT, ds, tmp / "new-run"))
     print(f"dataset {ds.name}; baseline {rev}")
     report(results)
+    record("bench_model", figures(results, ds.name, rev), quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ import sys
 import time
 
 import numpy as np
-from benchkit import QUICK_WINDOW, parser, prepared, work_dir
+from benchkit import QUICK_WINDOW, fig, parser, prepared, record, work_dir
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.control.pfc import PFC, StepProblem
@@ -110,6 +110,7 @@ def main() -> None:
         t_grid = time_grid(terrain.traj, terrain.window, T)
         ctx = make_context(t_grid, terrain, cfg)
         r = cfg.robot
+        figures = []
         for objective in ("orientation", "stability"):
             for warm in (True, False):
                 pfc = PFC(objective, ccfg)
@@ -168,6 +169,36 @@ def main() -> None:
                     f"{np.quantile(ts, 0.99) / np.quantile(tr, 0.99):.2f}); largest |u - u_ref| "
                     f"{du:.1e} m/s"
                 )
+                start = "warm" if warm else "cold"
+                t_p, t_i = np.median(t_pfc) * 1e3, np.median(t_ip) * 1e3
+                figures += [
+                    fig(
+                        f"pfc-{objective}, {start} start: summed cost",
+                        cc[:, 0].sum() / cc[:, 1].sum(),
+                        "",
+                        "IPOPT's on the same problems",
+                        note=f"{rc.size} problems",
+                    ),
+                    fig(
+                        f"pfc-{objective}, {start} start: time per solve",
+                        t_p,
+                        "ms",
+                        f"IPOPT, {t_i:.2f} ms",
+                        t_i / t_p,
+                    ),
+                ]
+                if warm:
+                    m_s, m_r = np.median(ts), np.median(tr)
+                    figures.append(
+                        fig(
+                            f"pfc-{objective}: whole step, median",
+                            m_s,
+                            "ms",
+                            f"the NumPy reference path, {m_r:.3f} ms",
+                            m_r / m_s,
+                        )
+                    )
+    record("bench_pfc_nmpc", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ Usage: python bench/bench_pfc_policies.py [--quick] [--work DIR]
 
 from __future__ import annotations
 
-from benchkit import QUICK_WINDOW, parser, prepared, work_dir
+from benchkit import QUICK_WINDOW, fig, parser, prepared, record, work_dir
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.simulate.run import run_simulate
@@ -48,6 +48,17 @@ def _row(o: dict, ref: dict) -> str:
     )
 
 
+def _figures(label: str, o: dict, ref: dict) -> list[dict]:
+    """PFC h&o's roll max against P orientation's, PFC h&s's beta min against P
+    stability's."""
+    ro, bs = o["pfc-orientation"]["roll_max_deg"], o["pfc-stability"]["beta_min_deg"]
+    po, ps = ref["p-orientation"]["roll_max_deg"], ref["p-stability"]["beta_min_deg"]
+    return [
+        fig(f"PFC h&o roll max, {label}", ro, "°", f"P orientation, {po:.2f}°", ro / po),
+        fig(f"PFC h&s beta min, {label}", bs, "°", f"P stability, {ps:.2f}°", bs / ps),
+    ]
+
+
 def _with(base, **update):
     return base.model_copy(update={"pfc": base.pfc.model_copy(update=update)})
 
@@ -73,17 +84,21 @@ def main() -> None:
             f"{'/P':>5} {'dh cm':>6} {'ms/step':>7} | {'beta min':>8} {'/P':>5} {'dh cm':>6} "
             f"{'ms/step':>7}"
         )
+        figures = []
         for pol, nu, cap, sp in policies:
             c = _with(
                 base, coincident_policy=pol, uniform_points=nu, max_points=cap, min_spacing_s=sp
             )
             o = run_simulate(run, cfg, c, pfcs, window=window)["controllers"]
             print(f"{pol:<16} {nu:>4} {cap:>4} {sp:>7.2f} | {_row(o, ref)}")
+            figures += _figures(f"{pol} {nu}/{cap}, {sp:g} s", o, ref)
         print(f"\n{'height scale m':>14} {'prediction':>18} | (columns as above)")
         for hs, pred in scales:
             c = _with(base, height_scale_m=hs, stability_prediction=pred)
             o = run_simulate(run, cfg, c, pfcs, window=window)["controllers"]
             print(f"{hs:>14.2f} {pred:>18} | {_row(o, ref)}")
+            figures += _figures(f"height scale {hs:g} m, {pred}", o, ref)
+    record("bench_pfc_policies", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

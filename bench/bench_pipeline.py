@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench_model import Stage, baseline_tree, run_stage
-from benchkit import ROOT, parser, quick_sample, work_dir
+from benchkit import ROOT, fig, parser, quick_sample, record, work_dir
 
 from aamr_pipeline.rundir import RunDir
 
@@ -102,6 +102,35 @@ def report(results: list[Pipeline]) -> None:
         )
 
 
+def figures(results: list[Pipeline], dataset: str, rev: str) -> list[dict]:
+    """The figures record() keeps, per km: each command's wall (beside the baseline
+    revision's), CPU and peak memory, the four commands' and `aamr run`'s."""
+    new, old = results[-1], (results[0] if len(results) > 1 else None)
+    total = sum(s.wall_s for s in new.stages.values())
+
+    def against(seconds_new: float, seconds_old: float | None) -> tuple:
+        if old is None or seconds_old is None:
+            return None, None
+        return f"revision {rev}, {old.per_km(seconds_old):.1f} s", seconds_old / seconds_new
+
+    out = []
+    for k, s in new.stages.items():
+        base = against(s.wall_s, old.stages[k].wall_s if old else None)
+        what = f"{dataset}, per km: `aamr {k}`, wall"
+        out.append(fig(what, new.per_km(s.wall_s), "s", *base, f"{s.wall_s / total:.0%} of four"))
+        out.append(fig(f"{dataset}, per km: `aamr {k}`, CPU", new.per_km(s.cpu_s), "s"))
+        out.append(fig(f"{dataset}: `aamr {k}`, peak memory", s.peak_mb / 1024, "GB"))
+    old_total = sum(s.wall_s for s in old.stages.values()) if old else None
+    base = against(total, old_total)
+    out.append(fig(f"{dataset}, per km: the four commands, wall", new.per_km(total), "s", *base))
+    base = against(new.whole.wall_s, old.whole.wall_s if old else None)
+    out.append(
+        fig(f"{dataset}, per km: `aamr run`, wall", new.per_km(new.whole.wall_s), "s", *base)
+    )
+    out.append(fig(f"{dataset}: `aamr run`, peak memory", new.whole.peak_mb / 1024, "GB"))
+    return out
+
+
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--length", type=float, default=1000.0)
@@ -125,6 +154,7 @@ def main() -> None:
             results.append(measure("new", ROOT, ds, tmp, args.quick))
     print(f"dataset {ds.name}; baseline {rev}")
     report(results)
+    record("bench_pipeline", figures(results, ds.name, rev), quick=args.quick)
 
 
 if __name__ == "__main__":

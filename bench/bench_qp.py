@@ -184,7 +184,7 @@ def run_all(problems: list[Problem], solvers: dict):
     return times, steps, obj, viol
 
 
-def report(problems, solvers, times, steps, obj, viol) -> None:
+def report(problems, solvers, times, steps, obj, viol) -> list[dict]:
     ok = viol <= FEAS_TOL
     best = np.argmin(np.where(ok, obj, np.inf), axis=1)
     idx = np.arange(len(problems))
@@ -197,6 +197,7 @@ def report(problems, solvers, times, steps, obj, viol) -> None:
         " | max objective excess / f(0) | max violation | failures |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
+    figures = []
     for j, name in enumerate(solvers):
         med, p99 = np.median(times[:, j]), np.quantile(times[:, j], 0.99)
         ds = max(
@@ -209,6 +210,17 @@ def report(problems, solvers, times, steps, obj, viol) -> None:
             f"{p99 / base[1]:.3f} | {ds:.1e} | {excess:.1e} | {np.nanmax(viol[:, j]):.1e} | "
             f"{int((~ok[:, j]).sum())} |"
         )
+        figures.append(
+            benchkit.fig(
+                f"QP per call, {name}, median",
+                med * 1e6,
+                "µs",
+                "lsq_step",
+                base[0] / med,
+                f"p99 {p99 * 1e6:.1f} µs, {int((~ok[:, j]).sum())} failed",
+            )
+        )
+    return figures
 
 
 def main() -> None:
@@ -225,7 +237,8 @@ def main() -> None:
         f"(median {int(np.median(n))}), {min(p.cons.G.shape[0] for p in problems)}-"
         f"{max(p.cons.G.shape[0] for p in problems)} rows besides the bounds"
     )
-    report(problems, solvers, *run_all(problems, solvers))
+    figures = report(problems, solvers, *run_all(problems, solvers))
+    benchkit.record("bench_qp", figures, quick=quick)
     print(f"({time.perf_counter() - t0:.1f} s in all)")
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import time
 from unittest import mock
 
-from benchkit import QUICK_WINDOW, parser, prepared, work_dir
+from benchkit import QUICK_WINDOW, fig, parser, prepared, record, work_dir
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.control.pfc import PFC
@@ -49,12 +49,20 @@ def main() -> None:
                 f"{s['solve_s_max'] * 1e3:.3f} ms"
             )
         pfcs = ("pfc-orientation", "pfc-stability")
+        figures = [fig("`aamr simulate` of every controller, bundled sample", wall, "s")]
+        medians: dict[str, list[float]] = {n: [] for n in pfcs}
+        p99s: dict[str, list[float]] = {n: [] for n in pfcs}
+        refs: dict[str, list[float]] = {n: [] for n in pfcs}
         for rep in range(1 if args.quick else 3):
             c = run_simulate(run, cfg, ccfg, ["p-stability", *pfcs], window=window)
             c = c["controllers"]
             with mock.patch.object(PFC, "reference", True):
                 ref = run_simulate(run, cfg, ccfg, list(pfcs), window=window)["controllers"]
             base = c["p-stability"]["solve_s_median"]
+            for n in pfcs:
+                medians[n].append(c[n]["solve_s_median"] * 1e3)
+                p99s[n].append(c[n]["solve_s_p99"] * 1e3)
+                refs[n].append(ref[n]["solve_s_median"] * 1e3)
             print(
                 f"  repeat {rep + 1}: "
                 + "; ".join(
@@ -83,6 +91,31 @@ def main() -> None:
         tipover_angles(f, eta, 0.55, 0.65, 1.0)
     per = (time.perf_counter() - t0) / n
     print(f"one step of model + metrics: {per * 1e6:.1f} us ({per / 0.02:.5f} x the 20 ms budget)")
+    for n in pfcs:
+        med, r = min(medians[n]), min(refs[n])
+        span = f"{len(medians[n])} repeat(s): {min(medians[n]):.3f}–{max(medians[n]):.3f} ms"
+        figures.append(
+            fig(
+                f"{n} step, bundled sample, median",
+                med,
+                "ms",
+                f"the NumPy reference path, {r:.3f} ms",
+                r / med,
+                span,
+            )
+        )
+        figures.append(
+            fig(
+                f"{n} step, bundled sample, p99",
+                min(p99s[n]),
+                "ms",
+                note=f"largest {max(p99s[n]):.3f} ms",
+            )
+        )
+    figures.append(
+        fig("one step of model + metrics", per * 1e6, "µs", "the 20 ms budget", per / 0.02)
+    )
+    record("bench_simulate", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

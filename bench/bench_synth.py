@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from benchkit import QUICK_SYNTH, parser, work_dir
+from benchkit import QUICK_SYNTH, fig, parser, record, work_dir
 
 CHILD = r"""
 import json, sys
@@ -93,6 +93,16 @@ def main() -> None:
                 f"{r['peak_rss_mb'] / ref['peak_rss_mb']:10.2f} "
                 f"{r['wall_s'] / r['returns'] * 1e6:18.2f}"
             )
+    figures = [
+        fig(f"`aamr synth`, {name}", base["wall_s"], "s", "the 30 s budget", base["wall_s"] / 30),
+        fig(f"`aamr synth`, {name}: peak memory", base["peak_rss_mb"], "MB"),
+        fig(f"`aamr synth`, {name}: on disk", du, "MB"),
+    ]
+    for length, r in rows:
+        ratio = r["peak_rss_mb"] / ref["peak_rss_mb"]
+        what = f"`aamr synth`, random {length:g} m: peak memory"
+        figures.append(fig(what, r["peak_rss_mb"], "MB", f"the {rows[0][0]:g} m lane's", ratio))
+    record("bench_synth", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -157,6 +157,7 @@ def check_figure(row: object) -> dict:
     unknown = set(row) - set(FIELDS)
     if unknown:
         raise ValueError(f"figure {row!r}: unknown fields {sorted(unknown)}")
+    row = {k: v.item() if hasattr(v, "item") else v for k, v in row.items()}  # NumPy scalars
     for key, (types, required, longest) in FIELDS.items():
         v = row.get(key)
         if v is None:
@@ -168,10 +169,26 @@ def check_figure(row: object) -> dict:
         if isinstance(v, float) and not math.isfinite(v):
             raise ValueError(f"figure {row!r}: {key} is not finite")
         if isinstance(v, str) and (len(v) > longest or "\n" in v or "|" in v):
-            raise ValueError(f"figure {row!r}: {key} longer than {longest} characters or not a cell")
+            raise ValueError(
+                f"figure {row!r}: {key} longer than {longest} characters or not a cell"
+            )
     if not row["what"].strip():
         raise ValueError(f"figure {row!r}: empty what")
     return {k: row[k] for k in FIELDS if row.get(k) is not None}
+
+
+def fig(
+    what: str,
+    value: float | str,
+    unit: str,
+    baseline: str | None = None,
+    ratio: float | None = None,
+    note: str | None = None,
+) -> dict:
+    """A figure for record() (the optional fields left out when None)."""
+    row = {"what": what, "value": value, "unit": unit}
+    row |= {"baseline": baseline, "ratio": ratio, "note": note}
+    return {k: v for k, v in row.items() if v is not None}
 
 
 def machine() -> dict:
