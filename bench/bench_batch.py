@@ -33,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchkit import parser, quick_sample, synth, work_dir
+from benchkit import fig, parser, quick_sample, record, synth, work_dir
 
 
 def batch(root: Path, out: Path, workers: int, cores: int | None = None) -> tuple:
@@ -137,6 +137,34 @@ def main() -> None:
         f"time {alone[1]:.1f} s, two at a time {alone[2]:.1f} s: {alone[1] / alone[2]:.2f}x "
         f"(two processes against one, sharing only the machine); the batch reaches "
         f"{(walls[1] / walls[2]) / (alone[1] / alone[2]):.0%} of that"
+    )
+    lanes = f"{len(datasets)} x {args.length:g} m"
+    figures = [
+        fig(
+            f"`aamr batch`, {lanes}: 2 workers against 1",
+            w1 / w2,
+            "x",
+            note=f"{w1:.1f} / {w2:.1f} s",
+        ),
+        fig(
+            f"`aamr batch`, {lanes}: cores one worker keeps busy",
+            u1,
+            "cores",
+            note=f"so two reach at most {2 / u1:.2f}x at its CPU",
+        ),
+        fig(f"`aamr batch`, {lanes}: 2 workers against 1 held to one core", w1c / w2, "x"),
+        fig(
+            f"`aamr batch`, {lanes}: the batch's gain against independent `aamr run`s'",
+            100 * (w1 / w2) / (alone[1] / alone[2]),
+            "%",
+            note=f"independent commands {alone[1] / alone[2]:.2f}x",
+        ),
+    ]
+    record(
+        "bench_batch",
+        figures,
+        quick=args.quick,
+        command=f"bench/bench_batch.py --length {args.length:g}",
     )
 
 

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchkit import BUNDLED, parser, prepared, work_dir
+from benchkit import BUNDLED, fig, parser, prepared, record, work_dir
 
 ONE = """
 import json, sys
@@ -98,6 +98,30 @@ def main() -> None:
             f"export / baseline {t['export_s'] / base:.1f}; LAZ alone / baseline "
             f"{t['laz_s'] / base:.1f}"
         )
+    what = "1 km run" if args.run is not None else "bundled sample"
+    figures = [
+        fig(
+            f"{what}: `aamr export`, wall",
+            t["export_s"],
+            "s",
+            "the returns as plain LAS in ENU",
+            t["export_s"] / base,
+            f"{n} returns",
+        ),
+        fig(f"{what}: `aamr export`, peak memory", peak / 1024, "GB"),
+    ]
+    steps = (
+        ("classify_s", "classes"),
+        ("laz_s", "LAZ"),
+        ("dem_s", "GeoTIFF"),
+        ("gpkg_s", "GeoPackage"),
+    )
+    figures += [fig(f"{what}: export, {name}", t[step], "s") for step, name in steps]
+    figures += [fig(f"{what}: {name}", size / 1e6, "MB") for name, size in m["bytes"].items()]
+    if args.run is None:
+        record("bench_export", figures, quick=args.quick)
+    else:  # another dataset's figures: a file of their own
+        record("bench_export-run", figures, args.quick, "bench/bench_export.py --run RUN")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from dataclasses import replace
 
 import numpy as np
 import pandas as pd
-from benchkit import BUNDLED, parser, quick_sample, work_dir
+from benchkit import BUNDLED, fig, parser, quick_sample, record, work_dir
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.dataset import Dataset
@@ -115,6 +115,8 @@ def main() -> None:
             f"  {'|dh| mm':>7} {'|droll|':>7} {'|dpitch|':>8}"
         )
         ground.use_compiled_kernels()
+        figures = []
+        default_ms = None
         for name, t_over, g_over, reach in variants:
             cfg = base.model_copy(update={"terrain": base.terrain.model_copy(update=t_over)})
             ground.COMPILED = "NumPy" not in name
@@ -133,6 +135,15 @@ def main() -> None:
                 f"{np.quantile(took, 0.99) * 1e3:>7.1f} {args.period / took.mean():>9.2f}"
                 f"  {d[0] * 1e3:>7.2f} {d[1]:>7.3f} {d[2]:>8.3f}"
             )
+            med = float(np.median(took) * 1e3)
+            default_ms = med if default_ms is None else default_ms
+            base = None if name == "default" else f"the default, {default_ms:.1f} ms"
+            note = f"RTF bound {args.period / took.mean():.2f}x; |dh| {d[0] * 1e3:.2f} mm"
+            what = f"the replay's ground model, {name}: update, median"
+            ratio = None if base is None else default_ms / med
+            figures.append(fig(what, med, "ms", base, ratio, note))
+    period = "" if args.period == 0.2 else f" --period {args.period:g}"
+    record("bench_ground_online", figures, args.quick, f"bench/bench_ground_online.py{period}")
 
 
 if __name__ == "__main__":

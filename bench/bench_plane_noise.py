@@ -26,7 +26,7 @@ Usage: python bench/bench_plane_noise.py [--quick] [--work DIR]
 from __future__ import annotations
 
 import numpy as np
-from benchkit import QUICK_WINDOW, parser, prepared, work_dir
+from benchkit import QUICK_WINDOW, fig, parser, prepared, record, work_dir
 from scipy.ndimage import gaussian_filter1d
 
 from aamr_pipeline.along import enveloped_planes, terrain_along
@@ -90,6 +90,7 @@ def main() -> None:
             + "  ".join(f"{n:>15}" for n in NAMES)
         )
         rng = np.random.default_rng(1)
+        figures = []
         for target in ("both", "plant", "preview"):
             for kind in ("white", "smooth"):
                 for rms in sizes:
@@ -107,6 +108,10 @@ def main() -> None:
                         f"  {target:<9} {kind:<7} {rms:>8.3f}  "
                         + "  ".join(f"{worst[n]:>15.4f}" for n in NAMES)
                     )
+                    what = f"Table 1's largest change, {kind} {rms:g}° RMS on the planes ({target})"
+                    top = max(NAMES, key=worst.get)
+                    figures.append(fig(what, worst[top], "°", note=f"{top}; {seeds} seed(s)"))
+    record("bench_plane_noise", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from benchkit import BUNDLED, QUICK_WINDOW, parser, quick_sample, synth, work_dir
+from benchkit import BUNDLED, QUICK_WINDOW, fig, parser, quick_sample, record, synth, work_dir
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
@@ -57,6 +57,19 @@ def errors(run, ds, window) -> dict[str, float]:
     } | contact_errors(run, ds, window)
 
 
+def planes_figures(name: str, fit: dict, low: dict, target: float) -> list[dict]:
+    """The model's roll and pitch RMS beside the lowest-return grid's, its height spread."""
+    out = []
+    for key, what in (("roll_rms", "roll"), ("pitch_rms", "pitch")):
+        ratio = low[key] / fit[key] if fit[key] > 0 else None
+        base = f"the lowest-return grid, {low[key]:.3f}°"
+        out.append(
+            fig(f"ϑ(l) {what} error, {name}, RMS", fit[key], "°", base, ratio, f"target {target}°")
+        )
+    out.append(fig(f"ϑ(l) height spread, {name}", fit["h_std_cm"], "cm"))
+    return out
+
+
 def contact_errors(run, ds, window) -> dict[str, float]:
     """Contact heights of every wheel against the truth's: common offset, spread and
     largest error with the offset removed (cm)."""
@@ -89,10 +102,12 @@ def main() -> None:
             f"{'max':>6} {'h off cm':>8} {'h std cm':>8} | contacts: {'off cm':>6} "
             f"{'std cm':>6} {'max cm':>6} | target (RMS, max)"
         )
+        figures = []
         for name, ds, window in cases:
             run = work / f"run-{name.split()[0]}"
             run_ingest(ds, run, CFG)
             target = TARGETS["sample" if name == "sample" else "noise-free"]
+            got = {}
             for label, cfg in (("lowest", LOWEST), ("fit", CFG)):
                 run_model(run, cfg, window=window)
                 e = errors(run, ds, window)
@@ -103,6 +118,9 @@ def main() -> None:
                     f"{e['c_std_cm']:6.3f} {e['c_max_cm']:6.3f} | <= {target[0]}, {target[1]} deg",
                     flush=True,
                 )
+                got[label] = e
+            figures += planes_figures(name, got["fit"], got["lowest"], target[0])
+    record("bench_planes", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

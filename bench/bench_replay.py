@@ -29,7 +29,8 @@ import subprocess
 import sys
 import time
 
-from benchkit import BUNDLED, parser, quick_sample, work_dir
+from benchkit import BUNDLED, fig, parser, quick_sample, work_dir
+from benchkit import record as record_figures
 
 ONE = """
 import json, os, sys
@@ -110,7 +111,9 @@ def main() -> None:
     with work_dir(args.work) as tmp:
         if args.quick:
             sample = quick_sample(tmp / "quick-sample")
-            show("quick sample, --rate max", replay(sample, tmp / "max", "max", args.controller))
+            fast = replay(sample, tmp / "max", "max", args.controller)
+            show("quick sample, --rate max", fast)
+            record_figures("bench_replay", fast_figures("quick sample", fast), quick=True)
             return
         t0 = time.perf_counter()
         run_pipeline(BUNDLED, tmp / "offline", load_named("aamr"), load_named("controllers"), True)
@@ -127,6 +130,11 @@ def main() -> None:
             f"{fast['real_time_factor'] / one['real_time_factor']:.2f}x"
         )
         runs = [fast, one]
+        figures = fast_figures("bundled sample", fast, one)
+        base = f"the offline `aamr run` of five controllers, {offline:.1f} s"
+        figures.append(
+            fig("`aamr replay`, bundled sample, `--rate max`: wall", fast["wall_s"], "s", base)
+        )
         settings = (
             ("all", "fifo", "no", ""),
             ("one", "fifo", "no", ", the loop and the ground model on one core"),
@@ -161,13 +169,64 @@ def main() -> None:
                 for r in real
             )
             print(f"  p99 <= 5 ms and at most 1 in 1000 past the deadline: {met} of {len(real)}")
+            p99 = [r["latency"]["controller_cycle"]["p99_ms"] for r in real]
+            past = sum(r["latency"]["cycles_past_deadline"] > 0 for r in real)
+            what = f"`aamr replay`, `--rate 1.0`{title.split(' (')[0]}: controller cycle p99"
+            note = f"{len(real)} runs, {past} with a cycle past 20 ms"
+            figures.append(fig(what[:100], f"{min(p99):.2f}–{max(p99):.2f}", "ms", note=note))
             runs += real
         same = all(table1(r, args.controller) == table1(fast, args.controller) for r in runs)
         print(f"\nTable 1 the same at --rate max and in every run at 1.0: {same}")
+        record_figures(
+            "bench_replay", figures, command=f"bench/bench_replay.py --repeat {args.repeat}"
+        )
         if args.long:
             long = replay(args.long, tmp / "long", "max", args.controller)
             show(f"{args.long}, --rate max", long)
             memory_over_the_run(tmp / "long" / "replay" / "latency.parquet")
+            figures = fast_figures("the long dataset", long)
+            figures += [fig("`aamr replay`, the long dataset: log", long["log_s"], "s")]
+            record_figures(
+                "bench_replay-long", figures, command="bench/bench_replay.py --long DATASET"
+            )
+
+
+def fast_figures(what: str, fast: dict, one: dict | None = None) -> list[dict]:
+    """A replay at --rate max: its real-time factor (beside one ground process's), the
+    loop's alone, the ground update and the controller cycle, the peak memory."""
+    lat = fast["latency"]
+    base = ratio = None
+    if one is not None:
+        base = f"one ground process, {one['real_time_factor']:.2f}"
+        ratio = fast["real_time_factor"] / one["real_time_factor"]
+    n = fast["ground_processes"]
+    out = [
+        fig(
+            f"`aamr replay`, {what}, `--rate max`: real-time factor",
+            fast["real_time_factor"],
+            "",
+            base,
+            ratio,
+            f"{n} ground process(es)",
+        ),
+        fig(
+            f"`aamr replay`, {what}: peak memory",
+            fast["peak_rss_mb"],
+            "MB",
+            note=f"loop {fast['peak_rss_mb_loop']:.0f} MB",
+        ),
+    ]
+    if fast.get("loop_real_time_factor"):
+        rtf = fast["loop_real_time_factor"]
+        out.append(fig(f"`aamr replay`, {what}: the loop alone, real-time factor", rtf, ""))
+    names = {"controller_cycle": "controller cycle", "update": "ground update"}
+    names |= {"registration": "registration"}
+    for step, name in names.items():
+        v = lat.get(step)
+        if v and v["n"]:
+            text = f"{v['median_ms']:.2f} / {v['p99_ms']:.2f} / {v['max_ms']:.2f}"
+            out.append(fig(f"`aamr replay`, {what}: {name}, median / p99 / max", text, "ms"))
+    return out
 
 
 def table1(s: dict, controller: str) -> dict:

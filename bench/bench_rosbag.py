@@ -23,7 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from benchkit import parser, synth, work_dir
+from benchkit import fig, parser, record, synth, work_dir
 
 ONE = """
 import json, sys
@@ -79,6 +79,7 @@ def main() -> None:
                         synth(d, scenario="random", seed=1, length_m=length, format=fmt)
                 bags.append(d)
         repeats = 1 if args.quick else 3
+        figures = []
         for bag in bags:
             rates: dict[str, list[float]] = {"chunks": [], "rosbags": []}
             points = 0
@@ -95,6 +96,17 @@ def main() -> None:
                 f"{med['rosbags']:.2f} {[round(v, 2) for v in rates['rosbags']]}; "
                 f"ratio {med['chunks'] / med['rosbags']:.2f}x"
             )
+            what = f"{bag.name} ({points} points): ingest end to end"
+            base = f"rosbags' message by message, {med['rosbags']:.2f}"
+            ratio = med["chunks"] / med["rosbags"]
+            note = f"median of {repeats}"
+            figures.append(fig(what[:100], med["chunks"], "M points/s", base, ratio, note))
+    if args.bag:  # datasets of one's own: a file of their own
+        record("bench_rosbag-bag", figures, args.quick, "bench/bench_rosbag.py --bag DATASET")
+    else:
+        record(
+            "bench_rosbag", figures, args.quick, f"bench/bench_rosbag.py --length {args.length:g}"
+        )
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 import pandas as pd
-from benchkit import QUICK_WINDOW, parser, prepared, synth, work_dir
+from benchkit import QUICK_WINDOW, fig, parser, prepared, record, synth, work_dir
 
 from aamr_pipeline.along import terrain_along
 from aamr_pipeline.config import load_named
@@ -77,6 +77,7 @@ def main() -> None:
             dataset = synth(tmp / "ds", scenario="soergel", seed=7, speed_m_s=args.speed)
         run = prepared(tmp / "run", cfg, dataset, quick=args.quick)
         rd = RunDir(run)
+        figures = []
         for plant in ("estimate", "truth"):
             out = run_simulate(run, cfg, ccfg, plant=plant, window=window)["controllers"]
             # The plant's terrain as the simulator rode it (enveloped by the tyres).
@@ -97,6 +98,7 @@ def main() -> None:
                     f"median {np.median(legs):.3f}, max {legs.max():.3f} deg"
                 )
             print(f"  3 x std = {3 * out['std']['beta_min_deg']:.2f} deg")
+            hs = out["pfc-stability"]["beta_min_deg"]
             for stroke in strokes:
                 robot = cfg.robot.model_copy(
                     update={"stroke_min_m": stroke[0], "stroke_max_m": stroke[1]}
@@ -112,6 +114,15 @@ def main() -> None:
                         f"{terrain['l'][c['k']]:.2f} m ({el:.2f} s; half lattice "
                         f"{np.degrees(fine['beta_min_rad']):6.2f})"
                     )
+                    ceiling = float(np.degrees(c["beta_min_rad"]))
+                    what = (
+                        f"stability ceiling, {plant}, stroke [{stroke[0]:.2f}, {stroke[1]:.2f}] m,"
+                        f" |dh| <= {dh * 100:.0f} cm"
+                    )
+                    base = f"PFC h&s's beta min, {hs:.2f}°"
+                    ratio = hs / ceiling if ceiling > 0 else None
+                    figures.append(fig(what, ceiling, "°", base, ratio, f"{el:.2f} s"))
+    record("bench_stability_ceiling", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ import sys
 import tempfile
 import time
 
-from benchkit import BUNDLED, parser, quick_sample, synth, work_dir
+from benchkit import BUNDLED, fig, parser, quick_sample, record, synth, work_dir
 
 # Runs in the fresh interpreter: argv = [-c, module, function, clock file, aamr args...].
 LAUNCHER = """
@@ -143,13 +143,22 @@ def main() -> None:
         for _ in range(repeat):
             for name, measure in rows.items():
                 times[name].append(measure())
-    base = statistics.median(times["interpreter (python -c pass)"])
+    base = base_s = statistics.median(times["interpreter (python -c pass)"])
     width = max(map(len, times))
     print(f"start-up, median of {repeat} (min-max), and its ratio to the interpreter's:")
     for name, ts in times.items():
         med = statistics.median(ts)
         print(f"  {name:<{width}}  {med:.3f} s ({min(ts):.3f}-{max(ts):.3f})  {med / base:5.1f}x")
     print(f"cpus: {os.cpu_count()}")
+    figures = []
+    for name, ts in times.items():
+        med = statistics.median(ts)
+        base = None if name.startswith("interpreter") else "the interpreter's"
+        span = f"median of {repeat} ({min(ts):.3f}–{max(ts):.3f})"
+        figures.append(
+            fig(f"start-up: {name}", med, "s", base, med / base_s if base else None, span)
+        )
+    record("bench_startup", figures, quick=args.quick)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import copy
 import time
 from pathlib import Path
 
-from benchkit import BUNDLED, QUICK_WINDOW, parser, quick_sample, work_dir
+from benchkit import BUNDLED, QUICK_WINDOW, fig, parser, quick_sample, record, work_dir
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
@@ -83,8 +83,26 @@ def with_bank(**bank):
     return saved
 
 
+def ratio_figures(outs: dict[str, dict]) -> list[dict]:
+    """Each of Table 1's four shape ratios: its lowest and highest over the runs
+    ``outs`` (a label each), the lowest's run named."""
+    per_run = {k: shape_ratios(o["controllers"]) for k, o in outs.items()}
+    labels = [r.label for r in next(iter(per_run.values()))]
+    figures = []
+    for i, label in enumerate(labels):
+        got = {k: rs[i].ours for k, rs in per_run.items() if rs[i].ours is not None}
+        if not got:
+            continue
+        lo, hi = min(got, key=got.get), max(got, key=got.get)
+        note = f"at {lo}; highest {got[hi]:.2f} at {hi}" if len(got) > 1 else f"at {lo}"
+        what = f"Table 1 {label}, lowest of {len(got)} runs"
+        figures.append(fig(what, got[lo], "", note=note[:80]))
+    return figures
+
+
 def seeds(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
     print(HEADER)
+    outs = {}
     window = QUICK_WINDOW if quick else None
     for seed in (7,) if quick else (7, 8, 9, 10):
         opts = None if seed == 7 else SynthOptions(scenario="soergel", seed=seed)
@@ -92,6 +110,14 @@ def seeds(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
         for plant in ("estimate", "truth"):
             out = run_simulate(run, cfg, ccfg, plant=plant, window=window, ceiling_dh_m=0.02)
             print(row(f"seed {seed}, {plant}", out), flush=True)
+            outs[f"seed {seed}, {plant}"] = out
+    c = outs["seed 7, estimate"]["controllers"]
+    figures = ratio_figures(outs) + [
+        fig("Table 1, bundled sample: std roll max", c["std"]["roll_max_deg"], "°"),
+        fig("Table 1, bundled sample: std beta min", c["std"]["beta_min_deg"], "°"),
+        fig("Table 1, bundled sample: PFC h&s beta min", c["pfc-stability"]["beta_min_deg"], "°"),
+    ]
+    record("bench_table1-seeds", figures, quick, "bench/bench_table1.py seeds")
 
 
 def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
@@ -103,10 +129,13 @@ def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
         """The values of one choice (the first only in a quick run)."""
         return values[:1] if quick else values
 
+    outs = {}
+
     def sim(label, c=cfg, cc=ccfg, r=run):
         t0 = time.perf_counter()
         out = run_simulate(r, c, cc, window=window, ceiling_dh_m=0.02)
         print(row(label, out) + f" <!-- {time.perf_counter() - t0:.1f} s -->", flush=True)
+        outs[label] = out
 
     sim("defaults")
 
@@ -147,6 +176,7 @@ def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
         robot = cfg.robot.model_copy(update={"stroke_min_m": lo, "stroke_max_m": hi})
         sim(f"stroke [{lo:g}, {hi:g}] m", c=cfg.model_copy(update={"robot": robot}))
     if quick:
+        record_sensitivity(outs, quick)
         return
     # The event and the robot's footprint: the data change, so they are made again.
     for v in (1.25, 1.75):
@@ -166,6 +196,17 @@ def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
         c = cfg.model_copy(update={"footprint": fp})
         r = prepared(tmp, f"b{b}", c, SynthOptions(scenario="soergel", seed=7))
         sim(f"wheelbase {2 * b:g} m", c=c, r=r)
+    record_sensitivity(outs, quick)
+
+
+def record_sensitivity(outs: dict[str, dict], quick: bool) -> None:
+    """The defaults' four shape ratios, and each ratio's lowest over the variants."""
+    ratios = shape_ratios(outs["defaults"]["controllers"])
+    figures = [
+        fig(f"Table 1 {r.label}, defaults", r.ours, "") for r in ratios if r.ours is not None
+    ]
+    figures += ratio_figures(outs)
+    record("bench_table1-sensitivity", figures, quick, "bench/bench_table1.py sensitivity")
 
 
 def main() -> None:

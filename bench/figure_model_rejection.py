@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from benchkit import BUNDLED as DATA  # noqa: E402
-from benchkit import QUICK_WINDOW, ROOT, parser, quick_sample, work_dir  # noqa: E402
+from benchkit import QUICK_WINDOW, ROOT, fig, parser, quick_sample, record, work_dir  # noqa: E402
 
 from aamr_pipeline.config import load_named  # noqa: E402
 from aamr_pipeline.ingest.run import run_ingest  # noqa: E402
@@ -55,13 +55,23 @@ def main() -> None:
             else ROOT / "docs" / "figures" / "model-rejection.png"
         )
         figure(ea, eb, out)
+    rms = {}
     for e, name in ((ea, "with rejection"), (eb, "without rejection")):
         v = e.valid
+        rms[name] = [
+            float(np.sqrt(np.mean(np.degrees(e[c] - e[f"{c}_true"])[v] ** 2)))
+            for c in ("roll", "pitch")
+        ]
         print(
-            f"{name}: valid {v.mean():.1%}; roll RMS "
-            f"{np.sqrt(np.mean(np.degrees(e.roll - e.roll_true)[v] ** 2)):.3f} deg, pitch RMS "
-            f"{np.sqrt(np.mean(np.degrees(e.pitch - e.pitch_true)[v] ** 2)):.3f} deg"
+            f"{name}: valid {v.mean():.1%}; roll RMS {rms[name][0]:.3f} deg, pitch RMS "
+            f"{rms[name][1]:.3f} deg"
         )
+    (ro, po), (rr, pr) = rms["with rejection"], rms["without rejection"]
+    figures = [
+        fig("ϑ(l) roll error with the grass/trunk rejection, RMS", ro, "°", f"without, {rr:.3f}°"),
+        fig("ϑ(l) pitch error with the grass/trunk rejection, RMS", po, "°", f"without, {pr:.3f}°"),
+    ]
+    record("figure_model_rejection", figures, quick=args.quick)
 
 
 def figure(ea: pd.DataFrame, eb: pd.DataFrame, out: Path) -> None:
