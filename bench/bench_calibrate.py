@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from benchkit import ROOT, parser, work_dir
+from benchkit import ROOT, fig, parser, record, work_dir
 
 from aamr_pipeline.calibrate.core import CalibrationOptions
 from aamr_pipeline.calibrate.run import run_calibrate
@@ -119,6 +119,7 @@ def main() -> None:
                 **draw(11),
             )
         t0 = time.perf_counter()
+        speed = None
         try:
             r = run_calibrate(
                 ds,
@@ -129,6 +130,7 @@ def main() -> None:
             )
             wall = time.perf_counter() - t0
             meta = json.loads((ds / "truth" / "meta.json").read_text())["summary"]
+            speed = (wall, meta)
             print(
                 f"speed: {meta['duration_s']:.1f} s of log, {meta['scans']} scans: "
                 f"calibrated in {wall:.1f} s (load {r['timings']['load_s']:.1f} s, "
@@ -140,6 +142,28 @@ def main() -> None:
             print(f"speed: {err}")
     if a.doc and not quick:
         write_table(rows, prow, wall, meta)
+    figures = headline(rows, speed)
+    if figures:
+        record("bench_calibrate", figures, quick=quick)
+
+
+def headline(rows, speed) -> list[dict]:
+    """The speed, and the worst clock and yaw errors with the noise off and on (the
+    full table: docs/calibration.md)."""
+    out = []
+    if speed is not None:
+        wall, meta = speed
+        what = f"`aamr calibrate`, {meta['duration_s']:.0f} s of log out and back"
+        out.append(fig(what, wall, "s", note=f"{meta['scans']} scans, two cores"))
+    for noise in (False, True):
+        sel = [r for _, n, r, _ in rows if n == noise]
+        for j in (0, 3):  # clock ms, yaw deg
+            vals = [abs(r[j]) for r in sel if r[j] is not None]
+            if vals:
+                name, unit = UNITS[j][0].split()
+                what = f"`aamr calibrate`: worst {name} error, noise {'on' if noise else 'off'}"
+                out.append(fig(what, max(vals), unit, note=f"{len(sel)} lanes"))
+    return out
 
 
 def write_table(rows, prow, wall: float, meta: dict) -> None:

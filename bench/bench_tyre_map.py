@@ -471,6 +471,17 @@ def main() -> None:
         figure(rows, bs, ks, zs, args.out.with_suffix(".png"))
     if args.readme is not None:
         write_readme(args.readme, text, rows)
+    from benchkit import record
+
+    unit = f"of {len(rows)} runs"
+    shape = sum(bool(r["shape"]) for r in rows)
+    half = sum(bool(r["orientation_half"]) for r in rows)
+    figures = [
+        {"what": "tyre map: runs where Table 1's whole shape holds", "value": shape, "unit": unit},
+        {"what": "tyre map: runs where its orientation half holds", "value": half, "unit": unit},
+    ]
+    command = "bench/bench_tyre_map.py --out docs/figures/tyre-map --readme docs/control.md"
+    record("bench_tyre_map", figures, quick=args.quick, command=command)
 
 
 if __name__ == "__main__":
