@@ -45,6 +45,8 @@ readme: demo
 test: system-deps $(STAMP)
 	$(PY) -m pytest -n auto --dist loadfile
 
+# Every bench that runs unattended, each recording its figures in bench/results/; then
+# docs/performance.md written from them.
 bench: system-deps $(STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[test,bench]'
 	$(PY) bench/bench_synth.py
@@ -61,6 +63,16 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_table1.py
 	$(PY) bench/bench_stability_ceiling.py
 	$(PY) bench/bench_plane_noise.py
+	$(PY) bench/bench_table1.py sensitivity
+	$(PY) bench/bench_planes.py
+	$(PY) bench/bench_ground_online.py
+	$(PY) bench/bench_replay.py
+	$(PY) bench/bench_rosbag.py
+	$(PY) bench/bench_export.py
+	$(PY) bench/bench_calibrate.py --doc
+	$(PY) bench/bench_tyre_map.py --out docs/figures/tyre-map --readme docs/control.md
+	$(PY) bench/figure_model_rejection.py
+	$(PY) bench/performance.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check aamr_pipeline cli tests bench docs

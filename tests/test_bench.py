@@ -45,6 +45,8 @@ BENCHES = [
 ]
 # Needs the `bench` extra (casadi), which `make test` does not install: its own test.
 NMPC = ("bench_pfc_nmpc.py",)
+# What bench/ holds besides the benches: their shared code, the page of their figures.
+NOT_BENCHES = {"benchkit.py", "performance.py"}
 # A figure: a number with a decimal point.
 FIGURE = re.compile(r"\d\.\d")
 
@@ -86,7 +88,7 @@ def check(results) -> None:
 
 def test_every_bench_runs_quick(tmp_path):
     listed = {a[0] for a in (*BENCHES, NMPC)}
-    present = {p.name for p in BENCH.glob("*.py") if p.name != "benchkit.py"}
+    present = {p.name for p in BENCH.glob("*.py") if p.name not in NOT_BENCHES}
     assert present <= listed, f"benches not run here: {present - listed}"
     before = snapshot()
     results = [run_bench(a, tmp_path / "-".join(a).replace(".py", "")) for a in BENCHES]
