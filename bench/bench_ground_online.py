@@ -137,11 +137,11 @@ def main() -> None:
             )
             med = float(np.median(took) * 1e3)
             default_ms = med if default_ms is None else default_ms
-            base = None if name == "default" else f"the default, {default_ms:.1f} ms"
-            note = f"RTF bound {args.period / took.mean():.2f}x; |dh| {d[0] * 1e3:.2f} mm"
+            against = None if name == "default" else f"the default, {default_ms:.1f} ms"
+            note = f"RTF bound {args.period / took.mean():.2f}x; dh up to {d[0] * 1e3:.2f} mm"
             what = f"the replay's ground model, {name}: update, median"
-            ratio = None if base is None else default_ms / med
-            figures.append(fig(what, med, "ms", base, ratio, note))
+            ratio = None if against is None else default_ms / med
+            figures.append(fig(what, med, "ms", against, ratio, note))
     period = "" if args.period == 0.2 else f" --period {args.period:g}"
     record("bench_ground_online", figures, args.quick, f"bench/bench_ground_online.py{period}")
 

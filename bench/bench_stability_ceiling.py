@@ -117,7 +117,7 @@ def main() -> None:
                     ceiling = float(np.degrees(c["beta_min_rad"]))
                     what = (
                         f"stability ceiling, {plant}, stroke [{stroke[0]:.2f}, {stroke[1]:.2f}] m,"
-                        f" |dh| <= {dh * 100:.0f} cm"
+                        f" dh within ±{dh * 100:.0f} cm"
                     )
                     base = f"PFC h&s's beta min, {hs:.2f}°"
                     ratio = hs / ceiling if ceiling > 0 else None

@@ -141,7 +141,7 @@ RESULTS = ROOT / "bench" / "results"
 # A figure's fields: (type, required, longest text). A cell of the table is a few words.
 FIELDS: dict[str, tuple[tuple[type, ...], bool, int]] = {
     "what": ((str,), True, 100),
-    "value": ((int, float, str), True, 24),
+    "value": ((int, float, str), True, 32),
     "unit": ((str,), True, 16),
     "baseline": ((str,), False, 80),
     "ratio": ((int, float), False, 0),
