@@ -34,7 +34,8 @@ in docs/control.md (``--readme FILE``: any Markdown file with the markers).
 Usage: python bench/bench_tyre_map.py [--quick] [--work DIR] [--wheelbase 0.3,0.6,1.0]
        [--cm-height 0.6] [--stiffness 15,35,100] [--zeta 0.1,0.4] [--seeds 7,8,...]
        [--plants estimate,truth] [--truth-seeds 7,8] [--out docs/figures/tyre-map]
-       [--readme docs/control.md]
+       [--speed scenario,1.0] [--a-max unset,2] [--crest scenario,0.6,1.2]
+       [--readme docs/control.md] [--from-json A.json B.json ...]
 """
 
 from __future__ import annotations
@@ -118,26 +119,33 @@ def _default_spacing(base) -> float:
 
 
 def prepared(
-    tmp: Path, seed: int, base, wheelbase_m: float, truth: bool, speed: float | None = None
+    tmp: Path,
+    seed: int,
+    base,
+    wheelbase_m: float,
+    truth: bool,
+    speed: float | None = None,
+    crest: float | None = None,
 ) -> Path:
     """The run directory (ingest and model done) of one seed's world measured with the
     footprint of fore-aft spacing ``wheelbase_m``; ``truth``: with a dataset whose truth
     planes are that footprint's (else the default footprint's dataset: its sensors'
     records are the same, its truth is not this footprint's and must not be simulated).
-    ``speed``: the lane driven at this mean speed (m/s; None: the scenario's)."""
+    ``speed``: the lane driven at this mean speed (m/s; None: the scenario's); ``crest``:
+    the bank's crest rounded over this length (m; None: the scenario's 0.3 m)."""
     cfg = AamrConfig.model_validate(body(base, wheelbase_m, base.robot.h_star_m))
     default = abs(wheelbase_m - _default_spacing(base)) < 1e-9
-    v = "" if speed is None else f"-v{speed:g}"
+    v = ("" if speed is None else f"-v{speed:g}") + ("" if crest is None else f"-c{crest:g}")
     run = tmp / f"seed{seed}-b{wheelbase_m:g}{v}" / "run"
     if _has_model(run):
         return run
     dataset = BUNDLED
-    if seed != 7 or (truth and not default) or speed is not None:
+    if seed != 7 or (truth and not default) or speed is not None or crest is not None:
         own = truth and not default
         name = f"seed{seed}-b{wheelbase_m:g}" if own else f"seed{seed}-b-default"
         dataset = tmp / f"{name}{v}" / "ds"
         if not (dataset / "dataset.toml").is_file():
-            opts = SynthOptions(scenario="soergel", seed=seed, speed_m_s=speed)
+            opts = SynthOptions(scenario="soergel", seed=seed, speed_m_s=speed, bank_crest_m=crest)
             run_synth(dataset, opts, load_named("laurel"), cfg if own else base, force=True,
                       world_footprint=base.footprint)  # fmt: skip
     run_ingest(dataset, run, cfg)
@@ -308,17 +316,19 @@ def cell_table(rows) -> str:
     seeds and plants): runs, with the shape, with the std column, with a tip-over; the
     std column's medians; the PFC's two ratios' medians."""
     out = [
-        "| h* (m) | b (m) | heave ζ | speed (m/s) | legs' a_max (m/s²) | runs | shape "
-        "| std column | tipped | std roll / dγ / β (median, °) | h&s / std β | h&o / P-o roll |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| h* (m) | b (m) | heave ζ | speed (m/s) | legs' a_max (m/s²) | crest (m) | runs "
+        "| shape | std column | tipped | std roll / dγ / β (median, °) | h&s / std β "
+        "| h&o / P-o roll |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     cells = sorted({_key(r) for r in rows}, key=lambda c: tuple(-1 if v is None else v for v in c))
-    for h, b, z, v, a in cells:
-        rs = [r for r in rows if _key(r) == (h, b, z, v, a)]
+    for h, b, z, v, a, c in cells:
+        rs = [r for r in rows if _key(r) == (h, b, z, v, a, c)]
         std = [_median([r["std"][i] if r["std"] else None for r in rs]) for i in range(3)]
         out.append(
             f"| {h:g} | {b:g} | {z:g} | {'scenario' if v is None else f'{v:g}'} "
-            f"| {'unset' if a is None else f'{a:g}'} | {len(rs)} | {sum(r['shape'] for r in rs)} "
+            f"| {'unset' if a is None else f'{a:g}'} | {'scenario' if c is None else f'{c:g}'} "
+            f"| {len(rs)} | {sum(r['shape'] for r in rs)} "
             f"| {sum(r['parts']['std'] for r in rs)} | {sum(not r['parts']['no_tip'] for r in rs)} "
             f"| {std[0]:.1f} / {std[1]:.1f} / {std[2]:.1f} "
             f"| {_cell(_median([_finite(r['hs_std_beta']) for r in rs]))} "
@@ -336,12 +346,23 @@ def _dims(g: dict) -> str:
         out += f"mean speed the scenario's, {', '.join(f'{v:g}' for v in speed)} m/s × "
     if a_max:
         out += f"legs' acceleration limit unset, {', '.join(f'{v:g}' for v in a_max)} m/s² × "
+    crest = [v for v in g.get("crest_m", [None]) if v is not None]
+    if crest:
+        out += f"the bank's crest the scenario's 0.3, {', '.join(f'{v:g}' for v in crest)} m × "
     return out
 
 
 def _key(r: dict) -> tuple:
-    """A run's cell of the table: CM height, spacing, damping ratio, speed, legs' limit."""
-    return (r["h_star_m"], r["wheelbase_m"], r["zeta"], r.get("speed_m_s"), r.get("a_max_m_s2"))
+    """A run's cell of the table: CM height, spacing, damping ratio, speed, legs' limit,
+    the bank's crest."""
+    return (
+        r["h_star_m"],
+        r["wheelbase_m"],
+        r["zeta"],
+        r.get("speed_m_s"),
+        r.get("a_max_m_s2"),
+        r.get("crest_m"),
+    )
 
 
 def _cell(v: float) -> str:
@@ -374,6 +395,20 @@ def write_readme(path: Path, text: str, rows) -> None:
     path.write_text(pat.sub(lambda _: block, src))
 
 
+def merged(recs: list[dict]) -> dict:
+    """Recorded maps as one: their runs, each dimension's values the union of theirs (in
+    first-seen order; a map that did not vary a dimension ran it at None, its default)."""
+    grid: dict[str, list] = {}
+    for rec in recs:
+        for key, values in rec["grid"].items():
+            seen = grid.setdefault(key, [])
+            seen += [v for v in values if v not in seen]
+    for key in ("speed_m_s", "a_max_m_s2", "crest_m"):
+        if any(key not in rec["grid"] for rec in recs) and None not in grid.setdefault(key, []):
+            grid[key].insert(0, None)
+    return {"grid": grid, "runs": [r for rec in recs for r in rec["runs"]]}
+
+
 def _floats(text: str) -> list[float]:
     return [float(v) for v in text.split(",")]
 
@@ -388,14 +423,15 @@ def main() -> None:
     ap.add_argument("--plants", default=",".join(PLANTS))
     ap.add_argument("--speed", default="scenario", help="mean speeds, m/s ('scenario': its own)")
     ap.add_argument("--a-max", default="unset", help="legs' acceleration limits, m/s^2 or unset")
+    ap.add_argument("--crest", default="scenario", help="the bank's crest, m ('scenario': 0.3)")
     ap.add_argument("--truth-seeds", default=None, help="seeds of the truth plant (default all)")
     ap.add_argument("--out", type=Path, default=None, help="stem of the .json/.csv/.png")
     ap.add_argument("--readme", type=Path, default=None, help="fill its tyre-map block")
-    ap.add_argument("--from-json", type=Path, default=None,
-                    help="the figure and paragraph of a recorded JSON (no runs)")  # fmt: skip
+    ap.add_argument("--from-json", type=Path, nargs="+", default=None,
+                    help="the figure and paragraph of recorded JSONs, merged (no runs)")  # fmt: skip
     args = ap.parse_args()
     if args.from_json is not None:
-        rec = json.loads(args.from_json.read_text())
+        rec = merged([json.loads(p.read_text()) for p in args.from_json])
         g, rows = rec["grid"], rec["runs"]
         text = paragraph(rows, g)
         print(text)
@@ -414,6 +450,7 @@ def main() -> None:
     seeds = [int(v) for v in args.seeds.split(",")]
     speeds = [None if v == "scenario" else float(v) for v in args.speed.split(",")]
     a_maxes = [None if v == "unset" else float(v) for v in args.a_max.split(",")]
+    crests = [None if v == "scenario" else float(v) for v in args.crest.split(",")]
     plants = args.plants.split(",")
     truth_seeds = (
         seeds if args.truth_seeds is None else [int(v) for v in args.truth_seeds.split(",")]
@@ -436,9 +473,10 @@ def main() -> None:
         args.out.with_suffix(".jsonl").unlink(missing_ok=True)
     configs = [(h, k, z, a) for h in hs for k in ks for z in zs for a in a_maxes]
     with work_dir(args.work) as tmp:
-        for wb, seed, v in ((wb, seed, v) for wb in bs for seed in seeds for v in speeds):
+        lanes = ((wb, seed, v, c) for wb in bs for seed in seeds for v in speeds for c in crests)
+        for wb, seed, v, c in lanes:
             truth = "truth" in plants and seed in truth_seeds
-            run = prepared(tmp, seed, base, wb, truth, v)
+            run = prepared(tmp, seed, base, wb, truth, v, c)
             for h, k, z, a in configs:
                 cfg = tyres_config(base, 1000.0 * k, z, wb, h, a)
                 for plant in plants:
@@ -447,18 +485,19 @@ def main() -> None:
                     t0 = time.perf_counter()
                     s = run_simulate(run, cfg, ccfg, plant=plant, window=window)
                     r = {"seed": seed, "plant": plant, "wheelbase_m": wb, "h_star_m": h,
-                         "k_kn_m": k, "zeta": z, "speed_m_s": v, "a_max_m_s2": a}  # fmt: skip
+                         "k_kn_m": k, "zeta": z, "speed_m_s": v, "a_max_m_s2": a,
+                         "crest_m": c}  # fmt: skip
                     r.update(judge(s["controllers"], cfg.robot.u_max_m_s))
                     r["seconds"] = time.perf_counter() - t0
                     rows.append(r)
                     show = ("seed", "plant", "wheelbase_m", "h_star_m", "k_kn_m", "zeta",
-                            "speed_m_s", "a_max_m_s2", "shape", "why")  # fmt: skip
+                            "speed_m_s", "a_max_m_s2", "crest_m", "shape", "why")  # fmt: skip
                     print(json.dumps({x: r[x] for x in show}), flush=True)
                     if args.out is not None:  # every run as it ends
                         with args.out.with_suffix(".jsonl").open("a") as f:
                             f.write(json.dumps(r) + "\n")
     grid = {"wheelbase_m": bs, "h_star_m": hs, "stiffness_kn_m": ks, "zeta": zs,
-            "speed_m_s": speeds, "a_max_m_s2": a_maxes,
+            "speed_m_s": speeds, "a_max_m_s2": a_maxes, "crest_m": crests,
             "seeds": seeds, "plants": plants, "truth_seeds": truth_seeds}  # fmt: skip
     text = paragraph(rows, grid)
     print(text)

@@ -280,7 +280,7 @@ def test_the_viewer_opens_on_the_event_and_one_time_range(reported):
     """The event is std's beta minimum (the bank, ~7 s into the bundled sample's
     simulation); each tab's camera looks at its robot's recorded pose then, from a few
     metres; every plotted series covers the simulated interval and no more."""
-    from aamr_pipeline.report.blueprint import EYE_OFFSET, eye_position, find_event
+    from aamr_pipeline.report.blueprint import EYE_OFFSET, robot_view, eye_position, find_event
     from aamr_pipeline.report.recording import ROBOT_EVERY
 
     run, _ = reported
@@ -307,6 +307,11 @@ def test_the_viewer_opens_on_the_event_and_one_time_range(reported):
         assert np.linalg.norm(eye - event.positions[name]) == pytest.approx(
             np.linalg.norm(EYE_OFFSET)
         )
+        # the tab's camera follows its robot's transform wherever the cursor is
+        controls = robot_view(name, event).properties["EyeControls3D"]
+        assert [str(p) for p in controls.tracking_entity.as_arrow_array().to_pylist()] == [
+            f"/world/robot/{name}"
+        ]
     spans = set()
     for e in series:
         t = _seconds(df.dropna(subset=[f"{e}:Scalars:scalars"])["time"])

@@ -2,7 +2,8 @@
 
 Left: a tab per controller, each a 3D view of the terrain with that controller's robot
 and its coincident points only (the robots drive the same lane: drawn together they
-hide each other), its camera on the robot at the event; under it, Table 1. Right: the
+hide each other), its camera on the robot at the event and following it wherever the
+time cursor is; under it, Table 1. Right: the
 time series, one unit per panel, all on the simulated interval. The time panel loops
 over the event (std's beta minimum), highlighted as the time selection. A blueprint
 cannot place the time cursor: the viewer opens where its playback starts, and a click on
@@ -70,7 +71,8 @@ def eye_position(target: np.ndarray, yaw: float) -> np.ndarray:
     return np.asarray(target, float) + R @ np.asarray(EYE_OFFSET)
 
 
-def _robot_view(name: str, event: Event):
+def robot_view(name: str, event: Event):
+    """The 3D tab of one controller: the terrain, its robot and its coincident points."""
     import rerun.blueprint as rrb
 
     target = event.positions[name]
@@ -88,6 +90,7 @@ def _robot_view(name: str, event: Event):
             position=eye_position(target, event.yaws[name]),
             look_target=target,
             eye_up=(0.0, 0.0, 1.0),
+            tracking_entity=f"/world/robot/{name}",
         ),
     )
 
@@ -114,7 +117,7 @@ def blueprint(controllers: list[str], event: Event, t0: float, t1: float):
     """The default blueprint; ``t0``, ``t1``: the simulated interval on ``time``."""
     import rerun.blueprint as rrb
 
-    robots = rrb.Tabs(*(_robot_view(n, event) for n in controllers), active_tab=0)
+    robots = rrb.Tabs(*(robot_view(n, event) for n in controllers), active_tab=0)
     plots = rrb.Grid(*(_plot(*panel, t0, t1) for panel in PLOT_PANELS), grid_columns=2)
     lo, hi = max(t0, event.t - EVENT_WINDOW_S), min(t1, event.t + EVENT_WINDOW_S)
     return rrb.Blueprint(

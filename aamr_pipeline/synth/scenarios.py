@@ -122,6 +122,9 @@ class SynthOptions:
     inject_mount_rpy_deg: tuple[float, float, float] | None = None
     inject_mount_xyz_m: tuple[float, float, float] | None = None
     inject_clock_s: float | None = None
+    # The orchard bank's crest (m along the lane over which its rise is rounded; None: the
+    # scenario's, 0.3 m for soergel): a longer crest is a gentler top for the wheels.
+    bank_crest_m: float | None = None
 
     def __post_init__(self) -> None:
         for what, value, allowed in (
@@ -142,6 +145,12 @@ class SynthOptions:
             raise AamrError(
                 f"synth: return_speed_ratio must be in [0.2, 5], got {self.return_speed_ratio}"
             )
+        if self.bank_crest_m is not None:
+            event = ORCHARD.get(self.scenario)
+            if event is None or "crest_m" not in event["bank"]:
+                raise AamrError(f"synth: bank_crest_m: the {self.scenario} scenario has no crest")
+            if not 0.0 <= self.bank_crest_m <= 3.0:
+                raise AamrError(f"synth: bank_crest_m must be in [0, 3] m, got {self.bank_crest_m}")
         for what, given, limit, unit in (
             ("inject_mount_rpy_deg", self.inject_mount_rpy_deg, 10.0, "deg"),
             ("inject_mount_xyz_m", self.inject_mount_xyz_m, 0.5, "m"),
@@ -254,12 +263,20 @@ def _orchard_parts(opts: SynthOptions, event: OrchardEvent, lane, s_start, s_end
     terrain = TerrainModel(
         lane,
         roughness=Roughness.random(_rng(opts.seed, 1), n=40, rms_m=0.035),
-        bank=BankFeature(amp_m=0.35, **event["bank"]),
+        bank=BankFeature(amp_m=0.35, **_bank_fields(opts, event)),
         half_width_m=8.0,
     )
     trees = plant_rows(_rng(opts.seed, 2), terrain, s_min, s_max)
     grass = grow_grass(_rng(opts.seed, 3), lane, s_start, s_end)
     return path, speed, terrain, trees, grass
+
+
+def _bank_fields(opts: SynthOptions, event: OrchardEvent) -> dict[str, float]:
+    """The scenario's bank, its crest replaced by the options' if they set one."""
+    bank = dict(event["bank"])
+    if opts.bank_crest_m is not None:
+        bank["crest_m"] = float(opts.bank_crest_m)
+    return bank
 
 
 def _plane_parts(opts: SynthOptions, lane, s_start, s_end, notes: dict):
