@@ -35,7 +35,7 @@ Usage: python bench/bench_tyre_map.py [--quick] [--work DIR] [--wheelbase 0.3,0.
        [--cm-height 0.6] [--stiffness 15,35,100] [--zeta 0.1,0.4] [--seeds 7,8,...]
        [--plants estimate,truth] [--truth-seeds 7,8] [--out docs/figures/tyre-map]
        [--speed scenario,1.0] [--a-max unset,2] [--crest scenario,0.6,1.2]
-       [--readme docs/control.md] [--from-json A.json B.json ...]
+       [--readme docs/control.md] [--summary README.md] [--from-json A.json B.json ...]
 """
 
 from __future__ import annotations
@@ -70,6 +70,8 @@ ZETA = (0.1, 0.4)
 SEEDS = (7, 8, 9, 10, 13, 21)
 PLANTS = ("estimate", "truth")
 MARK = ("<!-- tyre-map -->", "<!-- /tyre-map -->")
+# The one-paragraph summary's block (the README's Table 1 section).
+MARK_SUMMARY = ("<!-- tyre-map-summary -->", "<!-- /tyre-map-summary -->")
 # The std column's tolerance about the paper's (roll max, dgamma max, beta min), deg.
 STD_TOL_DEG = (1.0, 6.0, 2.0)
 STD_KEYS = ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")
@@ -311,6 +313,35 @@ def paragraph(rows, grid: dict) -> str:
     return " ".join(out)
 
 
+def summary_paragraph(rows) -> str:
+    """Where the shape holds, in one paragraph: the runs, the cells with the whole shape,
+    the paper's footprint's tip-overs, and what fails on the longer ones."""
+    n = len(rows)
+    shape = [r for r in rows if r["shape"]]
+    where = sorted({(r["wheelbase_m"], r["h_star_m"], r["k_kn_m"], r["zeta"]) for r in shape})
+    cells = "; ".join(f"b {b:g} m, h* {h:g} m, {k:g} kN/m, ζ {z:g}" for b, h, k, z in where)
+    short = [r for r in rows if r["wheelbase_m"] == min(x["wheelbase_m"] for x in rows)]
+    rest = [r for r in rows if r not in short]
+    out = (
+        f"On physical tyres (`[contact] model = \"tyres\"`) Table 1's whole shape holds in "
+        f"{len(shape)} of {n} runs of `bench/bench_tyre_map.py`"
+        f"{f' ({cells})' if cells else ''}, its orientation half (PFC h&o ≤ 0.70 × P-o roll) "
+        f"in {sum(r['orientation_half'] for r in rows)}. On the paper's footprint "
+        f"(b = {short[0]['wheelbase_m']:g} m) a controller tips over in "
+        f"{sum(bool(r['tipped']) for r in short)} of {len(short)} runs."
+    )
+    if rest:
+        ok = [r for r in rest if "std" not in r["tipped"]]
+        beta = _median([r["std"][2] for r in ok])
+        out += (
+            f" On the longer footprints the std column misses the paper's in "
+            f"{sum(not r['parts']['std'] for r in rest)} of {len(rest)} (its β {beta:.1f}° "
+            f"median against 6.1°), and PFC h&s's β is 2.5 × std's in "
+            f"{sum(r['parts']['hs_std'] for r in rest)}."
+        )
+    return out + " The map, its dimensions and why each cell fails: docs/control.md."
+
+
 def cell_table(rows) -> str:
     """A Markdown table per CM height x wheel spacing x damping ratio (over stiffnesses,
     seeds and plants): runs, with the shape, with the std column, with a tip-over; the
@@ -386,13 +417,22 @@ def write_csv(rows, path: Path) -> None:
 
 def write_readme(path: Path, text: str, rows) -> None:
     """The paragraph (wrapped) and the table of cells between the markers of ``path``."""
-    src = path.read_text()
-    pat = re.compile(re.escape(MARK[0]) + ".*?" + re.escape(MARK[1]), re.S)
     body = textwrap.fill(text, width=88, break_on_hyphens=False) + "\n\n" + cell_table(rows)
-    block = f"{MARK[0]}\n{body}\n{MARK[1]}"
+    fill_block(path, MARK, body)
+
+
+def fill_block(path: Path, mark: tuple[str, str], body: str) -> None:
+    """``body`` between ``mark``'s two markers in ``path``."""
+    src = path.read_text()
+    pat = re.compile(re.escape(mark[0]) + ".*?" + re.escape(mark[1]), re.S)
     if not pat.search(src):
-        raise SystemExit(f"{path}: no {MARK[0]} ... {MARK[1]} block to fill")
-    path.write_text(pat.sub(lambda _: block, src))
+        raise SystemExit(f"{path}: no {mark[0]} ... {mark[1]} block to fill")
+    path.write_text(pat.sub(lambda _: f"{mark[0]}\n{body}\n{mark[1]}", src))
+
+
+def write_summary(path: Path, rows) -> None:
+    """The one-paragraph summary (wrapped at 100) between the summary markers of ``path``."""
+    fill_block(path, MARK_SUMMARY, textwrap.fill(summary_paragraph(rows), width=100))
 
 
 def merged(recs: list[dict]) -> dict:
@@ -427,6 +467,8 @@ def main() -> None:
     ap.add_argument("--truth-seeds", default=None, help="seeds of the truth plant (default all)")
     ap.add_argument("--out", type=Path, default=None, help="stem of the .json/.csv/.png")
     ap.add_argument("--readme", type=Path, default=None, help="fill its tyre-map block")
+    ap.add_argument("--summary", type=Path, default=None,
+                    help="fill its tyre-map-summary block (one paragraph)")  # fmt: skip
     ap.add_argument("--from-json", type=Path, nargs="+", default=None,
                     help="the figure and paragraph of recorded JSONs, merged (no runs)")  # fmt: skip
     args = ap.parse_args()
@@ -444,6 +486,8 @@ def main() -> None:
             )
         if args.readme is not None:
             write_readme(args.readme, text, rows)
+        if args.summary is not None:
+            write_summary(args.summary, rows)
         return
     bs, hs = _floats(args.wheelbase), _floats(args.cm_height)
     ks, zs = _floats(args.stiffness), _floats(args.zeta)
@@ -510,6 +554,8 @@ def main() -> None:
         figure(rows, bs, ks, zs, args.out.with_suffix(".png"))
     if args.readme is not None:
         write_readme(args.readme, text, rows)
+    if args.summary is not None:
+        write_summary(args.summary, rows)
 
 
 if __name__ == "__main__":
