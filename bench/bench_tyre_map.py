@@ -434,8 +434,8 @@ def fill_block(path: Path, mark: tuple[str, str], body: str) -> None:
 
 
 def write_summary(path: Path, rows) -> None:
-    """The one-paragraph summary (wrapped at 100) between the summary markers of ``path``."""
-    fill_block(path, MARK_SUMMARY, textwrap.fill(summary_paragraph(rows), width=100))
+    """The one-paragraph summary (wrapped at 120) between the summary markers of ``path``."""
+    fill_block(path, MARK_SUMMARY, textwrap.fill(summary_paragraph(rows), width=120))
 
 
 def merged(recs: list[dict]) -> dict:
