@@ -335,8 +335,8 @@ def test_each_local_worker_gets_its_share_of_the_machines_cores(monkeypatch, tmp
     affinity); a local batch's task sets its worker's share unless the environment
     already names one."""
     from aamr_pipeline import cores as c
+    from aamr_pipeline.batch import _task
     from aamr_pipeline.errors import ConfigError
-    from aamr_pipeline.pipeline import _task
 
     monkeypatch.setattr(c.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
     monkeypatch.delenv(c.ENV, raising=False)
@@ -365,7 +365,7 @@ def test_each_local_worker_gets_its_share_of_the_machines_cores(monkeypatch, tmp
 def test_the_batch_starts_no_more_workers_than_datasets(batch_root, tmp_path, monkeypatch):
     """--workers 8 on one dataset starts one worker process; the failing dataset is
     still listed."""
-    from aamr_pipeline import pipeline
+    from aamr_pipeline import batch as pipeline
     from aamr_pipeline.config import load_named
 
     root = tmp_path / "root"

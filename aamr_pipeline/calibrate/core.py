@@ -293,35 +293,13 @@ def estimate(problem: Problem, opts: CalibrationOptions) -> Estimate:
     xyz, _ = problem.cloud(problem.theta0)
     problem.n_points = len(xyz)
     before = measure_at(problem, problem.theta0, opts.rule)
+    if before["pairs"] < MIN_PAIRS:
+        return _unpaired(problem, opts, before, t0)
     free = opts.free
     weak: list[dict] = []
     rounds: list[dict] = []
     n = len(NAMES)
     u = np.zeros(free.size)
-    if before["pairs"] < MIN_PAIRS:
-        # Too little of the ground seen twice: nothing is constrained (a single pass).
-        estimated = np.zeros(n, bool)
-        estimated[free] = True
-        weak.append(
-            {
-                "parameters": [NAMES[i] for i in free],
-                "reason": f"only {before['pairs']} returns were seen twice (from poses "
-                f"{opts.rule.min_gap_s:g} s or more apart, within {opts.rule.radius_m:g} m; "
-                f"{MIN_PAIRS} needed): the log does not overlap itself",
-            }
-        )
-        return Estimate(
-            problem.theta0.copy(),
-            np.full(n, np.nan),
-            np.zeros(n, bool),
-            estimated,
-            np.full((n, n), np.nan),
-            before,
-            before,
-            weak,
-            rounds,
-            {"estimate_s": time.perf_counter() - t0},
-        )
     while True:
         theta, fun, u = _solve(problem, free, u, opts, rounds)
         H, s2, _ = curvature(fun, u, opts.loss_scale_m)
@@ -330,32 +308,14 @@ def estimate(problem: Problem, opts: CalibrationOptions) -> Estimate:
         bad = ~(sig <= RESOLUTION[free])
         if not bad.any():
             break
-        # The weakest direction of the curvature in units of the resolutions.
-        D = RESOLUTION[free] / SCALE[free]
-        Hs = H / s2 * np.outer(D, D)
-        w, v = np.linalg.eigh(Hs)
-        share = v[:, 0] ** 2
-        out = (share >= WEAK_SHARE) | (share == share.max())
-        weak.append(
-            {
-                "parameters": [NAMES[i] for i in free[out]],
-                "direction": {NAMES[i]: float(c) for i, c in zip(free, v[:, 0], strict=True)},
-                "sigma_in_resolutions": float(1.0 / np.sqrt(max(w[0], 1e-300))),
-            }
-        )
+        out, direction = _weakest(H, s2, free)
+        weak.append(direction)
         # Those left at their stated values; the others go on from where they are.
         free, u = free[~out], u[~out]
         if free.size == 0:
             break
-    sigma = np.full(n, np.nan)
-    constrained = np.zeros(n, bool)
-    corr = np.full((n, n), np.nan)
-    if free.size:
-        sigma[free] = sig
-        constrained[free] = True
-        d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
-        corr[np.ix_(free, free)] = cov / np.outer(d, d)
-    else:
+    sigma, constrained, corr = _spread(free, sig, cov)
+    if not free.size:
         theta = problem.theta0.copy()
     estimated = np.zeros(n, bool)
     estimated[opts.free] = True
@@ -372,6 +332,69 @@ def estimate(problem: Problem, opts: CalibrationOptions) -> Estimate:
         rounds,
         {"estimate_s": time.perf_counter() - t0},
     )
+
+
+def _unpaired(problem: Problem, opts: CalibrationOptions, before: dict, t0: float) -> Estimate:
+    """The estimate of a log with too little of the ground seen twice: nothing is
+    constrained (a single pass), every parameter at its stated value."""
+    import time
+
+    n = len(NAMES)
+    free = opts.free
+    estimated = np.zeros(n, bool)
+    estimated[free] = True
+    weak = [
+        {
+            "parameters": [NAMES[i] for i in free],
+            "reason": f"only {before['pairs']} returns were seen twice (from poses "
+            f"{opts.rule.min_gap_s:g} s or more apart, within {opts.rule.radius_m:g} m; "
+            f"{MIN_PAIRS} needed): the log does not overlap itself",
+        }
+    ]
+    return Estimate(
+        problem.theta0.copy(),
+        np.full(n, np.nan),
+        np.zeros(n, bool),
+        estimated,
+        np.full((n, n), np.nan),
+        before,
+        before,
+        weak,
+        [],
+        {"estimate_s": time.perf_counter() - t0},
+    )
+
+
+def _weakest(H: np.ndarray, s2: float, free: np.ndarray) -> tuple[np.ndarray, dict]:
+    """The weakest direction of the curvature in units of the resolutions: the
+    parameters it mixes (a mask over ``free``) and its record."""
+    D = RESOLUTION[free] / SCALE[free]
+    Hs = H / s2 * np.outer(D, D)
+    w, v = np.linalg.eigh(Hs)
+    share = v[:, 0] ** 2
+    out = (share >= WEAK_SHARE) | (share == share.max())
+    return out, {
+        "parameters": [NAMES[i] for i in free[out]],
+        "direction": {NAMES[i]: float(c) for i, c in zip(free, v[:, 0], strict=True)},
+        "sigma_in_resolutions": float(1.0 / np.sqrt(max(w[0], 1e-300))),
+    }
+
+
+def _spread(
+    free: np.ndarray, sig: np.ndarray, cov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """1 sigma, constrained and the correlation of every parameter from those of the
+    ``free`` ones (NaN, False and NaN elsewhere)."""
+    n = len(NAMES)
+    sigma = np.full(n, np.nan)
+    constrained = np.zeros(n, bool)
+    corr = np.full((n, n), np.nan)
+    if free.size:
+        sigma[free] = sig
+        constrained[free] = True
+        d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        corr[np.ix_(free, free)] = cov / np.outer(d, d)
+    return sigma, constrained, corr
 
 
 def _inverse(H: np.ndarray) -> np.ndarray:

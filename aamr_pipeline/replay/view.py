@@ -44,6 +44,30 @@ def _colour(name: str):
     return REGISTRY[name].colour if name in REGISTRY else (200, 200, 200)
 
 
+def _layout(rrb):
+    """The recording's layout: the 3D view and the summary beside the time series."""
+    plots = [
+        rrb.TimeSeriesView(origin="plots/latency", name="the loop's latency (ms)"),
+        rrb.TimeSeriesView(
+            origin="plots/ground", name="the ground model's update, in its process (ms)"
+        ),
+        rrb.TimeSeriesView(origin="plots/roll", name="body roll on the plane known (deg)"),
+        rrb.TimeSeriesView(origin="plots/legs", name="legs d (m)"),
+    ]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="ground and robot, online"),
+                rrb.TextDocumentView(origin="summary", name="replay"),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(*plots),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
 class ReplayView:
     """One replay's recording: ``path`` (the .rrd written), ``live`` None, "view" or
     "web"."""
@@ -57,26 +81,24 @@ class ReplayView:
 
         self.rr, self._heights, self._rotation = rr, height_colours, Rotation
         self.rec = rr.RecordingStream("aamr-pipeline", recording_id=f"replay:{name}")
-        plots = [
-            rrb.TimeSeriesView(origin="plots/latency", name="the loop's latency (ms)"),
-            rrb.TimeSeriesView(
-                origin="plots/ground", name="the ground model's update, in its process (ms)"
-            ),
-            rrb.TimeSeriesView(origin="plots/roll", name="body roll on the plane known (deg)"),
-            rrb.TimeSeriesView(origin="plots/legs", name="legs d (m)"),
-        ]
-        self.blueprint = rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(
-                    rrb.Spatial3DView(origin="world", name="ground and robot, online"),
-                    rrb.TextDocumentView(origin="summary", name="replay"),
-                    row_shares=[3, 1],
-                ),
-                rrb.Vertical(*plots),
-                column_shares=[3, 2],
-            ),
-            collapse_panels=True,
-        )
+        self.blueprint = _layout(rrb)
+        self._connect(path, live)
+        self.width_m, self.t_ref = width_m, t_ref
+        self.viewer_lost = False
+        self._layer = -1
+        self._layer_pts: list[np.ndarray] = []
+        self._t, self._l_mm = 0.0, 0
+        self._series: dict[str, list] = {}
+        self._frames: dict[str, list] = {k: [] for k in _FRAMES}
+        self._steps = 0
+        self._log_looks(name, width_m)
+        self.name = name
+
+    def _connect(self, path: Path, live: str | None) -> None:
+        """The recording's sinks: the file at ``path``, and the native viewer spawned
+        (``live`` "view") or the web viewer served (``live`` "web", at ``web_url``)."""
+        import rerun as rr
+
         sinks: list[rr.FileSink | rr.GrpcSink | rr.GrpcServerSink] = [rr.FileSink(str(path))]
         self.url: str | None = None
         if live == "view":
@@ -94,15 +116,11 @@ class ReplayView:
             assert self.url is not None  # the server sink's, above
             rr.serve_web_viewer(web_port=WEB_PORT, connect_to=self.url, open_browser=False)
             self.web_url = f"http://127.0.0.1:{WEB_PORT}/?url={quote(self.url, safe='')}"
-        self.width_m, self.t_ref = width_m, t_ref
-        self.viewer_lost = False
-        self._layer = -1
-        self._layer_pts: list[np.ndarray] = []
-        self._t, self._l_mm = 0.0, 0
-        self._series: dict[str, list] = {}
-        self._frames: dict[str, list] = {k: [] for k in _FRAMES}
-        self._steps = 0
-        rec = self.rec
+
+    def _log_looks(self, name: str, width_m: float) -> None:
+        """The static entities: the world's axes, the plots' series, the robot's body
+        and the looks of the frames each step sends."""
+        rr, rec = self.rr, self.rec
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for step, rgb in (
             ("registration", (31, 119, 180)),
@@ -130,7 +148,6 @@ class ReplayView:
             "world/planes_ahead", rr.LineStrips3D.from_fields(colors=(255, 200, 0)), static=True
         )
         rec.log("world/coincident", rr.Points3D.from_fields(radii=0.05, colors=rgb), static=True)
-        self.name = name
 
     def at(self, t: float, l: float) -> None:
         self._t, self._l_mm = t - self.t_ref, int(round(l * 1000))
