@@ -43,7 +43,7 @@ def _task(
     """One dataset on a worker: never raises, so one failure cannot stop the batch.
     ``cores``: the worker's share of its machine, for the threads of its own work
     (aamr_pipeline.cores), unless the worker's environment names one."""
-    from .pipeline import run_pipeline  # (pipeline re-exports this module's names)
+    from .pipeline import run_pipeline  # here: pipeline imports this module
 
     t0 = time.perf_counter()
     if cores is not None:
