@@ -85,3 +85,27 @@ def test_the_readme_is_a_reference():
     assert len(lines) <= 200, f"README.md has {len(lines)} lines"
     long = [i + 1 for i, line in enumerate(lines) if len(line) > 300]
     assert long == [], f"README.md lines longer than 300 characters: {long}"
+
+
+def python_blocks(page: Path) -> list[str]:
+    """The ```python blocks of a page, in order."""
+    return re.findall(r"^```python\n(.*?)^```$", page.read_text(), flags=re.S | re.M)
+
+
+def test_the_api_examples_run(tmp_path):
+    """docs/api.md's examples, run in order as one script from a checkout's root (the
+    bundled sample's path made absolute, the run written under a temporary folder); the
+    last one asserts that the core reproduces the simulate stage's std column."""
+    import subprocess
+    import sys
+
+    blocks = python_blocks(ROOT / "docs" / "api.md")
+    assert len(blocks) >= 4
+    script = "\n".join(blocks).replace(
+        '"data/soergel-sim"', repr(str(ROOT / "data" / "soergel-sim"))
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "std: beta min" in proc.stdout and (tmp_path / "runs" / "api" / "simulate").is_dir()
