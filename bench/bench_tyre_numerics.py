@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_tyre_map import judge, prepared, tyres_config  # noqa: E402
-from benchkit import parser, work_dir  # noqa: E402
+from benchkit import fig, parser, record, work_dir  # noqa: E402
 
 from aamr_pipeline.config import load_named  # noqa: E402
 from aamr_pipeline.robot import unilateral  # noqa: E402
@@ -49,7 +49,12 @@ def main() -> None:
     ap.add_argument("--seeds", default="7,13")
     ap.add_argument("--factors", default="1,2,4")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--from-json", type=Path, default=None, help="record a run's JSON (no runs)")
     args = ap.parse_args()
+    if args.from_json is not None:
+        rec = json.loads(args.from_json.read_text())
+        record_changes(rec["runs"], args.quick)
+        return
     seeds = [int(v) for v in args.seeds.split(",")]
     factors = [int(v) for v in args.factors.split(",")]
     cells, plants, window = CELLS, PLANTS, None
@@ -83,6 +88,34 @@ def main() -> None:
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"runs": rows, "largest_change": moves}, indent=1))
+    record_changes(rows, args.quick)
+
+
+def record_changes(rows, quick: bool) -> None:
+    """The largest changes at 2x and 4x the substeps in bench/results."""
+    moves = summary(rows)
+    n = len({_key(r) for r in rows})
+    names = {
+        "std_roll_deg": ("std roll max", "deg"),
+        "std_dgamma_deg": ("std dgamma max", "deg"),
+        "std_beta_deg": ("std beta min", "deg"),
+        "pfc_hs_beta_deg": ("PFC h&s beta min", "deg"),
+        "hs_std_beta": ("PFC h&s / std beta", ""),
+        "ho_po_roll": ("PFC h&o / P-o roll", ""),
+    }
+    factors = " and ".join(f"{f}x" for f in sorted({r["factor"] for r in rows}) if f != 1)
+    figures = [
+        fig(
+            f"physical tyres, {what}: largest change at {factors} the plant's substeps",
+            round(moves[key], 4),
+            unit or "ratio",
+            note=f"over {n} runs (cell, seed, plant)",
+        )  # fmt: skip
+        for key, (what, unit) in names.items()
+        if key in moves
+    ]
+    command = "bench/bench_tyre_numerics.py --out docs/figures/tyre-numerics.json"
+    record("bench_tyre_numerics", figures, quick=quick, command=command)
 
 
 def summary(rows) -> dict:
