@@ -308,11 +308,11 @@ def test_the_viewer_opens_on_the_event_and_one_time_range(reported):
         assert np.linalg.norm(eye - event.positions[name]) == pytest.approx(
             np.linalg.norm(EYE_OFFSET)
         )
-        # the tab's camera follows its robot's transform wherever the cursor is
+        # the tab's camera is the one the blueprint gives it: on its robot at the event
         controls = robot_view(name, event).properties["EyeControls3D"]
-        assert [str(p) for p in controls.tracking_entity.as_arrow_array().to_pylist()] == [
-            f"/world/robot/{name}"
-        ]
+        np.testing.assert_allclose(
+            controls.look_target.as_arrow_array().to_pylist(), [robot], atol=0.1
+        )
     spans = set()
     for e in series:
         t = _seconds(df.dropna(subset=[f"{e}:Scalars:scalars"])["time"])

@@ -2,8 +2,7 @@
 
 Left: a tab per controller, each a 3D view of the terrain with that controller's robot
 and its coincident points only (the robots drive the same lane: drawn together they
-hide each other), its camera on the robot at the event and following it wherever the
-time cursor is; under it, Table 1. Right: the
+hide each other), its camera on the robot at the event; under it, Table 1. Right: the
 time series, one unit per panel, all on the simulated interval. The time panel loops
 over the event (std's beta minimum), highlighted as the time selection. A blueprint
 cannot place the time cursor: the viewer opens where its playback starts, and a click on
@@ -90,7 +89,6 @@ def robot_view(name: str, event: Event):
             position=eye_position(target, event.yaws[name]),
             look_target=target,
             eye_up=(0.0, 0.0, 1.0),
-            tracking_entity=f"/world/robot/{name}",
         ),
     )
 
