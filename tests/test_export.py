@@ -123,7 +123,7 @@ def test_ground_returns_lie_on_the_models_ground_and_classes_follow_their_height
     """Against the model stage's own ground grid (dem.npz, ENU): the returns classed
     ground lie on it (99 % within 1.5 cm where it has ground), vegetation and
     obstacles above it, noise below; the classes' heights follow [export]'s bounds."""
-    from aamr_pipeline.model.contacts import HeightGrid
+    from aamr_pipeline.grid import HeightGrid
 
     pts = pd.read_parquet(exported / "ingest" / "points.parquet", columns=["x", "y", "z"])
     las = laspy.read(exported / "export" / "cloud.laz")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aamr_pipeline.model.contacts import HeightGrid
+from aamr_pipeline.grid import HeightGrid
 from aamr_pipeline.model.mesh import (
     SIMPLIFIERS,
     _decimate,

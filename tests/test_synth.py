@@ -14,7 +14,7 @@ import pytest
 from aamr_pipeline.config import VehicleSensorsConfig
 from aamr_pipeline.frames import euler_to_matrix, interpolate_poses, ned_frd_to_enu_flu
 from aamr_pipeline.geodesy import EnuOrigin, LocalENU, local_level_to_enu
-from aamr_pipeline.model.contacts import HeightGrid
+from aamr_pipeline.grid import HeightGrid
 from aamr_pipeline.sensors import beam_time_offsets
 from aamr_pipeline.timebase import unix_to_gps_sow
 from tests.conftest import BUNDLED, synth_lib

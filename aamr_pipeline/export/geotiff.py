@@ -60,7 +60,7 @@ def _sample_tile(frame: ProjectedFrame, t: dict, e: np.ndarray, n: np.ndarray):
     tile is far below the two cells of margin)."""
     from scipy import ndimage
 
-    from ..model.contacts import HeightGrid
+    from ..grid import HeightGrid
 
     heights = np.where(t["valid"], t["heights"], np.nan)
     grid = HeightGrid(heights, float(t["origin"][0]), float(t["origin"][1]), float(t["cell"]))

@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
-from .contacts import HeightGrid
+from ..grid import HeightGrid
 from .ground_grid import _Bands, _cv2, _half, _window_sums
 from .ground_grid import cell_statistics as cell_statistics
 from .ground_grid import corridor_mask as corridor_mask

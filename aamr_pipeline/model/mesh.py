@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contacts import HeightGrid
+from ..grid import HeightGrid
 from .mesh_error import surface_at_nodes as surface_at_nodes
 from .mesh_error import vertical_error
 

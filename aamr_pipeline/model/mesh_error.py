@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .contacts import HeightGrid
+from ..grid import HeightGrid
 
 
 def surface_at_nodes(u, w, z, tris, shape, chunk: int = 1 << 20):

@@ -216,7 +216,7 @@ def view_grid(dem):
     valid) on every VIEW_EVERY-th node, a small part of the whole Dem (its counts, lowest
     returns, spreads and labels) to pickle and unpickle. The whole one took 3 ms median,
     12 ms at most, to reach the loop and be unpickled there, inside a cycle."""
-    from ..model.contacts import HeightGrid
+    from ..grid import HeightGrid
 
     g = dem.grid()
     k = VIEW_EVERY

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..model.contacts import HeightGrid
+from ..grid import HeightGrid
 from ..model.mesh import grid_triangles
 
 GROUND, VEGETATION, OBSTACLE, MISS = 0, 1, 2, 3

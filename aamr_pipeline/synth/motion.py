@@ -10,7 +10,8 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..frames import euler_to_matrix, plane_angles
-from ..model.contacts import HeightGrid, fit_planes, wheel_contacts
+from ..grid import HeightGrid
+from ..model.contacts import fit_planes, wheel_contacts
 from .terrain import Lane
 
 

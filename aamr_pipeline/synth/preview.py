@@ -86,7 +86,7 @@ def _log_terrain(rec, truth: Path) -> None:
     """The true terrain as a mesh at 5x its grid cell, coloured by height."""
     import rerun as rr
 
-    from ..model.contacts import HeightGrid
+    from ..grid import HeightGrid
     from ..model.mesh import grid_triangles
 
     path = truth / "terrain.npz"

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.contacts import HeightGrid
+from ..grid import HeightGrid
 
 
 @dataclass(frozen=True)
