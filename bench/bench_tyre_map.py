@@ -96,13 +96,15 @@ def body(base, wheelbase_m: float, h_star_m: float) -> dict:
 
 
 def tyres_config(
-    base, k_n_m: float, zeta: float, wheelbase_m=None, h_star_m=None, a_max=None
+    base, k_n_m: float, zeta: float, wheelbase_m=None, h_star_m=None, a_max=None, radius_m=None
 ) -> AamrConfig:
     d = base.model_dump() if wheelbase_m is None else body(base, wheelbase_m, h_star_m)
     d["robot"]["a_max_m_s2"] = a_max
     d["contact"] = {"model": "tyres", "path_window_s": base.contact.path_window_s}
     c = zeta * math.sqrt(4.0 * k_n_m * base.robot.mass_kg) / 2.0
     d["tyres"] = {**d["tyres"], "stiffness_n_m": k_n_m, "damping_n_s_m": c}
+    if radius_m is not None:  # the tyres' unloaded radius (the patch follows from it)
+        d["tyres"]["unloaded_radius_m"] = float(radius_m)
     return AamrConfig.model_validate(d)
 
 

@@ -77,10 +77,7 @@ def main() -> None:
                 run = prepared(tmp, seed, base, b, "truth" in plants)
                 for plant in plants:
                     for f, radius in variants:
-                        cfg = tyres_config(base, 1000.0 * k, z, b, h)
-                        if radius is not None:
-                            tyres = cfg.tyres.model_copy(update={"unloaded_radius_m": radius})
-                            cfg = cfg.model_copy(update={"tyres": tyres})
+                        cfg = tyres_config(base, 1000.0 * k, z, b, h, radius_m=radius)
                         _, more = with_substeps(f)
                         unilateral.substeps = core.substeps = more
                         try:
