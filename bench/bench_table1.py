@@ -86,7 +86,7 @@ def with_bank(**bank):
 def ratio_figures(outs: dict[str, dict]) -> list[dict]:
     """Each of Table 1's four shape ratios: its lowest and highest over the runs
     ``outs`` (a label each), the lowest's run named."""
-    per_run = {k: shape_ratios(o["controllers"]) for k, o in outs.items()}
+    per_run = {k: shape_ratios(o.controllers) for k, o in outs.items()}
     labels = [r.label for r in next(iter(per_run.values()))]
     figures = []
     for i, label in enumerate(labels):
@@ -111,7 +111,7 @@ def seeds(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
             out = run_simulate(run, cfg, ccfg, plant=plant, window=window, ceiling_dh_m=0.02)
             print(row(f"seed {seed}, {plant}", out), flush=True)
             outs[f"seed {seed}, {plant}"] = out
-    c = outs["seed 7, estimate"]["controllers"]
+    c = outs["seed 7, estimate"].controllers
     figures = ratio_figures(outs) + [
         fig("Table 1, bundled sample: std roll max", c["std"]["roll_max_deg"], "°"),
         fig("Table 1, bundled sample: std beta min", c["std"]["beta_min_deg"], "°"),
@@ -201,7 +201,7 @@ def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
 
 def record_sensitivity(outs: dict[str, dict], quick: bool) -> None:
     """The defaults' four shape ratios, and each ratio's lowest over the variants."""
-    ratios = shape_ratios(outs["defaults"]["controllers"])
+    ratios = shape_ratios(outs["defaults"].controllers)
     figures = [
         fig(f"Table 1 {r.label}, defaults", r.ours, "") for r in ratios if r.ours is not None
     ]
