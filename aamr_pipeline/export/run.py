@@ -99,10 +99,6 @@ def export_frame(origin: EnuOrigin, crs, spec: str) -> ProjectedFrame:
     return frame
 
 
-# Folders of a run directory besides its stages that a command replaces whole.
-_RUN_FOLDERS = ("replay",)
-
-
 def _stage_folder(folder: Path) -> str | None:
     """The stage whose folder ``folder`` is, by its manifest.json; None if it is none."""
     man = folder / MANIFEST
@@ -140,7 +136,7 @@ def check_destination(run: RunDir, to: Path) -> None:
             f"{to}: the run directory itself, not an export folder; choose another --to "
             "(without one, the export goes to RUN/export)"
         )
-    folders = [(s, run.folder(s)) for s in STAGES] + [(n, run.root / n) for n in _RUN_FOLDERS]
+    folders = [(s, run.folder(s)) for s in STAGES]  # the replay's among them
     for name, folder in ((n, f.resolve()) for n, f in folders):
         if where == folder and name != "export":
             raise DataError(f"{to}: the run's {name} folder, not an export; choose another --to")

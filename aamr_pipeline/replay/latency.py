@@ -7,28 +7,15 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ..rundir import LATENCY
+
 # The steps timed: in the loop (registration, theta, controller) and in the ground
 # model's process, per update (ground, refit, update: the whole of it, wait: how long
 # the loop waited for it when it was due).
 STEPS = ("registration", "ground", "refit", "update", "wait", "theta", "controller")
 REPORTED = STEPS + ("controller_cycle", "cycle", "view")  # the console's and the bench's rows
-LATENCY_COLUMNS = (
-    "t",
-    "step",
-    "scans",
-    "registration_s",
-    "ground_s",
-    "refit_s",
-    "update_s",
-    "wait_s",
-    "theta_s",
-    "controller_s",
-    "cycle_s",
-    "returns_held",
-    "rss_mb",
-    "ground_rss_mb",
-    "view_s",
-)
+# latency.parquet's columns, as the contract declares them (rundir.LATENCY).
+LATENCY_COLUMNS = tuple(LATENCY.names)
 WAITED_S = 1e-3  # a wait longer than this counts (updates_waited_for)
 
 

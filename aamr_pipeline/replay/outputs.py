@@ -1,6 +1,7 @@
-"""The replay's outputs, once the log has played: timeseries.parquet (simulate's
-columns, the controller and std, written a chunk of steps at a time), latency.parquet,
-planes.parquet, summary.json, and the summary as the recording's markdown."""
+"""The replay's outputs, once the log has played, written by its stage writer (rundir):
+timeseries.parquet (simulate's columns, the controller and std, written a chunk of
+steps at a time), latency.parquet, planes.parquet, summary.json, and the summary as the
+recording's markdown."""
 
 from __future__ import annotations
 
@@ -10,32 +11,34 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from ..io import write_json, write_parquet
 from ..memory import peak_rss_mb
 from .latency import latency_summary, loop_rtf
 
 if TYPE_CHECKING:
+    from ..rundir import StageWriter
     from .loop import Replay
 
 
-def write_results(rp: Replay, wall: float, rate, folder: Path) -> dict:
-    """The replay's tables and summary.json written into ``folder``; returns the
-    summary."""
-    summary, tables = results(rp, wall, rate, folder)
+def write_results(rp: Replay, wall: float, rate, out: StageWriter) -> dict:
+    """The replay's tables (in the contract's schemas) and summary.json written by
+    ``out``; returns the summary."""
+    summary, tables = results(rp, wall, rate, out)
     for name, df in tables.items():
-        write_parquet(folder / name, df)
-    write_json(folder / "summary.json", summary)
+        out.table(name, df)
+    out.json("summary.json", summary)
     return summary
 
 
-def results(rp: Replay, wall: float, rate, folder: Path) -> tuple[dict, dict[str, pd.DataFrame]]:
-    """The summary and the tables of the replay; timeseries.parquet is written into
-    ``folder`` a chunk of steps at a time (simulate.evaluate_chunks), so that a long
+def results(
+    rp: Replay, wall: float, rate, out: StageWriter
+) -> tuple[dict, dict[str, pd.DataFrame]]:
+    """The summary and the tables of the replay; timeseries.parquet is written by
+    ``out`` a chunk of steps at a time (simulate.evaluate_chunks), so that a long
     run's evaluation does not hold every step's figures at once."""
     from ..simulate.core import summarise
 
     lat = rp.rows.frame()
-    series = write_timeseries(rp, lat, folder / "timeseries.parquet")
+    series = write_timeseries(rp, lat, out.path("timeseries.parquet"))
     timing = _timing(rp, lat, wall, rate)  # peak memory read before Table 1's rows
     summary = {
         "dataset": str(rp.src.ds.toml.parent),

@@ -30,23 +30,24 @@ the laser stops, the ground known holds and the controller goes on with the plan
 known, the last one held beyond (the sensor preview's rule), and the steps without a
 new scan for ``laser_silence_s`` are counted.
 
-Writes RUN/replay/ (under a temporary name, renamed when complete): latency.parquet
-(one row per cycle: what each step took, the ground model's on the cycle its update
-was used from), timeseries.parquet (simulate's columns, the
-controller and std), planes.parquet (theta(l) as known at the end), recording.rrd, and
+Writes RUN/replay/, a stage folder of the run directory's contract (rundir: under a
+temporary name, renamed when complete): latency.parquet (one row per cycle: what each
+step took, the ground model's on the cycle its update was used from),
+timeseries.parquet (simulate's columns, the controller and std), planes.parquet
+(theta(l) as known at the end), recording.rrd (unless not recorded nor shown),
 summary.json (Table 1's rows, the latency summary, the real-time factor, peak memory,
-the faults counted).
+the faults counted) and manifest.json (the dataset's files read, the config, the
+outputs' hashes), written last.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from ..config import AamrConfig, ControllersConfig
+from ..config import AamrConfig, ControllersConfig, to_plain
 from ..errors import DataError
-from ..io import atomic_dir
 from ..results import ReplayResult
-from ..rundir import RunDir
+from ..rundir import RunDir, StageWriter, stage_config
 from .latency import LATENCY_COLUMNS, REPORTED, STEPS, CycleRows, latency_summary
 from .loop import Replay, arrival_stream
 from .outputs import summary_markdown, write_results
@@ -105,11 +106,19 @@ def run_replay(
     processors or more, worker.ground_processes), the same planes with any number.
     ``on_start()`` is called once the inputs are read and checked, as the loop starts."""
     check_request(controller, rate, live, ground_processes)
-    dataset, root = Path(dataset), Path(run_dir)
+    dataset, run = Path(dataset), RunDir(run_dir)
     shown = bool(record or live)
+    options = {
+        "controller": controller,
+        "rate": "max" if rate is None else rate,
+        "ground_update_s": ground_update_s,
+        "ground_latency_s": ground_latency_s,
+        "reach_m": reach_m,
+        "recording": shown,
+    }
     # The run directory made if need be and locked; one this replay made is removed if
     # it fails (a file in its place refused with one message).
-    with RunDir(root).transaction():
+    with run.transaction():
         rp = Replay(
             dataset,
             cfg,
@@ -121,16 +130,37 @@ def run_replay(
             ground_latency_s=ground_latency_s,
             ground_processes=ground_processes,
         )
-        with rp, atomic_dir(root / "replay", force=True) as tmp:
-            summary = play_into(rp, tmp, rate, realtime, shown, live, on_live, on_start)
+        with rp, run.writer("replay") as out:
+            summary = play_into(rp, out, rate, realtime, shown, live, on_live, on_start)
+            man = finish(out, rp, summary, replay_config(cfg, ccfg, **options))
     if live == "web":
         assert rp.view is not None  # a live replay is shown
         try:
             if serve is not None:
                 serve(rp.view.web_url)
         finally:
-            rp.view.disconnect()
+            rp.view.disconnect()  # the recording's end written: its hash recorded again
+            run.rehash("replay", "recording.rrd", man)
     return ReplayResult.of(summary)
+
+
+def replay_config(cfg: AamrConfig, ccfg: ControllersConfig, **options) -> dict:
+    """The config the replay's manifest records: the sections it depends on and the
+    options of its request."""
+    return stage_config("replay", to_plain(cfg), to_plain(ccfg), **options)
+
+
+def finish(out: StageWriter, rp: Replay, summary: dict, config: dict) -> dict:
+    """The replay's manifest written last (after the loop: the dataset's files hashed
+    then, as ingest records them); returns it."""
+    return out.finish(
+        rp.src.records(),
+        config,
+        summary["counts"],
+        {"loop_s": summary["wall_s"], "log_s": summary["log_s"]},
+        list(rp.nav.warnings),
+        dataset=summary["dataset"],
+    )
 
 
 def check_request(controller: str, rate: float | None, live: str | None, ground_processes) -> None:
@@ -152,21 +182,22 @@ def check_request(controller: str, rate: float | None, live: str | None, ground_
 
 
 def play_into(
-    rp: Replay, tmp: Path, rate, realtime: bool, shown: bool, live, on_live, on_start
+    rp: Replay, out: StageWriter, rate, realtime: bool, shown: bool, live, on_live, on_start
 ) -> dict:
-    """The log played and its outputs written into ``tmp`` (the recording as it plays
+    """The log played and its outputs written by ``out`` (the recording as it plays
     when ``shown``); returns the summary."""
     from .view import ReplayView
 
     if shown:
         t0 = float(rp.plan.t.iloc[0])
-        rp.view = ReplayView(tmp / "recording.rrd", rp.name, live, rp.cfg.robot.width_m, t0)
+        rrd = out.path("recording.rrd")
+        rp.view = ReplayView(rrd, rp.name, live, rp.cfg.robot.width_m, t0)
         if live == "web" and on_live is not None:
             on_live(rp.view.web_url)
     if on_start is not None:
         on_start()
     wall = rp.play(rate, realtime)
-    summary = write_results(rp, wall, rate, tmp)
+    summary = write_results(rp, wall, rate, out)
     if rp.view is not None:
         rp.view.close(summary_markdown(summary), disconnect=live != "web")
     return summary

@@ -14,6 +14,9 @@ the fingerprint that ``aamr run`` compares to decide whether a stage is current.
     RUN/report/   recording.rrd report.md figures/*.png manifest.json
     RUN/export/   cloud.laz dem.tif terrain_simplified.ply terrain_simplified.json
                   run.gpkg manifest.json   (optional: `aamr export`, `aamr run --export`)
+    RUN/replay/   latency.parquet timeseries.parquet planes.parquet summary.json
+                  recording.rrd manifest.json   (`aamr replay`, from the dataset; not
+                  a stage of `aamr run`, the recording unless --no-recording)
 
 Every manifest has the keys of :data:`MANIFEST_KEYS`: ``inputs`` (each file read, as
 ``stage/name`` or ``dataset/...``/``truth/...``, with its path and SHA-256; for an
@@ -49,6 +52,7 @@ from .contract import (
     I16,
     I32,
     I64,
+    LATENCY,
     MANIFEST,
     MANIFEST_KEYS,
     METRICS,
@@ -59,6 +63,7 @@ from .contract import (
     PLANES,
     POINTS,
     POSE_COLUMNS,
+    REPLAY_PLANES,
     SCHEMAS,
     SEAL,
     SHAPES,
@@ -79,6 +84,7 @@ from .dem import (
 from .directory import (
     RunDir,
     check_no_link,
+    own_files,
 )
 from .manifest import (
     check_shape,
@@ -122,6 +128,8 @@ __all__ = [
     "POSE_COLUMNS",
     "CONTACT_POINT_COLUMNS",
     "TIMESERIES",
+    "LATENCY",
+    "REPLAY_PLANES",
     "SCHEMAS",
     "FINITE",
     "DEM_LAYERS",
@@ -150,6 +158,7 @@ __all__ = [
     "check_shape",
     "RunDir",
     "check_own_folder",
+    "own_files",
     "StageWriter",
     "conform",
     "read_table",

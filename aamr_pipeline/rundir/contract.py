@@ -83,12 +83,31 @@ TIMESERIES = _schema(
     ),
     ("coincident", pa.list_(I64)),
 )
+# The replay's tables: one row per cycle of the loop (what each step took, in seconds;
+# the resident sets in MB), and theta(l) as the ground model knew it at the end.
+LATENCY = _schema(
+    ("t", F64),
+    ("step", I64),
+    ("scans", I64),
+    *((f"{s}_s", F64) for s in ("registration", "ground", "refit", "update", "wait")),
+    *((f"{s}_s", F64) for s in ("theta", "controller", "cycle")),
+    ("returns_held", I64),
+    ("rss_mb", F64),
+    ("ground_rss_mb", F64),
+    ("view_s", F64),
+)
+REPLAY_PLANES = _schema(
+    *((c, F64) for c in ("l", "h", "roll", "pitch")), ("valid", BOOL), ("observed_at", F64)
+)
 SCHEMAS: dict[str, pa.Schema] = {
     "ingest/points.parquet": POINTS,
     "ingest/trajectory.parquet": TRAJECTORY,
     "model/planes.parquet": PLANES,
     "model/contacts.parquet": CONTACTS,
     "simulate/timeseries.parquet": TIMESERIES,
+    "replay/latency.parquet": LATENCY,
+    "replay/timeseries.parquet": TIMESERIES,
+    "replay/planes.parquet": REPLAY_PLANES,
 }
 # Columns of the contract's tables that are finite in every row (a NaN time, position or
 # distance would be carried into every later result): checked when a stage reads them.
@@ -106,12 +125,15 @@ DEM_LAYERS = ("heights", "counts", "spread", "valid", "label", "origin")
 @dataclass(frozen=True)
 class Stage:
     """A stage's part of the contract: its outputs (files in its folder), the run files
-    it reads (``stage/name``), and the config sections its result depends on."""
+    it reads (``stage/name``), and the config sections its result depends on.
+    ``optional``: the outputs a run of the stage may leave out (when asked to); its
+    manifest lists those it wrote."""
 
     name: str
     outputs: tuple[str, ...]
     reads: tuple[str, ...]
     config: tuple[str, ...]
+    optional: tuple[str, ...] = ()
 
 
 STAGES: dict[str, Stage] = {
@@ -183,9 +205,35 @@ STAGES: dict[str, Stage] = {
             ),
             ("terrain", "export", "compute"),
         ),
+        # `aamr replay`: the robot's loop as the log plays, from the dataset itself (no
+        # stage reads it, nor it another stage); its recording unless --no-recording.
+        Stage(
+            "replay",
+            (
+                "latency.parquet",
+                "timeseries.parquet",
+                "planes.parquet",
+                "summary.json",
+                "recording.rrd",
+            ),
+            (),
+            (
+                "ingest",
+                "terrain",
+                "footprint",
+                "robot",
+                "simulation",
+                "contact",
+                "compute",
+                "controllers",
+            ),
+            optional=("recording.rrd",),
+        ),
     )
 }
-ORDER = tuple(STAGES)
+# The chain of stages `aamr run` knows, in order (each reads only those before it); the
+# replay stands apart from it.
+ORDER = tuple(s for s in STAGES if s != "replay")
 # The stages `aamr run` always runs (export only when asked).
 PIPELINE = ORDER[:4]
 MANIFEST = "manifest.json"
@@ -237,6 +285,7 @@ SHAPES: dict[str, dict[tuple[str, ...], tuple[type, ...] | type]] = {
     "simulate/manifest.json": {("config", "sections", "robot", "width_m"): NUMBER},
     "report/manifest.json": {},
     "export/manifest.json": {("crs", "wkt"): str},
+    "replay/manifest.json": {},
     "simulate/summary.json": {
         ("controllers",): dict,
         **{("controllers", "*", m): NUMBER for m in METRICS},

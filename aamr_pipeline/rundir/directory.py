@@ -16,7 +16,7 @@ if TYPE_CHECKING:  # pandas is imported by whoever reads a table: not by every c
     import pandas as pd
 
 from ..errors import BusyError, DataError
-from ..io import atomic_dir, input_record
+from ..io import atomic_dir, input_record, write_json
 from ..preflight import run_directory
 from .contract import (
     FINITE,
@@ -35,6 +35,18 @@ from .manifest import _file_hashes, _rerun, check_shape, digest, load_strict_jso
 from .tables import read_table
 from .transaction import HOLDS, JOURNAL
 from .writer import StageWriter, check_own_folder
+
+
+def own_files(stage: str, folder: Path, recorded: Mapping) -> list[str]:
+    """The outputs of ``stage`` that its folder should hold: every one but an optional
+    output neither recorded in its manifest nor there (one there unrecorded is checked,
+    and refused)."""
+    spec = STAGES[stage]
+    return [
+        n
+        for n in spec.outputs
+        if n not in spec.optional or n in recorded or os.path.lexists(folder / n)
+    ]
 
 
 def check_no_link(path: Path, root: Path) -> None:
@@ -113,7 +125,8 @@ class RunDir:
         if stage in self._verified:
             return self._verified[stage]
         man = self.manifest(stage)
-        files = [self.folder(stage) / name for name in STAGES[stage].outputs]
+        names = own_files(stage, self.folder(stage), man["outputs"])
+        files = [self.folder(stage) / name for name in names]
         for f in (self.folder(stage), *files):
             check_no_link(f, self.root)
         for f in files:
@@ -121,7 +134,7 @@ class RunDir:
                 raise DataError(f"{f}: missing ({stage}/ is incomplete); {_rerun(stage)}")
             if not (f.is_file() or f.is_dir()):  # never open a FIFO or a device
                 raise DataError(f"{f}: not a regular file (a FIFO or device?); {_rerun(stage)}")
-        for name, f, h in zip(STAGES[stage].outputs, files, _file_hashes(files), strict=True):
+        for name, f, h in zip(names, files, _file_hashes(files), strict=True):
             if h != man["outputs"].get(name):
                 raise DataError(
                     f"{f}: does not match {self.path(f'{stage}/{MANIFEST}')} "
@@ -172,7 +185,7 @@ class RunDir:
         if stage is None:
             self._verified.clear()
         else:
-            for s in ORDER[ORDER.index(stage) :]:
+            for s in ORDER[ORDER.index(stage) :] if stage in ORDER else (stage,):
                 self._verified.pop(s, None)
 
     # --- readers ---------------------------------------------------------------------
@@ -250,6 +263,23 @@ class RunDir:
         inputs beside the old ones) and a run directory it made is removed; when it
         succeeds, the replaced folders go."""
         return HOLDS.transaction(self.root, self.forget)
+
+    def rehash(self, stage: str, name: str, man: Mapping) -> None:
+        """An output completed after its folder was committed (a recording served live
+        gets its end when the viewer disconnects): its hash recorded again in ``man``,
+        the manifest :meth:`StageWriter.finish` wrote, resealed and written in place of
+        it, if the folder still holds that manifest and no other command holds the run
+        directory (else it is left: the output is then refused as edited)."""
+        f = self.path(f"{stage}/{MANIFEST}")
+        with contextlib.suppress(BusyError), self.lock():
+            try:
+                if load_strict_json(f, stage) != man:
+                    return  # replaced meanwhile: another run's folder
+            except DataError:
+                return
+            (h,) = _file_hashes([self.path(f"{stage}/{name}")])
+            write_json(f, seal({**man, "outputs": {**man["outputs"], name: h}}))
+            self.forget(stage)
 
     @contextlib.contextmanager
     def writer(self, stage: str, to: Path | None = None, replaces=None) -> Iterator[StageWriter]:

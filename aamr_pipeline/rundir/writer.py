@@ -67,9 +67,12 @@ class StageWriter:
         warnings: list[str] | None = None,
         **details: Any,
     ) -> dict:
-        """Hash the outputs, write the manifest last; returns it."""
-        outputs = STAGES[self.stage].outputs
-        missing = [n for n in outputs if not (self.folder / n).exists()]
+        """Hash the outputs, write the manifest last; returns it. An optional output
+        not written is left out of it."""
+        spec = STAGES[self.stage]
+        missing = [n for n in spec.outputs if not (self.folder / n).exists()]
+        outputs = [n for n in spec.outputs if n not in missing]
+        missing = [n for n in missing if n not in spec.optional]
         if missing:
             raise RuntimeError(f"{self.stage}: outputs not written: {', '.join(missing)}")
         man = {
