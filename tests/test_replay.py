@@ -430,6 +430,57 @@ def test_a_replay_that_fails_while_it_plays_leaves_the_earlier_outputs_as_they_w
     assert not (tmp_path / "new").exists()
 
 
+def test_replay_writes_its_manifest_and_a_second_replay_replaces_the_folder_whole(
+    replayed, tmp_path
+):
+    """RUN/replay/ is a stage folder of the contract: its manifest lists each output
+    with its hash, the dataset's files as ingest records them and the config; a second
+    replay into the same run directory (without the recording) replaces the folder
+    whole, its manifest listing what it wrote; an edited output, or a recording its
+    manifest does not list, is refused."""
+    import hashlib
+    import shutil
+
+    from aamr_pipeline.errors import DataError
+    from aamr_pipeline.replay.run import run_replay
+    from aamr_pipeline.rundir import STAGES, RunDir
+
+    def hashes(folder):
+        return {
+            p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in folder.iterdir()
+            if p.name != "manifest.json"
+        }
+
+    run = tmp_path / "run"
+    shutil.copytree(replayed[1]["pfc-orientation"][0], run)
+    man = RunDir(run).verified("replay")
+    assert man["stage"] == "replay" and set(man["outputs"]) == set(STAGES["replay"].outputs)
+    assert man["outputs"] == hashes(run / "replay")
+    src = open_sources(BUNDLED, IngestOptions())
+    assert {k: v["sha256"] for k, v in man["inputs"].items()} == {
+        k: v["sha256"] for k, v in src.records().items()
+    }
+    assert man["config"]["options"]["controller"] == "pfc-orientation"
+    assert man["config"]["sections"]["robot"]["width_m"] == CFG.robot.width_m
+    assert man["counts"]["steps"] == replayed[1]["pfc-orientation"][1].counts["steps"]
+    run_replay(BUNDLED, run, CFG, load_named("controllers"), rate=None, record=False)
+    second = RunDir(run).verified("replay")
+    assert sorted(p.name for p in (run / "replay").iterdir()) == sorted(
+        {*STAGES["replay"].outputs, "manifest.json"} - {"recording.rrd"}
+    )
+    assert second["outputs"] == hashes(run / "replay")
+    assert second["config"]["options"]["controller"] == "pfc-stability"
+    assert sorted(p.name for p in run.iterdir()) == ["replay"]  # nothing left beside it
+    shutil.copy(replayed[1]["pfc-orientation"][0] / "replay" / "recording.rrd", run / "replay")
+    with pytest.raises(DataError, match=r"recording\.rrd: does not match"):
+        RunDir(run).verified("replay")
+    (run / "replay" / "recording.rrd").unlink()
+    (run / "replay" / "summary.json").write_text("{}")
+    with pytest.raises(DataError, match=r"summary\.json: does not match"):
+        RunDir(run).verified("replay")
+
+
 def test_replay_of_a_bad_rate_or_controller_is_refused(tmp_path):
     from aamr_pipeline.errors import DataError
     from aamr_pipeline.replay.run import run_replay

@@ -61,6 +61,7 @@ def test_aamr_replay_from_the_command_line(tmp_path):
         "planes.parquet",
         "summary.json",
         "recording.rrd",
+        "manifest.json",
     }
     for i, ((_, what), bad) in enumerate(zip(refusals, bad_procs, strict=True)):
         assert bad.returncode == 2 and what in bad.stderr and "Traceback" not in bad.stderr
@@ -130,6 +131,10 @@ def test_aamr_replay_streams_to_the_web_viewer_until_stopped(tmp_path):
     assert proc.returncode == 0, rest
     assert "stopped serving" in rest and "Traceback" not in rest
     assert (out / "replay" / "summary.json").is_file()
+    # The recording's end, written when the viewer disconnects, is in its manifest.
+    from aamr_pipeline.rundir import RunDir
+
+    assert "recording.rrd" in RunDir(out).verified("replay")["outputs"]
 
     bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "v"), "--view", check=False)
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):

@@ -64,6 +64,19 @@ def _refused(proc, *fragments: str) -> None:
         assert f in lines[0], lines[0]
 
 
+def test_the_replay_is_a_stage_apart_from_the_run():
+    """RUN/replay/ is a stage folder of the contract, made from the dataset alone: no
+    stage reads it, `aamr run` neither runs nor checks it."""
+    from aamr_pipeline.rundir import PIPELINE, SCHEMAS
+
+    replay = STAGES["replay"]
+    assert replay.reads == () and "replay" not in ORDER and "replay" not in PIPELINE
+    assert set(replay.optional) == {"recording.rrd"} <= set(replay.outputs)
+    assert not any(k.startswith("replay/") for s in STAGES.values() for k in s.reads)
+    tables = [n for n in replay.outputs if n.endswith(".parquet")]
+    assert all(f"replay/{n}" in SCHEMAS for n in tables) and len(tables) == 3
+
+
 def test_every_manifest_has_the_one_shape(done_run):
     rd = RunDir(done_run)
     for stage in ORDER:

@@ -108,14 +108,9 @@ def run_replay(
     check_request(controller, rate, live, ground_processes)
     dataset, run = Path(dataset), RunDir(run_dir)
     shown = bool(record or live)
-    options = {
-        "controller": controller,
-        "rate": "max" if rate is None else rate,
-        "ground_update_s": ground_update_s,
-        "ground_latency_s": ground_latency_s,
-        "reach_m": reach_m,
-        "recording": shown,
-    }
+    config = replay_config(
+        cfg, ccfg, controller, rate, ground_update_s, ground_latency_s, reach_m, shown
+    )
     # The run directory made if need be and locked; one this replay made is removed if
     # it fails (a file in its place refused with one message).
     with run.transaction():
@@ -132,22 +127,49 @@ def run_replay(
         )
         with rp, run.writer("replay") as out:
             summary = play_into(rp, out, rate, realtime, shown, live, on_live, on_start)
-            man = finish(out, rp, summary, replay_config(cfg, ccfg, **options))
+            man = finish(out, rp, summary, config)
     if live == "web":
-        assert rp.view is not None  # a live replay is shown
-        try:
-            if serve is not None:
-                serve(rp.view.web_url)
-        finally:
-            rp.view.disconnect()  # the recording's end written: its hash recorded again
-            run.rehash("replay", "recording.rrd", man)
+        serve_web(rp, run, man, serve)
     return ReplayResult.of(summary)
 
 
-def replay_config(cfg: AamrConfig, ccfg: ControllersConfig, **options) -> dict:
+def serve_web(rp: Replay, run: RunDir, man: dict, serve) -> None:
+    """The web viewer served (``serve(url)``) once the outputs are in place; then
+    disconnected, which writes the recording's end: its hash recorded again in the
+    manifest ``man``."""
+    assert rp.view is not None  # a live replay is shown
+    try:
+        if serve is not None:
+            serve(rp.view.web_url)
+    finally:
+        rp.view.disconnect()
+        run.rehash("replay", "recording.rrd", man)
+
+
+def replay_config(
+    cfg: AamrConfig,
+    ccfg: ControllersConfig,
+    controller: str,
+    rate: float | None,
+    ground_update_s: float,
+    ground_latency_s: float | None,
+    reach_m: float,
+    recording: bool,
+) -> dict:
     """The config the replay's manifest records: the sections it depends on and the
-    options of its request."""
-    return stage_config("replay", to_plain(cfg), to_plain(ccfg), **options)
+    options of its request (the ground model's processes, which give the same planes
+    in any number, are the summary's)."""
+    return stage_config(
+        "replay",
+        to_plain(cfg),
+        to_plain(ccfg),
+        controller=controller,
+        rate="max" if rate is None else rate,
+        ground_update_s=ground_update_s,
+        ground_latency_s=ground_latency_s,
+        reach_m=reach_m,
+        recording=recording,
+    )
 
 
 def finish(out: StageWriter, rp: Replay, summary: dict, config: dict) -> dict:
