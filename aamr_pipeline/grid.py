@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 @dataclass(frozen=True)
@@ -29,10 +30,10 @@ class HeightGrid:
         return self.heights.shape
 
     def valid_mask(self) -> np.ndarray:
-        finite = np.isfinite(self.heights)
+        finite: np.ndarray = np.isfinite(self.heights)
         return finite if self.valid is None else (finite & self.valid)
 
-    def node_xy(self):
+    def node_xy(self) -> tuple[np.ndarray, np.ndarray]:
         """ENU x, y of every node, each (ny, nx)."""
         ny, nx = self.shape
         i = np.arange(nx) * self.cell_m
@@ -42,7 +43,7 @@ class HeightGrid:
         Y = self.y0 + s * i[None, :] + c * j[:, None]
         return X, Y
 
-    def grid_coords(self, x, y):
+    def grid_coords(self, x: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Fractional (ix, iy) of ENU points."""
         dx = np.asarray(x, dtype=float) - self.x0
         dy = np.asarray(y, dtype=float) - self.y0
@@ -51,7 +52,7 @@ class HeightGrid:
         c, s = np.cos(self.yaw), np.sin(self.yaw)
         return (c * dx + s * dy) / self.cell_m, (-s * dx + c * dy) / self.cell_m
 
-    def sample(self, x, y):
+    def sample(self, x: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Bilinear heights at (x, y) (float64) and validity (all four nodes valid)."""
         ny, nx = self.heights.shape
         fx, fy = self.grid_coords(x, y)

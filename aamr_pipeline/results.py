@@ -15,7 +15,7 @@ from typing import Any, Self
 Row = dict[str, Any]  # one controller's Table 1 figures (simulate.core.summarise)
 
 
-def _values(cls, data: Mapping[str, Any], skip: tuple[str, ...] = ()) -> dict[str, Any]:
+def _values(cls: type, data: Mapping[str, Any], skip: tuple[str, ...] = ()) -> dict[str, Any]:
     """``data``'s value of each of ``cls``'s fields (but ``skip``); a field with a default
     may be absent."""
     out = {}

@@ -50,6 +50,10 @@ def load_problem(dataset: Path | str, cfg: AamrConfig, opts: CalibrationOptions)
     reg = replace(reg, interp=PoseInterpolator(nav.poses.position - centre, nav.poses.quat))
     block, step = subsample(blocks, reg, opts)
     lc = src.spec.sensors.laser
+    if lc.mount_rpy_deg is None or lc.mount_xyz_m is None:  # ingest's rig check refuses it
+        raise DataError(
+            f"{src.ds.toml}: sensors.laser: the mount (mount_xyz_m, mount_rpy_deg) is not stated"
+        )
     theta0 = np.array([reg.clock.offset_s, *lc.mount_rpy_deg, *lc.mount_xyz_m], dtype=float)
     return Problem(block, reg, theta0, centre), src, step
 

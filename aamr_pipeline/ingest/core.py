@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -17,7 +18,7 @@ from ..frames import matrix_from_quat
 from ..geodesy import EnuOrigin
 from ..io import input_record
 from ..timebase import SECONDS_PER_WEEK
-from .dataset import Dataset
+from .dataset import Dataset, DatasetSpec
 from .poses import (
     GapRule,
     PoseTable,
@@ -33,6 +34,7 @@ from .register import (
     Registration,
 )
 from .sources import guess_format, read_ins
+from .types import InsRecords
 
 
 @dataclass
@@ -42,7 +44,7 @@ class IngestOptions:
     ins_format: str | None = None
     laser_format: str | None = None
     time_offset_s: float | None = None
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.time_offset_s is not None and not math.isfinite(self.time_offset_s):
@@ -51,7 +53,7 @@ class IngestOptions:
                 f"got {self.time_offset_s!r}"
             )
 
-    def recorded(self) -> dict:
+    def recorded(self) -> dict[str, Any]:
         return {
             "ins_format": self.ins_format,
             "laser_format": self.laser_format,
@@ -75,10 +77,11 @@ class Sources:
     defaults: tuple[str, ...] = ()
 
     @property
-    def spec(self):
-        return self.ds.spec
+    def spec(self) -> DatasetSpec:
+        spec: DatasetSpec = self.ds.spec
+        return spec
 
-    def records(self) -> dict[str, dict]:
+    def records(self) -> dict[str, dict[str, Any]]:
         """The ingest stage's inputs: absolute path and SHA-256 of each source."""
         return {
             "dataset/dataset.toml": input_record(Path(self.ds.toml).resolve()),
@@ -238,11 +241,14 @@ def check_attitude(poses: PoseTable, src: Sources, icfg: IngestConfig) -> None:
         )
 
 
-def check_origin(ins, origin: EnuOrigin | None, src: Sources, icfg: IngestConfig) -> None:
+def check_origin(
+    ins: InsRecords, origin: EnuOrigin | None, src: Sources, icfg: IngestConfig
+) -> None:
     """Refuse an ENU origin farther from an INS position than ``max_origin_distance_m``:
     the tangent plane E^I tilts against the site's level by the distance over the Earth's
     radius, and every roll and pitch with it (a flat lane 4500 km away reads 40 deg)."""
-    if origin is None or ins.lat_deg is None:
+    lat, lon = ins.lat_deg, ins.lon_deg
+    if origin is None or lat is None or lon is None:
         return
     from ..geodesy import EARTH_RADIUS_M, farthest_from_origin
 
@@ -257,14 +263,14 @@ def check_origin(ins, origin: EnuOrigin | None, src: Sources, icfg: IngestConfig
         )
         raise DataError(
             f"{where} is {dist / 1e3:.4g} km from the INS position at t = {ins.t[k]:.3f} s "
-            f"({float(ins.lat_deg[k]):.5f}, {float(ins.lon_deg[k]):.5f}; limit [ingest] "
+            f"({float(lat[k]):.5f}, {float(lon[k]):.5f}; limit [ingest] "
             f"max_origin_distance_m = {limit:g}): its tangent plane tilts "
             f"{math.degrees(tilt):.3g} deg against the site's level; "
             "state an origin at the site"
         )
 
 
-def check_heights(ins, src: Sources, warnings: list[str]):
+def check_heights(ins: InsRecords, src: Sources, warnings: list[str]) -> tuple[InsRecords, str]:
     """A GNSS source's heights as WGS 84 ellipsoidal heights: taken so where
     dataset.toml says nothing (a warning), converted from mean sea level with the
     geoid of PROJ's data where it says "msl" (kept, with a warning, where PROJ has none)."""
@@ -309,6 +315,7 @@ def read_navigation(src: Sources, icfg: IngestConfig | None = None) -> Navigatio
     ins, gap_s, gap_rule = combine_rates(ins, rule)
     gap_rule = f"{gap_rule}: {gap_s * 1e3:.1f} ms"
     spec = src.spec
+    origin: EnuOrigin | None
     if spec.frame.enu_origin:
         origin = spec.frame.enu_origin.origin()
     else:
@@ -325,7 +332,9 @@ def read_navigation(src: Sources, icfg: IngestConfig | None = None) -> Navigatio
     return Navigation(poses, origin, warnings, gap_s, gap_rule, heights)
 
 
-def registration(src: Sources, nav: Navigation, icfg: IngestConfig, opts) -> Registration:
+def registration(
+    src: Sources, nav: Navigation, icfg: IngestConfig, opts: IngestOptions
+) -> Registration:
     """The laser's mount, clock and limits, bound to the vehicle's poses."""
     spec, lc = src.spec, src.spec.sensors.laser
     clock = LaserClock(

@@ -83,7 +83,7 @@ def read_cloud(run: RunDir) -> Cloud:
 _BOX_RUN = 1 << 16
 
 
-def _run_boxes(x, y):
+def _run_boxes(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
     """(xmin, xmax, ymin, ymax) of each run of _BOX_RUN consecutive returns."""
     n = -(-x.size // _BOX_RUN) * _BOX_RUN
     pad = lambda v: np.concatenate([v, np.full(n - v.size, v[-1])]).reshape(-1, _BOX_RUN)  # noqa: E731
@@ -91,7 +91,9 @@ def _run_boxes(x, y):
     return px.min(axis=1), px.max(axis=1), py.min(axis=1), py.max(axis=1)
 
 
-def _in_box(cloud: Cloud, boxes, bx0, bx1, by0, by1) -> np.ndarray:
+def _in_box(
+    cloud: Cloud, boxes: tuple[np.ndarray, ...], bx0: float, bx1: float, by0: float, by1: float
+) -> np.ndarray:
     """Indices (ascending) of the returns in the box [bx0, bx1] x [by0, by1]."""
     xlo, xhi, ylo, yhi = boxes
     runs = np.flatnonzero((xhi >= bx0) & (xlo <= bx1) & (yhi >= by0) & (ylo <= by1))
@@ -103,7 +105,15 @@ def _in_box(cloud: Cloud, boxes, bx0, bx1, by0, by1) -> np.ndarray:
     return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
 
 
-def near_stretch(x, y, path, la: float, lb: float, half_width_m: float, cell_m=0.25):
+def near_stretch(
+    x: np.ndarray,
+    y: np.ndarray,
+    path: tuple[np.ndarray, np.ndarray, np.ndarray],
+    la: float,
+    lb: float,
+    half_width_m: float,
+    cell_m: float = 0.25,
+) -> tuple[np.ndarray, np.ndarray]:
     """Which of the points (x, y) lie within about ``half_width_m`` of the path and
     nearest to it at l in [la, lb]: ``path`` is (l, x, y), sampled densely (INS
     records) and reaching ``half_width_m`` beyond both ends. The path's cells on a grid

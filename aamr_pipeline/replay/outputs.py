@@ -97,6 +97,8 @@ def _write_series(rp: Replay, out, name: str, dd, uu, solve) -> dict[str, list]:
     from ..simulate.core import evaluate_chunks, series_table
 
     cfg, ctx = rp.cfg, rp.ctx
+    if ctx.x is None or ctx.y is None:  # online_context gives the path at every step
+        raise ValueError("the replay's controller context has no path")
     plant = {"x": ctx.x, "y": ctx.y, "yaw": ctx.yaw, **rp.plant}
     objective = "orientation" if name.endswith("orientation") or name == "std" else "stability"
     kept: dict[str, list] = {c: [] for c in ("h", "roll", "dgamma", "beta")}

@@ -4,7 +4,8 @@ figures (whole or in chunks), the time grid, and the time series as a table."""
 
 from __future__ import annotations
 
-from typing import Protocol
+from collections.abc import Iterator, Mapping
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -19,8 +20,27 @@ from ..robot.model import (
 )
 from ..rundir import TIMESERIES
 
+if TYPE_CHECKING:
+    from ..config import ContactConfig, RobotConfig
 
-def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.0, legs=None):
+# The terrain at the steps (along.terrain_along: x, y, yaw, h, roll, pitch, l) and an
+# evaluation (named arrays, the scalar orthonormal error, and the unilateral plant's
+# ``ride`` where it ran).
+Terrain = Mapping[str, np.ndarray]
+Evaluation = dict[str, Any]
+Legs = tuple[np.ndarray, np.ndarray]
+
+
+def evaluate(
+    terrain: Terrain,
+    d1: np.ndarray,
+    d2: np.ndarray,
+    robot: RobotConfig,
+    contact: ContactConfig,
+    dt: float,
+    height_scale_m: float = 1.0,
+    legs: Legs | None = None,
+) -> Evaluation:
     """Pose, contact points, metrics and the wrench-based stability of a configuration
     history on ``terrain`` (along.terrain_along: the path x, y, yaw and the plane h,
     roll, pitch at each step), the body riding its tyres (``contact``); the costs of
@@ -34,8 +54,16 @@ def evaluate(terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.
 
 
 def evaluate_chunks(
-    terrain: dict, d1, d2, robot, contact, dt: float, height_scale_m=1.0, path=None, chunk=4096
-):
+    terrain: Terrain,
+    d1: np.ndarray,
+    d2: np.ndarray,
+    robot: RobotConfig,
+    contact: ContactConfig,
+    dt: float,
+    height_scale_m: float = 1.0,
+    path: tuple[np.ndarray, ...] | None = None,
+    chunk: int = 4096,
+) -> Iterator[tuple[int, int, Evaluation]]:
     """:func:`evaluate` ``chunk`` steps at a time, so that its temporaries stay bounded
     on a long run: yields (a, b, the evaluation of steps [a, b)). Each chunk is
     evaluated from the contact modes' state one step before it (robot.contact.
@@ -52,7 +80,7 @@ def evaluate_chunks(
         # accelerations are no central differences (robot.contact.follow): it joins
         # the chunk before.
         del bounds[-2]
-    state: tuple | dict | None = None  # the unilateral plant's (q, q'), else mode_state's
+    state: tuple[np.ndarray, np.ndarray] | dict[str, Any] | None = None  # (q, q'), or modes'
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         lo, hi = max(a - 1, 0), min(b + 2, K)
         rows = slice(lo, hi)
@@ -71,8 +99,17 @@ def evaluate_chunks(
 
 
 def _evaluate(
-    terrain, d1, d2, robot, contact, dt, height_scale_m, state0=None, path=None, legs=None
-):
+    terrain: Terrain,
+    d1: np.ndarray,
+    d2: np.ndarray,
+    robot: RobotConfig,
+    contact: ContactConfig,
+    dt: float,
+    height_scale_m: float,
+    state0: Any = None,
+    path: tuple[np.ndarray, ...] | None = None,
+    legs: Legs | None = None,
+) -> tuple[Evaluation, dict[str, Any]]:
     """:func:`evaluate` from the contact modes' state ``state0`` at the first step (None:
     at rest on the terrain) with the path's derivatives ``path`` (None: of these steps);
     returns it and the body's motion (robot.contact.body_motion)."""
@@ -108,7 +145,16 @@ def _evaluate(
     return out, body["body"]
 
 
-def _ride(tr, d1, d2, robot, contact, dt, state0, legs) -> dict:
+def _ride(
+    tr: Terrain,
+    d1: np.ndarray,
+    d2: np.ndarray,
+    robot: RobotConfig,
+    contact: ContactConfig,
+    dt: float,
+    state0: Any,
+    legs: Legs | None,
+) -> dict[str, Any]:
     """The unilateral plant (robot.unilateral): the body on wheels that can lift, the
     legs moving linearly over a step or, with ``legs``, at their actuators' rates."""
     from ..robot.unilateral import legs_actuated, legs_linear, ride, substeps
@@ -119,12 +165,20 @@ def _ride(tr, d1, d2, robot, contact, dt, state0, legs) -> dict:
     if legs is None:
         arr = legs_linear(d1, d2, n, L)
     else:
+        if robot.a_max_m_s2 is None:
+            raise ValueError("the legs' rates are given without [robot] a_max_m_s2")
         d = np.column_stack([d1, d2])
         arr = legs_actuated(d, legs[0], legs[1], robot.a_max_m_s2, dt, n, L)
     return ride(tr["h"], tr["roll"], tr["pitch"], dt, tm, robot, arr, state0)
 
 
-def _metrics(motion, d1, d2, robot, height_scale_m) -> dict:
+def _metrics(
+    motion: tuple[np.ndarray, ...],
+    d1: np.ndarray,
+    d2: np.ndarray,
+    robot: RobotConfig,
+    height_scale_m: float,
+) -> Evaluation:
     """The pose, the legs' ends, the force angles, the costs of eq 25 and eq 26 and the
     wrench from the robot's motion (robot.model.robot_motion: p, R, a, omega, omega')."""
     L = robot.width_m
@@ -163,8 +217,11 @@ def _metrics(motion, d1, d2, robot, height_scale_m) -> dict:
     }
 
 
-def summarise(series: dict[str, dict], robot) -> dict:
-    out: dict[str, dict] = {}
+def summarise(
+    series: Mapping[str, Mapping[str, Any]], robot: RobotConfig
+) -> dict[str, dict[str, Any]]:
+    """Table 1's figures of each controller's series (and its contact events)."""
+    out: dict[str, dict[str, Any]] = {}
     for name, s in series.items():
         # nanmax / nanmin: a run the body tipped over in ends there (NaN after it).
         out[name] = {
@@ -199,12 +256,13 @@ def summarise(series: dict[str, dict], robot) -> dict:
     return out
 
 
-def time_grid(traj: pd.DataFrame, win, T: float) -> np.ndarray:
+def time_grid(traj: pd.DataFrame, win: Any, T: float) -> np.ndarray:
     """Steps of T seconds from the time the window starts to the time it ends."""
     l_traj = traj.l.to_numpy()
     keep = np.concatenate([[True], np.diff(l_traj) > 1e-9])
     t0, t1 = np.interp(win, l_traj[keep], traj.t.to_numpy()[keep])
-    return t0 + np.arange(int(np.floor((t1 - t0) / T)) + 1) * T
+    steps: np.ndarray = t0 + np.arange(int(np.floor((t1 - t0) / T)) + 1) * T
+    return steps
 
 
 SERIES_COLUMNS = tuple(f.name for f in TIMESERIES if f.name not in ("controller", "t", "l"))
@@ -217,7 +275,7 @@ class Steps(Protocol):
     l: np.ndarray  # (K,) travelled distance at each step
 
 
-def series_table(name: str, ctx: Steps, s: dict) -> pd.DataFrame:
+def series_table(name: str, ctx: Steps, s: Mapping[str, Any]) -> pd.DataFrame:
     """One controller's rows of timeseries.parquet."""
     df = pd.DataFrame(
         {"controller": name, "t": ctx.t, "l": ctx.l}
