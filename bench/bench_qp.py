@@ -30,7 +30,7 @@ import benchkit
 import numpy as np
 
 from aamr_pipeline.config import load_named
-from aamr_pipeline.control import pfc as pfc_module
+from aamr_pipeline.control import pfc_problem
 from aamr_pipeline.control.qp import (
     DAQP_PRIMAL_TOL,
     Constraints,
@@ -56,6 +56,7 @@ def collect(quick: bool, work: Path | None = None) -> list[Problem]:
     """The PFCs' QPs over the bundled sample's closed loop (with --quick: every 4th over
     the short window of benchkit.QUICK_WINDOW)."""
     cfg, ccfg = load_named("aamr"), load_named("controllers")
+    numpy = cfg.model_copy(update={"compute": cfg.compute.model_copy(update={"kernels": "numpy"})})
     problems: list[Problem] = []
 
     def record(J, r, x, cons, *args, **kw):
@@ -65,13 +66,10 @@ def collect(quick: bool, work: Path | None = None) -> list[Problem]:
     with benchkit.work_dir(work) as folder:
         run = benchkit.prepared(folder / "run", cfg, quick=quick)
         window = benchkit.QUICK_WINDOW if quick else None
-        # The NumPy reference path hands every QP to lsq_step_daqp (the compiled one
-        # calls daqp itself, on the same problems).
-        with (
-            mock.patch.object(pfc_module, "lsq_step_daqp", record),
-            mock.patch.object(pfc_module.PFC, "reference", True),
-        ):
-            run_simulate(run, cfg, ccfg, ["pfc-orientation", "pfc-stability"], window=window)
+        # The NumPy reference path (`[compute] kernels = "numpy"`) hands every QP to
+        # lsq_step_daqp (the compiled one calls daqp itself, on the same problems).
+        with mock.patch.object(pfc_problem, "lsq_step_daqp", record):
+            run_simulate(run, numpy, ccfg, ["pfc-orientation", "pfc-stability"], window=window)
     return problems[::4] if quick else problems
 
 
