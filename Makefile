@@ -70,7 +70,7 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_rosbag.py
 	$(PY) bench/bench_export.py
 	$(PY) bench/bench_calibrate.py --doc
-	$(PY) bench/bench_tyre_map.py --out docs/figures/tyre-map --readme docs/control.md --summary README.md
+	$(PY) bench/bench_tyre_map.py --rerun docs/figures/tyre-map.json --out docs/figures/tyre-map --readme docs/control.md --summary README.md
 	$(PY) bench/bench_tyre_numerics.py --out docs/figures/tyre-numerics.json
 	$(PY) bench/figure_model_rejection.py
 	$(PY) bench/performance.py

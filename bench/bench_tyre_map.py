@@ -36,6 +36,8 @@ Usage: python bench/bench_tyre_map.py [--quick] [--work DIR] [--wheelbase 0.3,0.
        [--plants estimate,truth] [--truth-seeds 7,8] [--out docs/figures/tyre-map]
        [--speed scenario,1.0] [--a-max unset,2] [--crest scenario,0.6,1.2]
        [--readme docs/control.md] [--summary README.md] [--from-json A.json B.json ...]
+       python bench/bench_tyre_map.py --rerun docs/figures/tyre-map.json [--out ...] ...
+       (every run of a recorded map run again: what `make bench` does)
 """
 
 from __future__ import annotations
@@ -440,6 +442,65 @@ def write_summary(path: Path, rows) -> None:
     fill_block(path, MARK_SUMMARY, textwrap.fill(summary_paragraph(rows), width=120))
 
 
+def rerun_map(recorded: dict, work: Path | None, quick: bool) -> list[dict]:
+    """The runs of a recorded map (its JSON) run again, each on its recorded lane (seed,
+    spacing, speed, crest) and configuration (CM height, stiffness, damping ratio, legs'
+    limit, plant). ``quick``: two of its runs on the bundled sample's lane, on the quick
+    window."""
+    base, ccfg = load_named("aamr"), load_named("controllers")
+    runs, window = recorded["runs"], None
+    if quick:
+        b0 = _default_spacing(base)
+        runs = [r for r in runs if r["seed"] == 7 and r["plant"] == "estimate"
+                and abs(r["wheelbase_m"] - b0) < 1e-9 and r.get("speed_m_s") is None
+                and r.get("crest_m") is None][:2]  # fmt: skip
+        window = (9.0, 11.5)
+
+    def lane(r: dict) -> tuple:
+        return (r["wheelbase_m"], r["seed"], r.get("speed_m_s"), r.get("crest_m"))
+
+    truth = {lane(r) for r in runs if r["plant"] == "truth"}
+    rows = []
+    with work_dir(work) as tmp:
+        for key in sorted(
+            {lane(r) for r in runs}, key=lambda k: [-1 if v is None else v for v in k]
+        ):
+            wb, seed, v, c = key
+            run = prepared(tmp, seed, base, wb, key in truth, v, c)
+            for r0 in (r for r in runs if lane(r) == key):
+                h, k, z, a = r0["h_star_m"], r0["k_kn_m"], r0["zeta"], r0.get("a_max_m_s2")
+                cfg = tyres_config(base, 1000.0 * k, z, wb, h, a)
+                t0 = time.perf_counter()
+                s = run_simulate(run, cfg, ccfg, plant=r0["plant"], window=window)
+                r = {"seed": seed, "plant": r0["plant"], "wheelbase_m": wb, "h_star_m": h,
+                     "k_kn_m": k, "zeta": z, "speed_m_s": v, "a_max_m_s2": a,
+                     "crest_m": c}  # fmt: skip
+                r.update(judge(s.controllers, cfg.robot.u_max_m_s))
+                r["seconds"] = time.perf_counter() - t0
+                rows.append(r)
+                print(json.dumps({x: r[x] for x in ("seed", "plant", "wheelbase_m", "shape")}))
+    return rows
+
+
+def write_map(rows: list[dict], grid: dict, args) -> None:
+    """The map's files (``--out``), its blocks (``--readme``, ``--summary``) and its
+    figures in bench/results."""
+    text = paragraph(rows, grid)
+    print(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        rec = {"grid": grid, "runs": rows, "paragraph": text}
+        args.out.with_suffix(".json").write_text(json.dumps(rec, indent=1))
+        write_csv(rows, args.out.with_suffix(".csv"))
+        figure(rows, grid["wheelbase_m"], grid["stiffness_kn_m"], grid["zeta"],
+               args.out.with_suffix(".png"))  # fmt: skip
+    if args.readme is not None:
+        write_readme(args.readme, text, rows)
+    if args.summary is not None:
+        write_summary(args.summary, rows)
+    record_map(rows, args.quick)
+
+
 def merged(recs: list[dict]) -> dict:
     """Recorded maps as one: their runs, each dimension's values the union of theirs (in
     first-seen order; a map that did not vary a dimension ran it at None, its default)."""
@@ -494,24 +555,20 @@ def main() -> None:
                     help="fill its tyre-map-summary block (one paragraph)")  # fmt: skip
     ap.add_argument("--from-json", type=Path, nargs="+", default=None,
                     help="the figure and paragraphs of recorded JSONs, merged")  # fmt: skip
+    ap.add_argument("--rerun", type=Path, default=None,
+                    help="run again every run of a recorded map (its JSON)")  # fmt: skip
     args = ap.parse_args()
     if args.from_json is not None:
         rec = merged([json.loads(p.read_text()) for p in args.from_json])
-        g, rows = rec["grid"], rec["runs"]
-        text = paragraph(rows, g)
-        print(text)
-        if args.out is not None:
-            rec["paragraph"] = text
-            args.out.with_suffix(".json").write_text(json.dumps(rec, indent=1))
-            write_csv(rows, args.out.with_suffix(".csv"))
-            figure(
-                rows, g["wheelbase_m"], g["stiffness_kn_m"], g["zeta"], args.out.with_suffix(".png")
-            )
-        if args.readme is not None:
-            write_readme(args.readme, text, rows)
-        if args.summary is not None:
-            write_summary(args.summary, rows)
-        record_map(rows, args.quick)
+        write_map(rec["runs"], rec["grid"], args)
+        return
+    if args.rerun is not None:
+        rec = json.loads(args.rerun.read_text())
+        rows = rerun_map(rec, args.work, args.quick)
+        if args.quick:  # a check of the code path: the recorded map stays as it is
+            print(paragraph(rows, rec["grid"]))
+            return
+        write_map(rows, rec["grid"], args)
         return
     bs, hs = _floats(args.wheelbase), _floats(args.cm_height)
     ks, zs = _floats(args.stiffness), _floats(args.zeta)

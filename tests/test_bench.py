@@ -42,6 +42,7 @@ BENCHES = [
     ("bench_plane_noise.py",),
     ("bench_cores.py",),
     ("bench_tyre_map.py",),
+    ("bench_tyre_map.py", "--rerun", str(ROOT / "docs" / "figures" / "tyre-map.json")),
     ("bench_tyre_numerics.py",),
 ]
 # Needs the `bench` extra (casadi), which `make test` does not install: its own test.
