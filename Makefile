@@ -41,9 +41,11 @@ demo: system-deps $(STAMP)
 readme: demo
 	$(PY) docs/readme_table1.py $(DEMO_RUN) README.md
 
-# The test files run on every core (pytest-xdist), each file on one worker.
+# The test files run on two workers per core (pytest-xdist), each file on one worker: many
+# tests wait on the commands they start, and a second worker a core fills that time.
+TEST_WORKERS ?= $(shell python3 -c 'import os; print(2 * len(os.sched_getaffinity(0)))')
 test: system-deps $(STAMP)
-	$(PY) -m pytest -n auto --dist loadfile
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 # Every bench that runs unattended, each recording its figures in bench/results/; then
 # docs/performance.md written from them.
