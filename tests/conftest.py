@@ -13,19 +13,20 @@ ROOT = Path(__file__).resolve().parent.parent
 BUNDLED = ROOT / "data" / "soergel-sim"
 
 
-# The files that take longest, longest first (measured on two workers; the replays' wall
+# The files that take longest, longest first (measured on four workers; the replays' wall
 # time grows most when the other worker is busy). With `--dist loadfile` each file goes
 # whole to the next free worker in this order (pyproject.toml turns off xdist's own
 # order, by number of tests, which left a single test of minutes for the end), so the
-# two workers end together; the other files follow, the most tests first.
+# workers end together; the other files follow, the most tests first.
 SLOWEST_FIRST = (
-    "test_replay.py",
+    "test_replay_band.py",
+    "test_replay_cli.py",
     "test_bench.py",
+    "test_replay.py",
     "test_pipeline.py",
     "test_bad_inputs.py",
     "test_crash.py",
     "test_types.py",
-    "test_replay_cli.py",
     "test_cli.py",
     "test_rundir.py",
     "test_calibrate.py",

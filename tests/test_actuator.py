@@ -109,7 +109,8 @@ def test_the_tyre_plant_keeps_newton_with_the_legs_accelerating():
     u[30:, 0], u[30:, 1] = -0.1, 0.1
     d, v = actuator.run([0.6, 0.6], u, 1.0, T, 0.3, 0.9)
     ev = evaluate(flat(K), d[:, 0], d[:, 1], cfg.robot, cfg.contact, T, legs=(v, u))
-    r = ev["ride"]
+    r = ev.ride
+    assert r is not None
     z = r["heave"]["q"] + np.cos(r["roll"]["q"]) * np.cos(r["pitch"]["q"]) * r["h_r_m"]
     acc = (z[2:] - 2 * z[1:-1] + z[:-2]) / T**2
     net = r["force_n"][1:-1].sum(axis=1) / cfg.robot.mass_kg - G

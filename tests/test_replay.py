@@ -26,6 +26,7 @@ from aamr_pipeline.replay.online import (
     scan_span,
 )
 from tests.conftest import BUNDLED
+from tests.replay_table1 import REPLAY_CONTROLLERS, offline_and_replayed, table1_gap
 
 CFG = load_named("aamr")
 
@@ -170,57 +171,9 @@ def test_the_planes_known_are_enveloped_once_an_update_and_sliced_at_each_cycle(
 
 
 # ---------------------------------------------------------------------- the whole loop
-REPLAY_CONTROLLERS = ("pfc-stability", "pfc-orientation")
-
-
-def _offline_and_replayed(tmp, cfg, names, record=True):
-    """The bundled sample through the offline pipeline's ingest and model, simulated with
-    the sensor preview (only the planes the laser had seen), and replayed under each of
-    ``names`` (with the recording or without: the planes and the loop are the same,
-    test_replay_is_the_same_at_any_rate_and_with_any_number_of_ground_processes)."""
-    from aamr_pipeline.model.run import run_model
-    from aamr_pipeline.replay.run import run_replay
-    from aamr_pipeline.simulate.run import run_simulate
-
-    ccfg = load_named("controllers")
-    run_ingest(BUNDLED, tmp / "offline", cfg)
-    run_model(tmp / "offline", cfg)
-    offline = run_simulate(tmp / "offline", cfg, ccfg, list(names) + ["std"], preview="sensor")
-    replays = {
-        n: (tmp / n, run_replay(BUNDLED, tmp / n, cfg, ccfg, n, record=record)) for n in names
-    }
-    return offline, replays
-
-
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory):
-    return _offline_and_replayed(tmp_path_factory.mktemp("replay"), CFG, REPLAY_CONTROLLERS)
-
-
-def _table1_gap(offline, s, name) -> dict:
-    want, got = offline.controllers[name], s.controllers[name]
-    out = {m: abs(got[m] - want[m]) for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")}
-    out["dh_max_m"] = abs(got["dh_max_m"] - want["dh_max_m"])
-    return out
-
-
-def test_replay_with_a_band_of_its_own_equals_the_offline_sensor_preview(tmp_path):
-    """With a ground band that does not depend on the data (fit_band_sigma ~ 0: the
-    least band, 5 mm, everywhere) the ground estimator is local, and the whole loop
-    online (scans registered as they arrive, the grid and theta(l) rebuilt where new
-    returns fell, spread over cycles, the PFC on the planes known at each step, the
-    plant on the plane under the robot as known then) gives the offline run's Table 1
-    with the sensor preview: measured 0.001 deg for PFC h&s, 0.000 for std (an update
-    every 0.2 s, its planes used 0.4 s after it starts; docs/replay.md measures other
-    periods and latencies)."""
-    terrain = CFG.terrain.model_copy(update={"fit_band_sigma": 1e-9})
-    cfg = CFG.model_copy(update={"terrain": terrain})
-    offline, replays = _offline_and_replayed(tmp_path, cfg, ["pfc-stability"], record=False)
-    _, s = replays["pfc-stability"]
-    for name in ("pfc-stability", "std"):
-        gap = _table1_gap(offline, s, name)
-        assert max(gap[m] for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")) <= 0.01, gap
-        assert gap["dh_max_m"] <= 1e-4, gap
+    return offline_and_replayed(tmp_path_factory.mktemp("replay"), CFG, REPLAY_CONTROLLERS)
 
 
 @pytest.mark.parametrize("name", REPLAY_CONTROLLERS)
@@ -235,7 +188,7 @@ def test_replay_table1_beside_the_offline_sensor_preview(replayed, name):
     offline, replays = replayed
     _, s = replays[name]
     for ctrl, tol in ((name, 0.1), ("std", 0.05)):
-        gap = _table1_gap(offline, s, ctrl)
+        gap = table1_gap(offline, s, ctrl)
         assert max(gap[m] for m in ("roll_max_deg", "dgamma_max_deg", "beta_min_deg")) <= tol, gap
         assert gap["dh_max_m"] <= 1e-3, gap
     assert s.counts["late_poses"] == 0 and s.counts["steps_without_laser"] == 0

@@ -128,7 +128,7 @@ def test_constant_speed_turn_gives_the_centripetal_force():
     ev = evaluate(
         flat | {"pitch": np.zeros(n)}, np.full(n, 0.6), np.full(n, 0.6), ROBOT, CONTACT, T
     )
-    assert ev["orthonormal_error"] < 1e-12
+    assert ev.orthonormal_error < 1e-12
     # Leaning outwards in a left turn: the right (outer) tip-over angle shrinks.
     assert np.all(ev["gamma2"][mid] < ev["gamma1"][mid])
 
@@ -157,9 +157,7 @@ def test_an_evaluation_chunk_by_chunk_is_the_whole_runs(chunk, seed):
     assert ends[0][0] == 0 and ends[-1][1] == n
     assert all(b0 == a1 for (_, b0), (a1, _) in zip(ends, ends[1:], strict=False))
     assert all(b - a <= chunk + 1 for a, b in ends) and len(ends) >= n // chunk - 1
-    for key, want in whole.items():
-        if key == "orthonormal_error":
-            continue
+    for key, want in whole.series.items():
         joined = np.concatenate([ev[key] for _, _, ev in got])
         if key == "cost_stability":  # (dgamma / beta)^2: beta's rounding near 0 blows up
             ok = np.abs(whole["beta"]) > 1e-3

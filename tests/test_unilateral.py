@@ -111,11 +111,11 @@ def bundled_at(speed: float, cfg):
     pt = terrain_along(t, traj, planes)
     d = np.full(t.size, 0.6)
     ev = evaluate(pt, d, d, cfg.robot, cfg.contact, T)
-    events = plant_events(t, pt["l"], ev["ride"], ev["R"], d, d, cfg.robot, ev["ride"]["wheels"])
+    events = plant_events(t, pt["l"], ev.ride, ev.R, d, d, cfg.robot, ev.ride["wheels"])
     end = events.pop("end")
     for k in ("h", "roll", "dgamma", "beta"):
         ev[k][end:] = np.nan
-    s = {**ev, "u1": np.zeros(t.size), "u2": np.zeros(t.size), "solve_s": np.zeros(t.size)}
+    s = {**ev.series, "u1": np.zeros(t.size), "u2": np.zeros(t.size), "solve_s": np.zeros(t.size)}
     return summarise({"std": {**s, "events": events}}, cfg.robot)["std"], end, t.size
 
 

@@ -22,6 +22,8 @@ import numpy as np
 from ..errors import DataError
 from ..ingest.register import Registration, register_block
 from ..ingest.types import ScanBlock
+from . import drift
+from .drift import DriftPrior
 from .measure import MEASURES, PairRule, Pairs, make_pairs, residuals
 
 # theta, in this order; the groups `--params` names; the units of the scaled problem
@@ -75,6 +77,7 @@ class Problem:
     reg: Registration
     theta0: np.ndarray
     centre: np.ndarray
+    drift: DriftPrior | None = None
     n_points: int = 0
     scan_beam: tuple = ()
 
@@ -110,12 +113,14 @@ class Problem:
 
 @dataclass
 class Estimate:
-    """The outcome: theta, 1 sigma per parameter (NaN where not estimated), whether the
-    log constrains each, the correlation of the estimated ones, the measure at the
-    stated and the estimated calibration."""
+    """The outcome: theta, 1 sigma per parameter (NaN where not estimated; the
+    residuals' scatter and the INS's drift together) and the drift's part of it,
+    whether the log constrains each, the correlation of the estimated ones, the measure
+    at the stated and the estimated calibration."""
 
     theta: np.ndarray
     sigma: np.ndarray
+    sigma_drift: np.ndarray
     constrained: np.ndarray
     estimated: np.ndarray
     correlation: np.ndarray
@@ -186,8 +191,8 @@ def _bounds(free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def curvature(fun, u: np.ndarray, loss_scale: float):
-    """(H = J^T W J, residual variance s^2, J) at ``u`` by central differences in the
-    scaled units, W the soft-L1 loss's weights of the residuals."""
+    """(H = J^T W J, residual variance s^2, J, w) at ``u`` by central differences in
+    the scaled units, W = diag(w) the soft-L1 loss's weights of the residuals."""
     r0 = fun(u)
     J = _central(fun)(u)
     z = (r0 / loss_scale) ** 2
@@ -195,13 +200,13 @@ def curvature(fun, u: np.ndarray, loss_scale: float):
     H = J.T @ (w[:, None] * J)
     dof = max(r0.size - u.size, 1)
     s2 = float(np.sum(w * r0**2) / dof)
-    return H, s2, J
+    return H, s2, J, w
 
 
 def _solve(problem: Problem, free: np.ndarray, u: np.ndarray, opts: CalibrationOptions, log):
     """Rounds of pairing and a few least-squares iterations over the ``free``
     parameters from ``u``, until a round moves them less than a tenth of a unit;
-    returns (theta, fun, u)."""
+    returns (theta, fun, u, pairs of the last round)."""
     from scipy.optimize import least_squares
 
     lo, hi = _bounds(free)
@@ -242,7 +247,7 @@ def _solve(problem: Problem, free: np.ndarray, u: np.ndarray, opts: CalibrationO
         )
         if step < 0.1:
             break
-    return theta_of(u), fun, u
+    return theta_of(u), fun, u, pairs
 
 
 def _central(fun, h: float = FD_STEP):
@@ -301,8 +306,8 @@ def estimate(problem: Problem, opts: CalibrationOptions) -> Estimate:
     n = len(NAMES)
     u = np.zeros(free.size)
     while True:
-        theta, fun, u = _solve(problem, free, u, opts, rounds)
-        H, s2, _ = curvature(fun, u, opts.loss_scale_m)
+        theta, fun, u, pairs = _solve(problem, free, u, opts, rounds)
+        H, s2, J, w = curvature(fun, u, opts.loss_scale_m)
         cov = _inverse(H) * s2
         sig = np.sqrt(np.maximum(np.diag(cov), 0.0)) * SCALE[free]
         bad = ~(sig <= RESOLUTION[free])
@@ -314,7 +319,9 @@ def estimate(problem: Problem, opts: CalibrationOptions) -> Estimate:
         free, u = free[~out], u[~out]
         if free.size == 0:
             break
-    sigma, constrained, corr = _spread(free, sig, cov)
+    cov_drift = _drift_cov(problem, theta, pairs, J, w, H) if free.size else np.zeros((0, 0))
+    sigma, constrained, corr = _spread(free, cov + cov_drift)
+    sigma_drift = _spread(free, cov_drift)[0]
     if not free.size:
         theta = problem.theta0.copy()
     estimated = np.zeros(n, bool)
@@ -323,6 +330,7 @@ def estimate(problem: Problem, opts: CalibrationOptions) -> Estimate:
     return Estimate(
         theta,
         sigma,
+        sigma_drift,
         constrained,
         estimated,
         corr,
@@ -354,6 +362,7 @@ def _unpaired(problem: Problem, opts: CalibrationOptions, before: dict, t0: floa
     return Estimate(
         problem.theta0.copy(),
         np.full(n, np.nan),
+        np.full(n, np.nan),
         np.zeros(n, bool),
         estimated,
         np.full((n, n), np.nan),
@@ -380,17 +389,25 @@ def _weakest(H: np.ndarray, s2: float, free: np.ndarray) -> tuple[np.ndarray, di
     }
 
 
-def _spread(
-    free: np.ndarray, sig: np.ndarray, cov: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """1 sigma, constrained and the correlation of every parameter from those of the
-    ``free`` ones (NaN, False and NaN elsewhere)."""
+def _drift_cov(problem: Problem, theta, pairs: Pairs, J, w, H) -> np.ndarray:
+    """The INS drift's share of the estimate's covariance (scaled units; zero without
+    a drift prior): calibrate.drift, on the pairs of the last round."""
+    if problem.drift is None:
+        return np.zeros_like(H)
+    xyz, t = problem.cloud(theta)
+    return drift.share(xyz, t, pairs, drift.trajectory_of(problem.reg), J, w, H, problem.drift)
+
+
+def _spread(free: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """1 sigma (physical units), constrained and the correlation of every parameter
+    from the covariance ``cov`` of the ``free`` ones in scaled units (NaN, False and
+    NaN elsewhere)."""
     n = len(NAMES)
     sigma = np.full(n, np.nan)
     constrained = np.zeros(n, bool)
     corr = np.full((n, n), np.nan)
     if free.size:
-        sigma[free] = sig
+        sigma[free] = np.sqrt(np.maximum(np.diag(cov), 0.0)) * SCALE[free]
         constrained[free] = True
         d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
         corr[np.ix_(free, free)] = cov / np.outer(d, d)

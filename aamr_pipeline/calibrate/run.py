@@ -25,6 +25,7 @@ from .core import (
     estimate,
     subsample,
 )
+from .drift import DriftPrior
 
 CONVENTION = "t_ins = t_laser + time_offset_s"
 # calibration.json, the cost along each parameter (where any is constrained), a section.
@@ -55,7 +56,8 @@ def load_problem(dataset: Path | str, cfg: AamrConfig, opts: CalibrationOptions)
             f"{src.ds.toml}: sensors.laser: the mount (mount_xyz_m, mount_rpy_deg) is not stated"
         )
     theta0 = np.array([reg.clock.offset_s, *lc.mount_rpy_deg, *lc.mount_xyz_m], dtype=float)
-    return Problem(block, reg, theta0, centre), src, step
+    drift = DriftPrior.of(src.spec.sensors.ins)
+    return Problem(block, reg, theta0, centre, drift), src, step
 
 
 def check_out(dataset: Path, out: Path | None) -> Path:
@@ -118,6 +120,7 @@ def describe(est: Estimate, problem: Problem, src, opts: CalibrationOptions, ste
             "value": v(est.theta),
             "stated": v(problem.theta0),
             "sigma": v(est.sigma),
+            "sigma_drift": v(est.sigma_drift),
             "estimated": b(est.estimated),
             "constrained": b(est.constrained),
         }

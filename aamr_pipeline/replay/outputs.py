@@ -117,7 +117,7 @@ def _write_series(rp: Replay, out, name: str, dd, uu, solve) -> dict[str, list]:
             "d2": dd[a:b, 1],
             "u1": uu[a:b, 0],
             "u2": uu[a:b, 1],
-            **ev,
+            **ev.series,
             "cost": ev[f"cost_{objective}"],
             "solve_s": solve[a:b],
             "coincident": [

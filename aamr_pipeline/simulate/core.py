@@ -5,6 +5,7 @@ figures (whole or in chunks), the time grid, and the time series as a table."""
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -23,12 +24,50 @@ from ..rundir import TIMESERIES
 if TYPE_CHECKING:
     from ..config import ContactConfig, RobotConfig
 
-# The terrain at the steps (along.terrain_along: x, y, yaw, h, roll, pitch, l) and an
-# evaluation (named arrays, the scalar orthonormal error, and the unilateral plant's
-# ``ride`` where it ran).
+# The terrain at the steps (along.terrain_along: x, y, yaw, h, roll, pitch, l).
 Terrain = Mapping[str, np.ndarray]
-Evaluation = dict[str, Any]
 Legs = tuple[np.ndarray, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A configuration history evaluated on the terrain, a value per step.
+
+    ``series``: the columns of timeseries.parquet it gives (the clearance h, the pose x,
+    y, z, roll, pitch, yaw, the legs' ends c1_x ... c2_z, the force angles gamma1,
+    gamma2, dgamma, beta and the costs of eq 25 and eq 26: cost_orientation,
+    cost_stability). ``R``, ``f_r``, ``eta_r``: the body's rotations and the wrench, for
+    the contact events. ``orthonormal_error``: the rotations' largest departure from
+    orthonormal. ``ride``: the unilateral plant's state and wheels (robot.unilateral.ride;
+    None on the per-mode plant)."""
+
+    series: dict[str, np.ndarray]
+    R: np.ndarray
+    f_r: np.ndarray
+    eta_r: np.ndarray
+    orthonormal_error: float
+    ride: dict[str, Any] | None = field(default=None)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """The series ``name``."""
+        return self.series[name]
+
+    def steps(self, keep: slice) -> Evaluation:
+        """The evaluation of the steps ``keep`` (the ride's state stays whole)."""
+        return replace(
+            self,
+            series={k: v[keep] for k, v in self.series.items()},
+            R=self.R[keep],
+            f_r=self.f_r[keep],
+            eta_r=self.eta_r[keep],
+        )
+
+    def ended(self, end: int) -> Evaluation:
+        """The evaluation with every series NaN from step ``end`` on (a tip-over)."""
+        series = {k: v.astype(float, copy=True) for k, v in self.series.items()}
+        for v in series.values():
+            v[end:] = np.nan
+        return replace(self, series=series)
 
 
 def evaluate(
@@ -89,10 +128,9 @@ def evaluate_chunks(
         ev, body = _evaluate(
             tr, d1[rows], d2[rows], robot, contact, dt, height_scale_m, state if a else None, p
         )
-        keep = slice(a - lo, b - lo)
-        yield a, b, {k: v[keep] if isinstance(v, np.ndarray) else v for k, v in ev.items()}
-        if "ride" in ev:  # the unilateral plant goes on from (q, q') at b - 1
-            q, qd = ev["ride"]["state"]
+        yield a, b, ev.steps(slice(a - lo, b - lo))
+        if ev.ride is not None:  # the unilateral plant goes on from (q, q') at b - 1
+            q, qd = ev.ride["state"]
             state = (q[b - 1 - lo], qd[b - 1 - lo])
         else:
             state = mode_state(body["modes"], tr, b - 1 - lo, dt)
@@ -140,9 +178,8 @@ def _evaluate(
         v, acc = step_rates(legs[0], dt)
         rates = (v[:, 0], v[:, 1], acc[:, 0], acc[:, 1])
     out = _metrics(robot_motion(body["body"], d1, d2, L, rates), d1, d2, robot, height_scale_m)
-    if ride is not None:  # the unilateral plant's wheels (model = "tyres")
-        out["ride"] = ride
-    return out, body["body"]
+    # The unilateral plant's wheels (model = "tyres").
+    return replace(out, ride=ride) if ride is not None else out, body["body"]
 
 
 def _ride(
@@ -194,7 +231,7 @@ def _metrics(
         "c2": np.column_stack([np.zeros_like(d2), np.full_like(d2, -L / 2), -d2]),
     }
     ends = {k: p + np.einsum("nij,nj->ni", R, v) for k, v in legs.items()}
-    return {
+    series = {
         "h": h,
         "x": p[:, 0],
         "y": p[:, 1],
@@ -209,12 +246,9 @@ def _metrics(
         "beta": beta,
         "cost_orientation": dh**2 + roll**2,
         "cost_stability": dh**2 + (dg / np.where(np.abs(beta) > 1e-6, beta, 1e-6)) ** 2,
-        "orthonormal_error": float(np.nanmax(np.abs(R @ np.transpose(R, (0, 2, 1)) - np.eye(3)))),
-        # For the contact events (simulate.events), not written to the time series.
-        "R": R,
-        "f_r": f_r,
-        "eta_r": eta_r,
     }
+    ortho = float(np.nanmax(np.abs(R @ np.transpose(R, (0, 2, 1)) - np.eye(3))))
+    return Evaluation(series, R, f_r, eta_r, ortho)
 
 
 def summarise(

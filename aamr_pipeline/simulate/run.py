@@ -78,24 +78,19 @@ def simulate_one(
     d, u, solve, v = closed_loop(ctrl, ctx, robot)
     legs = None if v is None else (v, u)
     ev = evaluate(plant, d[:, 0], d[:, 1], robot, ctx.contact, ctx.T, ccfg.pfc.height_scale_m, legs)
-    cost = ev["cost_orientation"] if ctrl.objective == "orientation" else ev["cost_stability"]
     from .events import contact_events, plant_events
 
-    if "ride" in ev:
+    if ev.ride is not None:
         # The unilateral plant: its own events; a tip-over ends the run (NaN after it).
-        events = plant_events(ctx.t, ctx.l, ev["ride"], ev["R"], d[:, 0], d[:, 1], robot,
-                              ev["ride"]["wheels"])  # fmt: skip
-        end = events.pop("end")
-        for v in ev.values():
-            if isinstance(v, np.ndarray) and v.shape[:1] == (ctx.t.size,) and v.dtype.kind == "f":
-                v[end:] = np.nan
-        cost = cost.copy()
-        cost[end:] = np.nan
+        events = plant_events(ctx.t, ctx.l, ev.ride, ev.R, d[:, 0], d[:, 1], robot,
+                              ev.ride["wheels"])  # fmt: skip
+        ev = ev.ended(events.pop("end"))
     else:
         events = contact_events(
-            ctx.t, ctx.l, ev["R"], ev["f_r"], ev["eta_r"], ev["gamma1"], ev["gamma2"],
+            ctx.t, ctx.l, ev.R, ev.f_r, ev.eta_r, ev["gamma1"], ev["gamma2"],
             d[:, 0], d[:, 1], robot,
         )  # fmt: skip
+    cost = ev["cost_orientation" if ctrl.objective == "orientation" else "cost_stability"]
     pts = getattr(ctrl, "coincident", None)
     coincident = [list(map(int, p)) for p in pts] if pts else [[] for _ in range(ctx.t.size)]
     return {
@@ -103,7 +98,8 @@ def simulate_one(
         "d2": d[:, 1],
         "u1": u[:, 0],
         "u2": u[:, 1],
-        **ev,
+        **ev.series,
+        "orthonormal_error": ev.orthonormal_error,
         "cost": cost,
         "solve_s": solve,
         "coincident": coincident,
