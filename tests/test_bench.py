@@ -26,6 +26,7 @@ BENCHES = [
     ("bench_stability_ceiling.py",),
     ("bench_ingest.py",),
     ("bench_calibrate.py",),
+    ("bench_calibrate_drivers.py",),
     ("bench_pipeline.py",),
     ("bench_startup.py",),
     ("bench_replay.py",),
