@@ -3,10 +3,10 @@
 The lanes of bench_calibrate (16 m `random` lanes out and back, the way back 1.5 times
 faster, each seed its own draw of undeclared errors), the noise on, with one physical or
 numerical choice changed from the baseline:
-- the INS's error model (sensors.ins: position drift, attitude drift, their white
-  noise) and the laser's range noise, each switched off or halved;
-- the drive: a lane twice as long, the way back at the same speed or twice as fast;
-- the measure (calibrate.measure.PairRule, the loss) and the subsample.
+- the INS's error model (sensors.ins: position drift, attitude drift) and the laser's
+  range noise, switched off or halved;
+- the drive: a lane twice as long, the way back twice as fast;
+- the measure (calibrate.measure.PairRule's radius and flatness, the loss's scale).
 Per variant over the seeds: the median and largest |estimate - truth| of each parameter
 (where reported constrained), how many were reported unconstrained, and the median of
 |error| / 1 sigma (the reported sigma, with the INS's drift; about 0.67 when it is
@@ -39,7 +39,6 @@ INS_OFF = {
     "position drift off": {"position_drift_sigma_m": [0.0, 0.0, 0.0]},
     "position drift halved": {"position_drift_sigma_m": [0.01, 0.01, 0.015]},
     "attitude drift off": {"attitude_drift_sigma_deg": [0.0, 0.0, 0.0]},
-    "INS white noise off": {"position_white_sigma_m": 0.0, "attitude_white_sigma_deg": 0.0},
 }
 # name: (changes to the rig's sensors, to SynthOptions, to CalibrationOptions)
 VARIANTS: dict[str, tuple[dict, dict, dict]] = {
@@ -52,13 +51,10 @@ VARIANTS: dict[str, tuple[dict, dict, dict]] = {
     ),
     "range noise off": ({"laser": {"range_noise_sigma_m": 0.0}}, {}, {}),
     "lane 32 m": ({}, {"length_m": 32.0}, {}),
-    "back at the same speed": ({}, {"return_speed_ratio": 1.0}, {}),
     "back twice as fast": ({}, {"return_speed_ratio": 2.0}, {}),
     "radius 0.5 m": ({}, {}, {"rule": {"radius_m": 0.5}}),
-    "gap 6 s": ({}, {}, {"rule": {"min_gap_s": 6.0}}),
     "planes to 2 cm": ({}, {}, {"rule": {"max_plane_rms_m": 0.02}}),
     "loss scale 5 mm": ({}, {}, {"loss_scale": 0.005}),
-    "500 000 returns": ({}, {}, {"max_points": 500_000}),
 }
 
 
@@ -98,7 +94,15 @@ def lane(work: Path, seed: int, rig_changes: dict, synth_changes: dict, quick: b
 
 
 def one(ds: Path, out: Path, opts: CalibrationOptions) -> dict:
-    r = run_calibrate(ds, load_named("aamr"), opts, out=out, figures=False)
+    """The calibration's errors against the truth (a calibration.json already in
+    ``out``, from an earlier run with the same --work, is read, not made again)."""
+    from aamr_pipeline.results import CalibrationResult
+
+    done = out / "calibration.json"
+    if done.is_file():
+        r = CalibrationResult.of(json.loads(done.read_text()))
+    else:
+        r = run_calibrate(ds, load_named("aamr"), opts, out=out, figures=False)
     truth = json.loads((ds / "truth" / "calibration.json").read_text())["true"]
     est, sig, ok = [], [], []
     for key in ("time_offset_s", "mount_rpy_deg", "mount_xyz_m"):

@@ -54,7 +54,7 @@ NOT_PRELOADED = ("rerun",)
 
 SERVER = r"""
 import ctypes, importlib, json, os, runpy, signal, socket, sys
-ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: ends with its pytest worker
+ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: ends with the thread that started it
 import matplotlib
 matplotlib.use("Agg")
 from tests.cli_server import PRELOAD, NOT_PRELOADED
@@ -127,9 +127,15 @@ def _start(root: Path) -> str | None:
     """The worker's server (started on the first command): its socket, or None where
     it cannot run (then every command is a plain subprocess)."""
     with _lock:
-        if "path" in _server:
+        proc = _server.get("proc")
+        if "path" in _server and (proc is None or proc.poll() is None):
             return _server["path"]
-        _server["path"] = None
+        # Not started, or ended: the server dies with the thread that started it
+        # (PR_SET_PDEATHSIG), and a command may be the first from a thread of a pool.
+        stop()
+        registered = _server.get("atexit", False)
+        _server.clear()
+        _server.update(path=None, atexit=registered)
         if os.environ.get("AAMR_TESTS_EXEC") == "1" or not hasattr(os, "fork"):
             return None
         folder = Path(tempfile.mkdtemp(prefix="aamr-cli-"))
@@ -143,8 +149,9 @@ def _start(root: Path) -> str | None:
                 stdout=f,
                 stderr=f,
             )
-        _server.update(proc=proc, folder=folder)
-        atexit.register(stop)
+        if not _server.get("atexit"):
+            atexit.register(stop)
+        _server.update(proc=proc, folder=folder, atexit=True)
 
         t_end = time.monotonic() + 120
         while not os.path.exists(path):

@@ -55,6 +55,18 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     items.sort(key=lambda it: (rank.get(it.path.name, len(rank)), -count[it.path.name]))
 
 
+@pytest.fixture(scope="session")
+def quick_bundled(tmp_path_factory) -> Path:
+    """The bundled sample cut down to the scans of a 2.5 m window (bench/benchkit.py's
+    quick_sample): for what a whole replay of it would show no better."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "bench"))
+    from benchkit import quick_sample
+
+    return quick_sample(tmp_path_factory.mktemp("quick") / "sample")
+
+
 def aamr(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     """Run the CLI as a user would: a process of its own running ``python -m cli ARGS``
     (forked from a process that has its libraries loaded: tests/cli_server.py)."""

@@ -78,10 +78,11 @@ def test_aamr_replay_from_the_command_line(tmp_path):
     assert abs(b["counts"]["ground_updates"] - a["counts"]["ground_updates"] / 2) <= 2
 
 
-def test_aamr_replay_streams_to_the_web_viewer_until_stopped(tmp_path):
+def test_aamr_replay_streams_to_the_web_viewer_until_stopped(tmp_path, quick_bundled):
     """`--web` on a headless machine: the web viewer is served while the replay plays
     and after it, until Ctrl-C, which ends the command normally (exit 0, the outputs in
-    place). `--view` without a display is refused with exit 2 before any work."""
+    place). `--view` without a display is refused with exit 2 before any work. On the
+    bundled sample cut down (its 2.5 m window)."""
     import os
     import signal
     import subprocess
@@ -99,7 +100,7 @@ def test_aamr_replay_streams_to_the_web_viewer_until_stopped(tmp_path):
             "-m",
             "cli",
             "replay",
-            str(BUNDLED),
+            str(quick_bundled),
             "--out",
             str(out),
             "--rate",
@@ -136,7 +137,7 @@ def test_aamr_replay_streams_to_the_web_viewer_until_stopped(tmp_path):
 
     assert "recording.rrd" in RunDir(out).verified("replay")["outputs"]
 
-    bad = aamr("replay", str(BUNDLED), "--out", str(tmp_path / "v"), "--view", check=False)
+    bad = aamr("replay", str(quick_bundled), "--out", str(tmp_path / "v"), "--view", check=False)
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         assert bad.returncode == 2 and "--web" in bad.stderr
         assert not (tmp_path / "v").exists()
@@ -215,10 +216,10 @@ def test_the_view_is_sent_the_grid_heights_alone():
     np.testing.assert_allclose(gy, Y, atol=1e-12)
 
 
-def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path):
+def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path, quick_bundled):
     """A replay with a rate runs its loop at SCHED_FIFO where the system allows it, and
     says so; with realtime off at its own priority (as fast as it goes, too: the
-    summaries of the replays above)."""
+    summaries of the replays above). On the bundled sample cut down."""
     import os
 
     from aamr_pipeline.replay.run import loop_priority, run_replay
@@ -228,7 +229,7 @@ def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path):
     ccfg = load_named("controllers")
     for realtime, want in ((True, allowed), (False, "normal")):
         # An update every 0.8 s: the scheduling does not depend on it, the test's time does.
-        s = run_replay(BUNDLED, tmp_path / str(realtime), CFG, ccfg, rate=50.0,
+        s = run_replay(quick_bundled, tmp_path / str(realtime), CFG, ccfg, rate=50.0,
                        ground_update_s=0.8, ground_latency_s=None,
                        realtime=realtime, record=False)  # fmt: skip
         assert s.loop_scheduling == want, realtime
