@@ -6,7 +6,8 @@ numerical choice changed from the baseline:
 - the INS's error model (sensors.ins: position drift, attitude drift) and the laser's
   range noise, switched off or halved;
 - the drive: a lane twice as long, the way back twice as fast;
-- the measure (calibrate.measure.PairRule's radius and flatness, the loss's scale).
+- the measure (calibrate.measure.PairRule's radius and flatness, the loss's scale), and
+  the search started at the true calibration instead of the stated one.
 Per variant over the seeds: the median and largest |estimate - truth| of each parameter
 (where reported constrained), how many were reported unconstrained, and the median of
 |error| / 1 sigma (the reported sigma, with the INS's drift; about 0.67 when it is
@@ -55,6 +56,8 @@ VARIANTS: dict[str, tuple[dict, dict, dict]] = {
     "radius 0.5 m": ({}, {}, {"rule": {"radius_m": 0.5}}),
     "planes to 2 cm": ({}, {}, {"rule": {"max_plane_rms_m": 0.02}}),
     "loss scale 5 mm": ({}, {}, {"loss_scale": 0.005}),
+    # The search started at the true calibration instead of the stated one.
+    "started at the truth": ({}, {}, {"start": "truth"}),
 }
 
 
@@ -93,20 +96,47 @@ def lane(work: Path, seed: int, rig_changes: dict, synth_changes: dict, quick: b
     return out
 
 
-def one(ds: Path, out: Path, opts: CalibrationOptions) -> dict:
+def from_truth(ds: Path, out: Path, opts: CalibrationOptions) -> dict:
+    """calibrate.core.estimate started at the true calibration (truth/calibration.json);
+    written to ``out``/calibration.json as the command's entries."""
+    from aamr_pipeline.calibrate.core import estimate
+    from aamr_pipeline.calibrate.run import load_problem
+
+    truth = json.loads((ds / "truth" / "calibration.json").read_text())["true"]
+    problem = load_problem(ds, load_named("aamr"), opts)[0]
+    problem.theta0 = np.array(
+        [truth["time_offset_s"], *truth["mount_rpy_deg"], *truth["mount_xyz_m"]], dtype=float
+    )
+    est = estimate(problem, opts)
+
+    def entry(idx):
+        return {
+            "value": [float(est.theta[i]) for i in idx],
+            "sigma": [None if not np.isfinite(est.sigma[i]) else float(est.sigma[i]) for i in idx],
+            "constrained": [bool(est.constrained[i]) for i in idx],
+        }
+
+    r = {"time_offset_s": entry([0]), "mount_rpy_deg": entry([1, 2, 3])}
+    r |= {"mount_xyz_m": entry([4, 5, 6]), "timings": {"total_s": est.timings["estimate_s"]}}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "calibration.json").write_text(json.dumps(r))
+    return r
+
+
+def one(ds: Path, out: Path, opts: CalibrationOptions, start: str = "stated") -> dict:
     """The calibration's errors against the truth (a calibration.json already in
     ``out``, from an earlier run with the same --work, is read, not made again)."""
-    from aamr_pipeline.results import CalibrationResult
-
     done = out / "calibration.json"
     if done.is_file():
-        r = CalibrationResult.of(json.loads(done.read_text()))
+        r = json.loads(done.read_text())
+    elif start == "truth":
+        r = from_truth(ds, out, opts)
     else:
-        r = run_calibrate(ds, load_named("aamr"), opts, out=out, figures=False)
+        r = run_calibrate(ds, load_named("aamr"), opts, out=out, figures=False).to_dict()
     truth = json.loads((ds / "truth" / "calibration.json").read_text())["true"]
     est, sig, ok = [], [], []
     for key in ("time_offset_s", "mount_rpy_deg", "mount_xyz_m"):
-        e = getattr(r, key)
+        e = r[key]
         est += np.atleast_1d(e["value"]).tolist()
         sig += [np.nan if s is None else s for s in np.atleast_1d(e["sigma"]).tolist()]
         ok += np.atleast_1d(e["constrained"]).tolist()
@@ -116,7 +146,7 @@ def one(ds: Path, out: Path, opts: CalibrationOptions) -> dict:
     return {
         "error": [float(v) if c else None for v, c in zip(err, ok, strict=True)],
         "sigma": [float(s * u) if c else None for s, u, c in zip(sig, f, ok, strict=True)],
-        "seconds": r.timings["total_s"],
+        "seconds": r["timings"]["total_s"],
     }
 
 
@@ -177,7 +207,8 @@ def main() -> None:
                 ds = lane(work, seed, rig_c, synth_c, a.quick)
                 tag = f"{name.replace(' ', '-')}-{seed}"
                 try:
-                    r = one(ds, work / f"cal-{tag}", options(cal_c, a.quick))
+                    opts = options(cal_c, a.quick)
+                    r = one(ds, work / f"cal-{tag}", opts, cal_c.get("start", "stated"))
                 except Exception as err:  # a lane too short to overlap (quick)
                     print(f"{name}, seed {seed}: {err}", flush=True)
                     continue
