@@ -7,7 +7,8 @@ numerical choice changed from the baseline:
   range noise, switched off or halved;
 - the drive: a lane twice as long, the way back twice as fast;
 - the measure (calibrate.measure.PairRule's radius and flatness, the loss's scale), and
-  the search started at the true calibration instead of the stated one.
+  the search started at the true calibration instead of the stated one;
+- exact data (the noise off), with the measure's radius and neighbours changed.
 Per variant over the seeds: the median and largest |estimate - truth| of each parameter
 (where reported constrained), how many were reported unconstrained, and the median of
 |error| / 1 sigma (the reported sigma, with the INS's drift; about 0.67 when it is
@@ -58,6 +59,10 @@ VARIANTS: dict[str, tuple[dict, dict, dict]] = {
     "loss scale 5 mm": ({}, {}, {"loss_scale": 0.005}),
     # The search started at the true calibration instead of the stated one.
     "started at the truth": ({}, {}, {"start": "truth"}),
+    # Exact data: what the measure itself leaves.
+    "noise off": ({}, {"noise": False}, {}),
+    "noise off, radius 0.5 m": ({}, {"noise": False}, {"rule": {"radius_m": 0.5}}),
+    "noise off, 16 neighbours": ({}, {"noise": False}, {"rule": {"neighbours": 16}}),
 }
 
 

@@ -49,8 +49,8 @@ class IngestOptions:
     def __post_init__(self) -> None:
         if self.time_offset_s is not None and not math.isfinite(self.time_offset_s):
             raise DataError(
-                f"ingest: the laser's clock offset must be a finite number of seconds, "
-                f"got {self.time_offset_s!r}"
+                f"--time-offset-s: the laser's clock offset must be a finite number of "
+                f"seconds, got {self.time_offset_s!r}"
             )
 
     def recorded(self) -> dict[str, Any]:

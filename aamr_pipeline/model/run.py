@@ -7,6 +7,7 @@ last; a failure leaves any previous RUN/model/ as it was.
 
 from __future__ import annotations
 
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -54,6 +55,19 @@ def model_config(cfg: AamrConfig, window=None, reject: bool = True) -> dict:
     """What the model stage records as its config (and its fingerprint covers)."""
     win = list(window) if window is not None else None
     return stage_config("model", to_plain(cfg), reject=reject, window_l_m=win)
+
+
+def checked_window(window) -> tuple[float, float] | None:
+    """The analysed window (START, END) in metres of l, refused unless both are finite
+    and END > START."""
+    if window is None:
+        return None
+    a, b = (float(v) for v in window)
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise DataError(f"--window: START and END must be finite numbers of metres, got {a},{b}")
+    if not b > a:
+        raise DataError(f"--window: END must be greater than START, got {a:g},{b:g}")
+    return a, b
 
 
 def analysed_window(run: RunDir, cfg: AamrConfig, window) -> tuple[float, float] | None:
@@ -206,6 +220,7 @@ def run_model(
     reject: bool = True,
 ) -> ModelResult:
     """Model the terrain of ``run_dir/ingest``; returns the manifest."""
+    window = checked_window(window)
     run = RunDir(run_dir)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()

@@ -42,6 +42,7 @@ outputs' hashes), written last.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from ..config import AamrConfig, ControllersConfig, to_plain
@@ -105,7 +106,7 @@ def run_replay(
     user is done). ``ground_processes``: the ground model's processes (None: two on two
     processors or more, worker.ground_processes), the same planes with any number.
     ``on_start()`` is called once the inputs are read and checked, as the loop starts."""
-    check_request(controller, rate, live, ground_processes)
+    check_request(controller, rate, live, ground_processes, ground_update_s, ground_latency_s)
     dataset, run = Path(dataset), RunDir(run_dir)
     shown = bool(record or live)
     config = replay_config(
@@ -185,9 +186,16 @@ def finish(out: StageWriter, rp: Replay, summary: dict, config: dict) -> dict:
     )
 
 
-def check_request(controller: str, rate: float | None, live: str | None, ground_processes) -> None:
+def check_request(
+    controller: str,
+    rate: float | None,
+    live: str | None,
+    ground_processes,
+    ground_update_s: float = 0.2,
+    ground_latency_s: float | None = None,
+) -> None:
     """The replay's options refused before anything is read: the viewer's display, the
-    rate, the ground model's processes, the controller's name."""
+    rate, the ground model's period, latency and processes, the controller's name."""
     from ..control.registry import check_names
     from .view import check_live
 
@@ -195,6 +203,15 @@ def check_request(controller: str, rate: float | None, live: str | None, ground_
     if rate is not None and not MIN_RATE <= rate <= MAX_RATE:
         raise DataError(
             f"--rate {rate:g}: a factor of real time from {MIN_RATE:g} to {MAX_RATE:g} (or max)"
+        )
+    period = float(ground_update_s)
+    if not (math.isfinite(period) and period > 0):
+        raise DataError(f"--ground-period {period:g}: must be a positive number of seconds")
+    latency = period if ground_latency_s is None else float(ground_latency_s)
+    if not (math.isfinite(latency) and latency >= period - 1e-9):
+        raise DataError(
+            f"--ground-latency {latency:g}: must be at least --ground-period "
+            f"({period:g} s): an update's planes cannot be used before it ends"
         )
     check_ground_processes(ground_processes)
     try:

@@ -130,8 +130,8 @@ class Options:
             raise DataError(f"simulate: {err}") from None
         if ceiling_dh_m is not None and not 0.0 < ceiling_dh_m < 1.0:
             raise DataError(
-                f"simulate: the stability ceiling's clearance bound must be between 0 and "
-                f"1 m, got {ceiling_dh_m:g} m"
+                f"--ceiling-cm: the stability ceiling's clearance bound must be between 0 "
+                f"and 100 cm, got {100 * ceiling_dh_m:g} cm"
             )
         win = None if window is None else (float(window[0]), float(window[1]))
         return cls(names, plant, win, preview, ceiling_dh_m)

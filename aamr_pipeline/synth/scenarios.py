@@ -138,7 +138,7 @@ class SynthOptions:
                     f"synth: unknown {what} {value!r}; choose from {', '.join(allowed)}"
                 )
         if self.resolution_deg is not None and self.resolution_deg not in RESOLUTIONS_DEG:
-            raise AamrError(f"synth: resolution_deg must be 1.0 or 0.5, got {self.resolution_deg}")
+            raise AamrError(f"--resolution-deg: must be 1.0 or 0.5, got {self.resolution_deg}")
         if not 0.5 <= self.turn_radius_m <= 5.0:
             raise AamrError(f"synth: turn_radius_m must be in [0.5, 5] m, got {self.turn_radius_m}")
         if not 0.2 <= self.return_speed_ratio <= 5.0:
@@ -152,16 +152,16 @@ class SynthOptions:
             if not 0.0 <= self.bank_crest_m <= 3.0:
                 raise AamrError(f"synth: bank_crest_m must be in [0, 3] m, got {self.bank_crest_m}")
         for what, given, limit, unit in (
-            ("inject_mount_rpy_deg", self.inject_mount_rpy_deg, 10.0, "deg"),
-            ("inject_mount_xyz_m", self.inject_mount_xyz_m, 0.5, "m"),
-            ("inject_clock_s", self.inject_clock_s, 1.0, "s"),
+            ("--inject-mount-rpy", self.inject_mount_rpy_deg, 10.0, "deg"),
+            ("--inject-mount-xyz", self.inject_mount_xyz_m, 0.5, "m"),
+            ("--inject-clock", self.inject_clock_s, 1.0, "s"),
         ):
             if given is None:
                 continue
             v = np.atleast_1d(np.asarray(given, dtype=float))
             if v.size != (1 if unit == "s" else 3) or not np.all(np.abs(v) <= limit):
                 raise AamrError(
-                    f"synth: {what} must be {'a number' if unit == 's' else 'three numbers'} "
+                    f"{what}: must be {'a number' if unit == 's' else 'three numbers'} "
                     f"within +-{limit:g} {unit}, got {given!r}"
                 )
 

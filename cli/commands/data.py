@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from aamr_pipeline.errors import AamrError
-from aamr_pipeline.synth.choices import RESOLUTIONS_DEG
 
 from ..app import (
     DrivePath,
@@ -118,13 +116,9 @@ def synth(
     from aamr_pipeline.synth.generate import run_synth
     from aamr_pipeline.synth.scenarios import SynthOptions
 
-    if resolution_deg is not None and resolution_deg not in RESOLUTIONS_DEG:
-        fail(f"--resolution-deg: must be 1.0 or 0.5, got {resolution_deg}")
     origin_t = parse_origin(origin)
     d_rpy = parse_triple("--inject-mount-rpy", inject_mount_rpy)
     d_xyz = parse_triple("--inject-mount-xyz", inject_mount_xyz)
-    if inject_clock is not None and not math.isfinite(inject_clock):
-        fail(f"--inject-clock: must be a finite number of seconds, got {inject_clock!r}")
     if out.exists() and not force:
         fail(f"{out}: already exists (use --force to replace it)")
     try:

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from aamr_pipeline import interrupts
-from aamr_pipeline.control.registry import CONTROLLERS, check_names
+from aamr_pipeline.control.registry import CONTROLLERS
 from aamr_pipeline.errors import AamrError
 
 from ..app import (
@@ -45,16 +44,14 @@ def _serve_until_interrupted(console, url: str, out: Path) -> None:
 
 
 def _replay_rate(rate: str) -> float | None:
-    """--rate: "max" (as fast as it goes) or a positive factor of real time."""
+    """--rate: "max" (as fast as it goes) or a factor of real time (its range is
+    replay.run.check_request's)."""
     if rate.strip().lower() == "max":
         return None
     try:
-        value = float(rate)
+        return float(rate)
     except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        fail(f"--rate: {rate!r} is not a positive number or max")
-    return value
+        fail(f"--rate: {rate!r} is not a number or max")
 
 
 RateOpt = Annotated[
@@ -100,17 +97,6 @@ RecordingOpt = Annotated[
 ]
 
 
-def _check_ground(period: float, latency: float) -> None:
-    """--ground-period positive, --ground-latency at least the period."""
-    if not (math.isfinite(period) and period > 0):
-        fail(f"--ground-period {period:g}: must be a positive number of seconds")
-    if not (math.isfinite(latency) and latency >= period - 1e-9):
-        fail(
-            f"--ground-latency {latency:g}: must be at least --ground-period "
-            f"({period:g} s): an update's planes cannot be used before it ends"
-        )
-
-
 def _tell_replay(console, s: ReplayResult, dataset: Path, out: Path) -> None:
     """The replay's latencies, its counts and real-time factors, its Table 1."""
     console.print(render_latency(s, f"latency — {out}/replay ({s.controller}, rate {s.rate})"))
@@ -143,22 +129,15 @@ def replay(
     """The robot's loop as the log plays: registration, ground model, theta(l) and the
     controller online, with each step's latency (RUN/replay/)."""
     check_input("dataset", dataset)
-    _check_ground(ground_period, ground_latency)
     from rich.console import Console
 
     from aamr_pipeline.config import load_named
     from aamr_pipeline.replay.run import run_replay
-    from aamr_pipeline.replay.worker import check_ground_processes
 
     speed = _replay_rate(rate)
-    try:
-        check_names([controller])
-    except ValueError as err:
-        fail(f"--controller: {err}")
     live = "web" if web else ("view" if view else None)
     console = Console(stderr=True)
     try:
-        check_ground_processes(ground_processes)
         cfg = load_named("aamr", robot_config)
         ccfg = load_named("controllers", controllers_config)
 

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -58,14 +57,12 @@ def ingest(
     from aamr_pipeline.ingest.run import IngestOptions, run_ingest
     from aamr_pipeline.rundir import RunDir
 
-    if time_offset_s is not None and not math.isfinite(time_offset_s):
-        fail(f"--time-offset-s: must be a finite number of seconds, got {time_offset_s!r}")
-    opts = IngestOptions(
-        None if ins_format is None else str(ins_format),
-        None if laser_format is None else str(laser_format),
-        time_offset_s,
-    )
     try:
+        opts = IngestOptions(
+            None if ins_format is None else str(ins_format),
+            None if laser_format is None else str(laser_format),
+            time_offset_s,
+        )
         cfg = load_named("aamr", robot_config)
         m = run_ingest(dataset, out, cfg, opts)
     except AamrError as err:
@@ -99,10 +96,6 @@ def model(
             a, b = (float(v) for v in window.split(","))
         except ValueError:
             fail(f"--window: expected 'START,END' in metres, got {window!r}")
-        if not (math.isfinite(a) and math.isfinite(b)):
-            fail(f"--window: START and END must be finite numbers of metres, got {window!r}")
-        if not b > a:
-            fail(f"--window: END must be greater than START, got {window!r}")
         win = (a, b)
     try:
         cfg = load_named("aamr", robot_config)
@@ -164,8 +157,6 @@ def simulate(
     from aamr_pipeline.simulate.run import run_simulate
 
     names = _controller_names(controllers)
-    if ceiling_cm is not None and not 0.0 < ceiling_cm < 100.0:
-        fail(f"--ceiling-cm: must be between 0 and 100 cm, got {ceiling_cm:g}")
     try:
         cfg = load_named("aamr", robot_config)
         ccfg = load_named("controllers", controllers_config)
