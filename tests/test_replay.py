@@ -280,7 +280,7 @@ def test_replay_writes_its_latency_and_recording(replayed):
 
 
 def test_replay_is_the_same_at_any_rate_and_with_any_number_of_ground_processes(
-    replayed, tmp_path, monkeypatch
+    quick_bundled, tmp_path, monkeypatch
 ):
     """The planes an update publishes are used a fixed 0.4 s of log after it starts,
     whatever the machine's speed, and every update redoes what it does in one process:
@@ -289,16 +289,16 @@ def test_replay_is_the_same_at_any_rate_and_with_any_number_of_ground_processes(
     third update (the replays above: two on two processors, one on one), the replay's
     Table 1, its controller's legs and the planes known at the end are those of the
     replay at full speed, to the last digit. Each process holds every return, so memory
-    is theirs together."""
+    is theirs together. On the bundled sample cut down (its 2.5 m window)."""
     from aamr_pipeline.replay.run import run_replay
     from aamr_pipeline.replay.worker import ground_processes
 
-    monkeypatch.setenv("AAMR_REPLAY_GROUND_DELAY_S", "0.3")
-    run, fast = replayed[1]["pfc-stability"]
+    ccfg = load_named("controllers")
+    run = tmp_path / "fast"
+    fast = run_replay(quick_bundled, run, CFG, ccfg, record=False)
     assert fast.ground_processes == ground_processes()
-    slow = run_replay(
-        BUNDLED, tmp_path / "slow", CFG, load_named("controllers"), record=False, ground_processes=3
-    )
+    monkeypatch.setenv("AAMR_REPLAY_GROUND_DELAY_S", "0.3")
+    slow = run_replay(quick_bundled, tmp_path / "slow", CFG, ccfg, record=False, ground_processes=3)
     assert slow.ground_processes == 3
     waits = [
         pd.read_parquet(r / "replay" / "latency.parquet").wait_s for r in (run, tmp_path / "slow")

@@ -220,8 +220,7 @@ def run_model(
     reject: bool = True,
 ) -> ModelResult:
     """Model the terrain of ``run_dir/ingest``; returns the manifest."""
-    window = checked_window(window)
-    run = RunDir(run_dir)
+    window, run = checked_window(window), RunDir(run_dir)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     inputs = run.input_records("model")
