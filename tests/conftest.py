@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 from pathlib import Path
 
@@ -11,6 +12,9 @@ from tests import cli_server
 
 ROOT = Path(__file__).resolve().parent.parent
 BUNDLED = ROOT / "data" / "soergel-sim"
+# The replay's ground model at the normal policy: at SCHED_IDLE the other test workers,
+# which keep both cores busy, would starve it (aamr_pipeline/replay/worker.py).
+os.environ.setdefault("AAMR_REPLAY_GROUND_PRIORITY", "normal")
 
 
 # The files that take longest, longest first (measured on four workers; the replays' wall

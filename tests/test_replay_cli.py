@@ -235,3 +235,33 @@ def test_a_replay_in_real_time_says_how_its_loop_was_scheduled(tmp_path, quick_b
         assert s.loop_scheduling == want, realtime
         assert s.loop_real_time_factor is None  # the loop sleeps between cycles there
     assert os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER
+
+
+def test_the_ground_model_runs_below_the_loop_unless_told_otherwise():
+    """The ground model's process lowers itself to SCHED_IDLE (else nice +10); with
+    AAMR_REPLAY_GROUND_PRIORITY=normal it keeps the normal policy."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    code = (
+        "import os; from aamr_pipeline.replay.worker import _lower_priority; "
+        "_lower_priority(); print(os.sched_getscheduler(0), os.nice(0))"
+    )
+
+    def policy(value: str | None) -> tuple[int, int]:
+        env = {k: v for k, v in os.environ.items() if k != "AAMR_REPLAY_GROUND_PRIORITY"}
+        if value is not None:
+            env["AAMR_REPLAY_GROUND_PRIORITY"] = value
+        env["PYTHONPATH"] = str(ROOT)
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, check=True)  # fmt: skip
+        sched, nice = out.stdout.split()
+        return int(sched), int(nice)
+
+    before = (os.sched_getscheduler(0), os.nice(0))
+    assert policy("normal") == before
+    lowered = policy(None)
+    assert lowered[0] == os.SCHED_IDLE or lowered[1] > before[1], lowered

@@ -14,7 +14,9 @@ the ground model, at ``--rate max`` the loop outrunning it). So a replay's Table
 the same at any rate and on any machine.
 
 The worker runs at a lower priority (SCHED_IDLE, else ``nice`` +10), so that on one
-core the control loop comes first and the ground model takes the time in between.
+core the control loop comes first and the ground model takes the time in between;
+``AAMR_REPLAY_GROUND_PRIORITY=normal`` keeps it at the normal policy, for a machine whose
+other work would starve it (a host kept busy by other jobs).
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ NICE = 10  # the worker's priority below the loop's
 # Fault injection: seconds added to every update (a slower machine's ground model), to
 # see the loop wait for it (docs/replay.md).
 DELAY_ENV = "AAMR_REPLAY_GROUND_DELAY_S"
+# "normal": the worker is not lowered below the other tasks (default "idle").
+PRIORITY_ENV = "AAMR_REPLAY_GROUND_PRIORITY"
 
 PLANE_COLUMNS = ("h", "roll", "pitch", "valid", "observed_at")
 
@@ -126,7 +130,9 @@ class GroundWorkerError(AamrError):
 
 def _lower_priority() -> None:
     """SCHED_IDLE where the system has it (the worker runs when the loop does not
-    want the core), else nice +10."""
+    want the core), else nice +10; neither with PRIORITY_ENV "normal"."""
+    if os.environ.get(PRIORITY_ENV, "idle").strip().lower() == "normal":
+        return
     try:
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
         return
