@@ -63,6 +63,7 @@ VARIANTS: dict[str, tuple[dict, dict, dict]] = {
     "noise off": ({}, {"noise": False}, {}),
     "noise off, radius 0.5 m": ({}, {"noise": False}, {"rule": {"radius_m": 0.5}}),
     "noise off, 16 neighbours": ({}, {"noise": False}, {"rule": {"neighbours": 16}}),
+    "noise off, started at the truth": ({}, {"noise": False}, {"start": "truth"}),
 }
 
 

@@ -17,31 +17,32 @@ BUNDLED = ROOT / "data" / "soergel-sim"
 os.environ.setdefault("AAMR_REPLAY_GROUND_PRIORITY", "normal")
 
 
-# The files that take longest, longest first (measured on four workers; the replays' wall
-# time grows most when the other worker is busy). With `--dist loadfile` each file goes
+# The files that take longest, longest first (measured on four workers, the sum of their
+# tests' times). With `--dist loadfile` each file goes
 # whole to the next free worker in this order (pyproject.toml turns off xdist's own
 # order, by number of tests, which left a single test of minutes for the end), so the
 # workers end together; the other files follow, the most tests first.
 SLOWEST_FIRST = (
-    "test_replay_band.py",
-    "test_replay_cli.py",
-    "test_bench.py",
-    "test_replay.py",
     "test_pipeline.py",
-    "test_bad_inputs.py",
+    "test_bench.py",
+    "test_bench_more.py",
+    "test_replay.py",
     "test_crash.py",
+    "test_bad_inputs.py",
+    "test_replay_cli.py",
+    "test_synth.py",
     "test_types.py",
+    "test_model.py",
+    "test_export.py",
     "test_cli.py",
+    "test_pfc.py",
+    "test_replay_band.py",
     "test_rundir.py",
     "test_calibrate.py",
     "test_report.py",
     "test_rigs.py",
-    "test_model.py",
     "test_ingest.py",
-    "test_synth.py",
-    "test_export.py",
     "test_rosbag.py",
-    "test_pfc.py",
     "test_simulate.py",
     "test_actuator.py",
     "test_tyres.py",

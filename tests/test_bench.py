@@ -1,9 +1,9 @@
 """Every bench in bench/ runs in quick mode (the same code paths on a small run) and
 prints figures: benchmarks that no longer run with the code fail here, not on the day
-they are needed. One at a time, each a subprocess in its own work folder: the test keeps
-to one lane so that it leaves the other core to the tests beside it (`make test` runs
-two pytest workers on two cores; the replay's ground processes, at idle priority, get
-no CPU while both cores are busy). Each bench's wall time is printed (`pytest -s`)."""
+they are needed. One at a time, each a subprocess in its own work folder: a test keeps
+to one lane so that it leaves the other cores to the tests beside it. The benches are in
+two halves, this file's and test_bench_more.py's (BENCHES_MORE), so that two test workers
+run them. Each bench's wall time is printed (`pytest -s`)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "bench"
-# Each bench with its arguments.
+# Each bench with its arguments: this file's half, and test_bench_more.py's.
 BENCHES = [
     ("bench_batch.py",),
     ("bench_synth.py",),
@@ -28,6 +28,8 @@ BENCHES = [
     ("bench_calibrate.py",),
     ("bench_calibrate_drivers.py",),
     ("bench_pipeline.py",),
+]
+BENCHES_MORE = [
     ("bench_startup.py",),
     ("bench_replay.py",),
     ("bench_export.py",),
@@ -90,7 +92,7 @@ def check(results) -> None:
 
 
 def test_every_bench_runs_quick(tmp_path):
-    listed = {a[0] for a in (*BENCHES, NMPC)}
+    listed = {a[0] for a in (*BENCHES, *BENCHES_MORE, NMPC)}
     present = {p.name for p in BENCH.glob("*.py") if p.name not in NOT_BENCHES}
     assert present <= listed, f"benches not run here: {present - listed}"
     before = snapshot()
