@@ -62,7 +62,9 @@ VARIANTS: dict[str, tuple[dict, dict, dict]] = {
     # Exact data: what the measure itself leaves.
     "noise off": ({}, {"noise": False}, {}),
     "noise off, radius 0.5 m": ({}, {"noise": False}, {"rule": {"radius_m": 0.5}}),
+    "noise off, radius 0.1 m": ({}, {"noise": False}, {"rule": {"radius_m": 0.1}}),
     "noise off, 16 neighbours": ({}, {"noise": False}, {"rule": {"neighbours": 16}}),
+    "noise off, 4 neighbours": ({}, {"noise": False}, {"rule": {"neighbours": 4}}),
     "noise off, started at the truth": ({}, {"noise": False}, {"start": "truth"}),
 }
 

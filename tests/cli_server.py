@@ -3,8 +3,9 @@
 A command of `aamr` spends one to three seconds loading its libraries before it does
 anything, and the suite runs some hundreds of them. Each pytest worker therefore starts
 one server process that loads the pipeline's modules and libraries once; for each
-command it forks a process that runs ``python -m cli`` from there on (argv, working
-folder, environment, stdin from /dev/null, stdout and stderr to files), and reports
+command it forks a process that runs ``python -m cli`` (or a script: the benches,
+tests/test_bench.py) from there on (argv, working folder, environment, stdin from
+/dev/null, stdout and stderr to files), and reports
 how that process ended, as ``subprocess.run`` would (a negative code for a signal).
 
 What a fork shares is only what was imported; nothing of the pipeline has run in the
@@ -93,8 +94,13 @@ while True:
             os.close(f)
         code = 0
         try:
-            sys.argv = ["-m", *req["args"]]
-            runpy.run_module("cli", run_name="__main__", alter_sys=True)
+            if req.get("script"):  # python SCRIPT ARGS: its folder first on the path
+                sys.argv = [req["script"], *req["args"]]
+                sys.path.insert(0, os.path.dirname(req["script"]))
+                runpy.run_path(req["script"], run_name="__main__")
+            else:
+                sys.argv = ["-m", *req["args"]]
+                runpy.run_module("cli", run_name="__main__", alter_sys=True)
         except SystemExit as e:
             if e.code is None:
                 code = 0
@@ -178,18 +184,32 @@ def stop() -> None:
 def run(args: list[str], root: Path) -> subprocess.CompletedProcess:
     """``python -m cli ARGS`` in ``root``, as ``subprocess.run(..., capture_output=True,
     text=True)`` gives it."""
-    argv = [sys.executable, "-m", "cli", *args]
+    return _run(args, root, root, None, None)
+
+
+def run_script(
+    script: Path, args: list[str], root: Path, cwd: Path, env: dict | None = None
+) -> subprocess.CompletedProcess:
+    """``python SCRIPT ARGS`` in ``cwd`` (with ``env``, else this process's environment),
+    forked from the server of ``root``, as ``subprocess.run`` gives it."""
+    return _run(args, root, cwd, str(script), env)
+
+
+def _run(args, root: Path, cwd: Path, script: str | None, env: dict | None):
+    argv = [sys.executable, *([script] if script else ["-m", "cli"]), *args]
+    env = dict(os.environ) if env is None else dict(env)
     path = _start(root)
     if path is None:
-        return subprocess.run(argv, capture_output=True, text=True, cwd=root)
+        return subprocess.run(argv, capture_output=True, text=True, cwd=cwd, env=env)
     with tempfile.TemporaryDirectory(prefix="aamr-cmd-") as tmp:
         out, err = Path(tmp) / "stdout", Path(tmp) / "stderr"
         out.touch()
         err.touch()
         req = {
             "args": list(args),
-            "cwd": str(root),
-            "env": dict(os.environ),
+            "script": script,
+            "cwd": str(cwd),
+            "env": env,
             "stdout": str(out),
             "stderr": str(err),
         }

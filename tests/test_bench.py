@@ -1,6 +1,7 @@
 """Every bench in bench/ runs in quick mode (the same code paths on a small run) and
 prints figures: benchmarks that no longer run with the code fail here, not on the day
-they are needed. One at a time, each a subprocess in its own work folder: a test keeps
+they are needed. One at a time, each a process of its own (forked from the tests' server,
+tests/cli_server.py, its libraries loaded) in its own work folder: a test keeps
 to one lane so that it leaves the other cores to the tests beside it. The benches are in
 two halves, this file's and test_bench_more.py's (BENCHES_MORE), so that two test workers
 run them. Each bench's wall time is printed (`pytest -s`)."""
@@ -10,11 +11,12 @@ from __future__ import annotations
 import os
 import re
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from tests import cli_server
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH = ROOT / "bench"
@@ -61,13 +63,9 @@ def run_bench(args: tuple[str, ...], work: Path) -> tuple[str, subprocess.Comple
     env = os.environ | {"PYTHONPATH": os.pathsep.join(p for p in path if p)}
     work.mkdir(parents=True)
     t0 = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, str(BENCH / args[0]), *args[1:], "--quick", "--work", str(work)],
-        capture_output=True,
-        text=True,
-        cwd=work,
-        env=env,
-        timeout=300,
+    # Forked from the tests' server (tests/cli_server.py), with the libraries loaded.
+    proc = cli_server.run_script(
+        BENCH / args[0], [*args[1:], "--quick", "--work", str(work)], ROOT, work, env
     )
     return " ".join(args), proc, time.perf_counter() - t0
 
