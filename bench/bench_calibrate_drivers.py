@@ -51,10 +51,16 @@ VARIANTS: dict[str, tuple[dict, dict, dict]] = {
         {},
         {},
     ),
+    "both drifts off, radius 0.1 m": (
+        {"ins": {"position_drift_sigma_m": [0.0] * 3, "attitude_drift_sigma_deg": [0.0] * 3}},
+        {},
+        {"rule": {"radius_m": 0.1}},
+    ),
     "range noise off": ({"laser": {"range_noise_sigma_m": 0.0}}, {}, {}),
     "lane 32 m": ({}, {"length_m": 32.0}, {}),
     "back twice as fast": ({}, {"return_speed_ratio": 2.0}, {}),
     "radius 0.5 m": ({}, {}, {"rule": {"radius_m": 0.5}}),
+    "radius 0.1 m": ({}, {}, {"rule": {"radius_m": 0.1}}),
     "planes to 2 cm": ({}, {}, {"rule": {"max_plane_rms_m": 0.02}}),
     "loss scale 5 mm": ({}, {}, {"loss_scale": 0.005}),
     # The search started at the true calibration instead of the stated one.
