@@ -5,9 +5,10 @@ faster, each seed its own draw of undeclared errors), the noise on, with one phy
 numerical choice changed from the baseline:
 - the INS's error model (sensors.ins: position drift, attitude drift) and the laser's
   range noise, switched off or halved;
-- the drive: a lane twice as long, the way back twice as fast;
-- the measure (calibrate.measure.PairRule's radius and flatness, the loss's scale), and
-  the search started at the true calibration instead of the stated one;
+- the drive: a lane twice as long, the way back twice as fast, a wider U-turn;
+- the measure (calibrate.measure.PairRule's radius, flatness and time gap, the loss's
+  scale, the subsample), the search's rounds and iterations, and the search started at
+  the true calibration instead of the stated one;
 - exact data (the noise off), with the measure's radius and neighbours changed.
 Per variant over the seeds: the median and largest |estimate - truth| of each parameter
 (where reported constrained), how many were reported unconstrained, and the median of
@@ -59,10 +60,14 @@ VARIANTS: dict[str, tuple[dict, dict, dict]] = {
     "range noise off": ({"laser": {"range_noise_sigma_m": 0.0}}, {}, {}),
     "lane 32 m": ({}, {"length_m": 32.0}, {}),
     "back twice as fast": ({}, {"return_speed_ratio": 2.0}, {}),
+    "U-turn of 2 m": ({}, {"turn_radius_m": 2.0}, {}),
     "radius 0.5 m": ({}, {}, {"rule": {"radius_m": 0.5}}),
     "radius 0.1 m": ({}, {}, {"rule": {"radius_m": 0.1}}),
     "planes to 2 cm": ({}, {}, {"rule": {"max_plane_rms_m": 0.02}}),
     "loss scale 5 mm": ({}, {}, {"loss_scale": 0.005}),
+    "gap 6 s": ({}, {}, {"rule": {"min_gap_s": 6.0}}),
+    "500 000 returns": ({}, {}, {"max_points": 500_000}),
+    "24 rounds of 8 iterations": ({}, {}, {"rounds": 24, "iterations": 8}),
     # The search started at the true calibration instead of the stated one.
     "started at the truth": ({}, {}, {"start": "truth"}),
     # Exact data: what the measure itself leaves.
@@ -88,8 +93,9 @@ def options(changes: dict, quick: bool) -> CalibrationOptions:
         opts = replace(opts, rule=replace(opts.rule, **changes["rule"]))
     if "loss_scale" in changes:
         opts = replace(opts, loss_scale_m=changes["loss_scale"])
-    if "max_points" in changes:
-        opts = replace(opts, max_points=changes["max_points"])
+    for key in ("max_points", "rounds", "iterations"):
+        if key in changes:
+            opts = replace(opts, **{key: changes[key]})
     return opts
 
 
