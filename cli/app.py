@@ -152,15 +152,13 @@ def check_input(kind: str, path: Path) -> None:
 
 
 def parse_origin(origin: str | None) -> tuple[float, float, float] | None:
-    """--origin 'LAT,LON,H' (deg, deg, m), checked."""
+    """--origin 'LAT,LON,H' (deg, deg, m) parsed (its range is SynthOptions')."""
     if origin is None:
         return None
     try:
         lat, lon, h = (float(v) for v in origin.split(","))
     except ValueError:
         fail(f"--origin: expected 'LAT,LON,H' in degrees and metres, got {origin!r}")
-    if not (-90 < lat < 90 and -180 <= lon <= 180 and -500 < h < 9000):
-        fail(f"--origin: lat in (-90, 90), lon in [-180, 180], h in (-500, 9000) m; got {origin!r}")
     return lat, lon, h
 
 

@@ -137,6 +137,13 @@ class SynthOptions:
                 raise AamrError(
                     f"synth: unknown {what} {value!r}; choose from {', '.join(allowed)}"
                 )
+        if self.origin is not None:
+            lat, lon, h = (float(v) for v in self.origin)
+            if not (-90 < lat < 90 and -180 <= lon <= 180 and -500 < h < 9000):
+                raise AamrError(
+                    "--origin: lat in (-90, 90), lon in [-180, 180], h in (-500, 9000) m; "
+                    f"got {lat:g},{lon:g},{h:g}"
+                )
         if self.resolution_deg is not None and self.resolution_deg not in RESOLUTIONS_DEG:
             raise AamrError(f"--resolution-deg: must be 1.0 or 0.5, got {self.resolution_deg}")
         if not 0.5 <= self.turn_radius_m <= 5.0:
