@@ -16,7 +16,7 @@ def test_replay_with_a_band_of_its_own_equals_the_offline_sensor_preview(tmp_pat
     returns fell, spread over cycles, the PFC on the planes known at each step, the
     plant on the plane under the robot as known then) gives the offline run's Table 1
     with the sensor preview: measured 0.001 deg for PFC h&s, 0.000 for std (an update
-    every 0.2 s, its planes used 0.4 s after it starts; docs/replay.md measures other
+    every 0.2 s, its planes used 0.4 s after it starts; docs/decisions/0003 gives other
     periods and latencies)."""
     terrain = CFG.terrain.model_copy(update={"fit_band_sigma": 1e-9})
     cfg = CFG.model_copy(update={"terrain": terrain})

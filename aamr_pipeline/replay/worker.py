@@ -324,7 +324,7 @@ class GroundWorker:
         runs at a real-time priority, which the workers cannot delay any more, so that
         they share the rest of the machine with the other normal tasks (on one core
         with the recording, three replays each: 6-17 of 76 updates late at SCHED_IDLE,
-        6-12 with this, before the view was made cheaper; docs/replay.md). False where
+        6-12 with this, before the view was made cheaper; docs/decisions/0005). False where
         the system does not allow it."""
         try:
             for proc in self._procs:
