@@ -6,9 +6,14 @@ and the ceiling share one model, robot.contact with quasi-static legs), and what
 model leaves out: the legs' own speed terms (2 n' h_R' in the CM's acceleration, rho' in
 the body's rotation), measured on the simulated runs.
 
+--doc PATH: the two tables (the ceilings; each controller beside them) also written
+between the markers ``<!-- bench_stability_ceiling: begin -->`` and ``<!--
+bench_stability_ceiling: end -->`` of PATH, docs/control.md (not under --quick, nor with
+a speed).
+
 --quick: a 2.5 m window, the assumed stroke and |dh| <= 2 cm only.
 
-Usage: python bench/bench_stability_ceiling.py [SPEED_M_S] [--quick] [--work DIR]
+Usage: python bench/bench_stability_ceiling.py [SPEED_M_S] [--quick] [--work DIR] [--doc PATH]
 (with a speed, the bundled lane is generated again at that speed, same seed)
 """
 
@@ -18,7 +23,17 @@ import time
 
 import numpy as np
 import pandas as pd
-from benchkit import QUICK_WINDOW, fig, parser, prepared, record, synth, work_dir
+from benchkit import (
+    QUICK_WINDOW,
+    add_doc_option,
+    fig,
+    parser,
+    prepared,
+    record,
+    synth,
+    work_dir,
+    write_block,
+)
 
 from aamr_pipeline.along import terrain_along
 from aamr_pipeline.config import load_named
@@ -60,9 +75,50 @@ def legs_speed_effect(terrain: dict, T: float, cfg, g: pd.DataFrame) -> np.ndarr
     return full[3] - base
 
 
+def tables(ceilings: dict, controllers: dict, bounds, plants) -> str:
+    """The doc's two tables: the ceiling per plant and stroke for each clearance bound
+    (the half lattice's in brackets), with 3 x std's and PFC h&s's beta; each
+    controller's beta min and |dh| per plant and the legs' speed terms' effect on its
+    beta (median and largest over the steps)."""
+    head = " | ".join(f"ceiling, \\|Δh\\| ≤ {100 * dh:g} cm" for dh in bounds)
+    out = [
+        f"| plant | stroke [m] | {head} | bottleneck l [m] | 3 × std β | PFC h&s β (Δh) |",
+        "|---|---|" + "---|" * len(bounds) + "---|---|---|",
+    ]
+    for (plant, stroke), c in ceilings.items():
+        o = controllers[plant]
+        hs = o["pfc-stability"]
+        cells = " | ".join(f"{c[dh][0]:.2f}° ({c[dh][1]:.2f}°)" for dh in bounds)
+        dh = 0.02 if 0.02 in c else bounds[0]
+        out.append(
+            f"| {plant} | [{stroke[0]:.2f}, {stroke[1]:.2f}] | {cells} | {c[dh][2]:.2f} "
+            f"| {3 * o['std']['beta_min_deg']:.2f}° "
+            f"| {hs['beta_min_deg']:.2f}° ({100 * hs['dh_max_m']:.2f} cm) |"
+        )
+    out += [
+        "",
+        "| controller | "
+        + " | ".join(f"{p}: β min (\\|Δh\\| [cm]) | {p}: legs' speed terms on β" for p in plants)
+        + " |",
+        "|---|" + "---|---|" * len(plants),
+    ]
+    for name in controllers[plants[0]]:
+        cells = []
+        for p in plants:
+            s = controllers[p][name]
+            med, top = s["legs_speed_deg"]
+            cells.append(
+                f"{s['beta_min_deg']:.2f}° ({100 * s['dh_max_m']:.2f}) "
+                f"| median {med:.3f}°, max {top:.2f}°"
+            )
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("speed", nargs="?", type=float, help="generate the lane again at this speed")
+    add_doc_option(ap, "docs/control.md")
     args = ap.parse_args()
     cfg, ccfg = load_named("aamr"), load_named("controllers")
     T = cfg.simulation.step_s
@@ -78,8 +134,12 @@ def main() -> None:
         run = prepared(tmp / "run", cfg, dataset, quick=args.quick)
         rd = RunDir(run)
         figures = []
-        for plant in ("estimate", "truth"):
+        plants = ("estimate", "truth")
+        ceilings: dict = {}
+        controllers: dict = {}
+        for plant in plants:
             out = run_simulate(run, cfg, ccfg, plant=plant, window=window).controllers
+            controllers[plant] = {n: dict(s) for n, s in out.items()}
             # The plant's terrain as the simulator rode it (enveloped by the tyres).
             chosen = load_terrain(rd, cfg, Options.checked(plant=plant, window=window))
             ts = rd.read_table("simulate/timeseries.parquet")
@@ -91,6 +151,10 @@ def main() -> None:
                 d1, d2 = g.d1.to_numpy(), g.d2.to_numpy()
                 pred = predicted_beta(terrain, T, cfg.robot, cfg.contact, d1, d2)
                 legs = np.degrees(np.abs(legs_speed_effect(terrain, T, cfg, g)))
+                controllers[plant][name]["legs_speed_deg"] = (
+                    float(np.median(legs)),
+                    float(legs.max()),
+                )
                 print(
                     f"  {name:<16} beta min {s['beta_min_deg']:6.2f} deg, dh "
                     f"{s['dh_max_m'] * 100:5.2f} cm; the ceiling's model "
@@ -115,6 +179,11 @@ def main() -> None:
                         f"{np.degrees(fine['beta_min_rad']):6.2f})"
                     )
                     ceiling = float(np.degrees(c["beta_min_rad"]))
+                    ceilings.setdefault((plant, stroke), {})[dh] = (
+                        ceiling,
+                        float(np.degrees(fine["beta_min_rad"])),
+                        float(terrain["l"][c["k"]]),
+                    )
                     what = (
                         f"stability ceiling, {plant}, stroke [{stroke[0]:.2f}, {stroke[1]:.2f}] m,"
                         f" dh within ±{dh * 100:.0f} cm"
@@ -123,6 +192,9 @@ def main() -> None:
                     ratio = hs / ceiling if ceiling > 0 else None
                     figures.append(fig(what, ceiling, "°", base, ratio, f"{el:.2f} s"))
     record("bench_stability_ceiling", figures, quick=args.quick)
+    if args.speed is None:
+        body = tables(ceilings, controllers, bounds, plants)
+        write_block(args.doc, "bench_stability_ceiling", body, args.quick)
 
 
 if __name__ == "__main__":

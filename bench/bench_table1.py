@@ -11,11 +11,15 @@ roll / P's and / std's; PFC h&s beta / std's and / P stability's), as a markdown
   and the event (speed, crest, the footprint's wheelbase), regenerated where the data
   depend on it.
 
+--doc PATH: the table also written between the markers ``<!-- bench_table1 seeds: begin
+-->`` and ``<!-- bench_table1 seeds: end -->`` (``sensitivity`` for the other) of PATH,
+docs/control.md.
+
 --quick: the bundled sample only (seed 7), cut down to the scans of a 2.5 m window
 (benchkit.quick_sample) and simulated over it; for ``sensitivity``, the first value of
-each choice and none of those that regenerate the data.
+each choice and none of those that regenerate the data. Nothing is written to --doc.
 
-Usage: python bench/bench_table1.py [seeds|sensitivity] [--quick] [--work DIR]
+Usage: python bench/bench_table1.py [seeds|sensitivity] [--quick] [--work DIR] [--doc PATH]
 """
 
 from __future__ import annotations
@@ -24,7 +28,17 @@ import copy
 import time
 from pathlib import Path
 
-from benchkit import BUNDLED, QUICK_WINDOW, fig, parser, quick_sample, record, work_dir
+from benchkit import (
+    BUNDLED,
+    QUICK_WINDOW,
+    add_doc_option,
+    fig,
+    parser,
+    quick_sample,
+    record,
+    work_dir,
+    write_block,
+)
 
 from aamr_pipeline.config import load_named
 from aamr_pipeline.ingest.run import run_ingest
@@ -36,8 +50,8 @@ from aamr_pipeline.synth.scenarios import SynthOptions
 from aamr_pipeline.table1 import shape_ratios
 
 HEADER = (
-    "| variant | std roll | std dgamma | std beta | P o. roll | P s. beta | PFC h&o roll "
-    "| PFC h&s beta | PFC dh [cm] | ceiling | h&o/P | h&o/std | h&s/std | h&s/P |\n"
+    "| {what} | std roll | std Δγ | std β | P o. roll | P s. β | PFC h&o roll "
+    "| PFC h&s β | PFC Δh [cm] | ceiling | h&o/P | h&o/std | h&s/std | h&s/P |\n"
     "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 )
 
@@ -100,16 +114,18 @@ def ratio_figures(outs: dict[str, dict]) -> list[dict]:
     return figures
 
 
-def seeds(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
-    print(HEADER)
-    outs = {}
+def seeds(tmp: Path, cfg, ccfg, quick: bool = False, doc: Path | None = None) -> None:
+    head = HEADER.format(what="seed, plant")
+    print(head)
+    outs, rows = {}, []
     window = QUICK_WINDOW if quick else None
     for seed in (7,) if quick else (7, 8, 9, 10):
         opts = None if seed == 7 else SynthOptions(scenario="soergel", seed=seed)
         run = prepared(tmp, f"seed{seed}", cfg, opts, quick)
         for plant in ("estimate", "truth"):
             out = run_simulate(run, cfg, ccfg, plant=plant, window=window, ceiling_dh_m=0.02)
-            print(row(f"seed {seed}, {plant}", out), flush=True)
+            rows.append(row(f"{seed}, {plant}", out))
+            print(rows[-1], flush=True)
             outs[f"seed {seed}, {plant}"] = out
     c = outs["seed 7, estimate"].controllers
     figures = ratio_figures(outs) + [
@@ -118,10 +134,12 @@ def seeds(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
         fig("Table 1, bundled sample: PFC h&s beta min", c["pfc-stability"]["beta_min_deg"], "°"),
     ]
     record("bench_table1-seeds", figures, quick, "bench/bench_table1.py seeds")
+    write_block(doc, "bench_table1 seeds", "\n".join([head, *rows]), quick)
 
 
-def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
-    print(HEADER)
+def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False, doc: Path | None = None) -> None:
+    head = HEADER.format(what="variant")
+    print(head)
     run = prepared(tmp, "base", cfg, quick=quick)
     window = QUICK_WINDOW if quick else None
 
@@ -129,12 +147,13 @@ def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
         """The values of one choice (the first only in a quick run)."""
         return values[:1] if quick else values
 
-    outs = {}
+    outs, rows = {}, []
 
     def sim(label, c=cfg, cc=ccfg, r=run):
         t0 = time.perf_counter()
         out = run_simulate(r, c, cc, window=window, ceiling_dh_m=0.02)
-        print(row(label, out) + f" <!-- {time.perf_counter() - t0:.1f} s -->", flush=True)
+        rows.append(row(label, out))
+        print(rows[-1] + f" <!-- {time.perf_counter() - t0:.1f} s -->", flush=True)
         outs[label] = out
 
     sim("defaults")
@@ -160,43 +179,46 @@ def sensitivity(tmp: Path, cfg, ccfg, quick: bool = False) -> None:
     for w in each((0.25, 1.0)):
         sim(f"path window {w:g} s", contact(path_window_s=w))
     for band in each((0.01, 0.03, None)):
-        sim(f"PFC clearance band {band}", cc=pfc(clearance_band_m=band))
+        label = "without the band" if band is None else f"band {100 * band:g} cm"
+        sim(f"PFC clearance {label}", cc=pfc(clearance_band_m=band))
     for scale in each((0.01, 0.05)):
         sim(f"PFC height scale {scale:g} m", cc=pfc(height_scale_m=scale))
     for th in each((1.0, 3.0)):
         sim(f"PFC h&s horizon {th:g} s", cc=pfc(horizon_stability_s=th))
     for tau in each((0.1, 0.53)):
-        sim(f"eq 20 tau {tau:g} s", cc=pfc(reference_tau_s=tau))
-    sim("PFC stability prediction static", cc=pfc(stability_prediction="static"))
+        sim(f"eq 20 τ = {tau:g} s", cc=pfc(reference_tau_s=tau))
+    sim("PFC h&s predicted under gravity alone", cc=pfc(stability_prediction="static"))
     static_p = ccfg.model_copy(
         update={"proportional": ccfg.proportional.model_copy(update={"stability_wrench": "static"})}
     )
-    sim("P stability on gravity alone", cc=static_p)
+    sim("P stability under gravity alone", cc=static_p)
     for lo, hi in each(((0.4, 0.8), (0.2, 1.1))):
         robot = cfg.robot.model_copy(update={"stroke_min_m": lo, "stroke_max_m": hi})
         sim(f"stroke [{lo:g}, {hi:g}] m", c=cfg.model_copy(update={"robot": robot}))
     if quick:
         record_sensitivity(outs, quick)
+        write_block(doc, "bench_table1 sensitivity", "\n".join([head, *rows]), quick)
         return
     # The event and the robot's footprint: the data change, so they are made again.
     for v in (1.25, 1.75):
         r = prepared(tmp, f"v{v}", cfg, SynthOptions(scenario="soergel", seed=7, speed_m_s=v))
-        sim(f"speed {v:g} m/s", r=r)
+        sim(f"speed {v:g} m/s *", r=r)
     for crest in (0.25, 0.4):
         saved = with_bank(crest_m=crest)
         try:
             r = prepared(tmp, f"crest{crest}", cfg, SynthOptions(scenario="soergel", seed=7))
         finally:
             scenarios.ORCHARD["soergel"] = saved
-        sim(f"crest {crest:g} m", r=r)
+        sim(f"crest {crest:g} m *", r=r)
     for b in (0.25, 0.5):
         fp = cfg.footprint.model_copy(
             update={"wheels_xy_m": [[b, 0.5], [b, -0.5], [-b, 0.5], [-b, -0.5]]}
         )
         c = cfg.model_copy(update={"footprint": fp})
         r = prepared(tmp, f"b{b}", c, SynthOptions(scenario="soergel", seed=7))
-        sim(f"wheelbase {2 * b:g} m", c=c, r=r)
+        sim(f"wheelbase {2 * b:g} m *", c=c, r=r)
     record_sensitivity(outs, quick)
+    write_block(doc, "bench_table1 sensitivity", "\n".join([head, *rows]), quick)
 
 
 def record_sensitivity(outs: dict[str, dict], quick: bool) -> None:
@@ -212,10 +234,12 @@ def record_sensitivity(outs: dict[str, dict], quick: bool) -> None:
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("what", nargs="?", default="seeds", choices=("seeds", "sensitivity"))
+    add_doc_option(ap, "docs/control.md")
     args = ap.parse_args()
     cfg, ccfg = load_named("aamr"), load_named("controllers")
     with work_dir(args.work) as tmp:
-        {"seeds": seeds, "sensitivity": sensitivity}[args.what](tmp, cfg, ccfg, args.quick)
+        run = {"seeds": seeds, "sensitivity": sensitivity}[args.what]
+        run(tmp, cfg, ccfg, args.quick, args.doc)
 
 
 if __name__ == "__main__":

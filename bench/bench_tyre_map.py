@@ -27,9 +27,14 @@ neither orientation controller tipped. Where the shape breaks, each run says why
 controllers that tipped over (edge: front or rear is a tip in pitch, left or right in
 roll; time, l), the first lift-off, the ratios, each controller's largest leg rate.
 
-Writes a JSON (every run) and a CSV (one row per run), the figure of the share of runs
-with the shape per cell (a panel per wheelbase), and the paragraph between its markers
-in docs/control.md (``--readme FILE``: any Markdown file with the markers).
+``--out STEM`` writes a JSON (every run), a CSV (one row per run), the figure of the
+share of runs with the shape per cell (a panel per wheelbase) and a Markdown page of the
+whole map (STEM.md: the paragraph and the table of every cell); ``--readme FILE`` its
+summary (the headline and a table per wheel spacing and CM height, linking STEM.md)
+between the tyre-map markers of FILE (docs/control.md); ``--summary FILE`` one paragraph
+between the tyre-map-summary markers (README.md). ``--from-json`` renders recorded runs
+(no run is made); a single recorded map re-rendered records no figures (they were
+recorded when it ran).
 
 Usage: python bench/bench_tyre_map.py [--quick] [--work DIR] [--wheelbase 0.3,0.6,1.0]
        [--cm-height 0.6] [--stiffness 15,35,100] [--zeta 0.1,0.4] [--seeds 7,8,...]
@@ -255,8 +260,8 @@ def _median(v):
 
 
 def paragraph(rows, grid: dict) -> str:
-    """The tyre-map paragraph (docs/control.md), from the runs (``grid``: the dimensions
-    run)."""
+    """The tyre-map paragraph (the map's page, STEM.md), from the runs (``grid``: the
+    dimensions run)."""
     n = len(rows)
     shape = [r for r in rows if r["shape"]]
     orient = sum(r["orientation_half"] for r in rows)
@@ -277,8 +282,7 @@ def paragraph(rows, grid: dict) -> str:
             if "truth" in g["plants"]
             else "(estimated terrain only)"
         )  # fmt: skip
-        + f", {n} runs; "
-        f"docs/control.md shows the map) the whole shape holds in {len(shape)} of {n} runs"
+        + f", {n} runs) the whole shape holds in {len(shape)} of {n} runs"
         f"{f' ({cells})' if cells else ''} and the orientation half in {orient} of {n}."
     ]
     for wb in g["wheelbase_m"]:
@@ -422,10 +426,66 @@ def write_csv(rows, path: Path) -> None:
             w.writerow([r[x] for x in keys])
 
 
-def write_readme(path: Path, text: str, rows) -> None:
-    """The paragraph (wrapped) and the table of cells between the markers of ``path``."""
-    body = textwrap.fill(text, width=88, break_on_hyphens=False) + "\n\n" + cell_table(rows)
+def footprint_table(rows, grid: dict) -> str:
+    """A Markdown table per wheel spacing x CM height (over every other dimension): runs,
+    with the whole shape, with its orientation half, with a tip-over, with the std column
+    within its tolerance; the std column's medians; PFC h&s / std's median."""
+    out = [
+        "| b (m) | h* (m) | pitch tip angle | runs | shape | orientation half | tipped "
+        "| std column | std roll / dγ / β (median, °) | h&s / std β (median) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for wb in grid["wheelbase_m"]:
+        for hs in grid["h_star_m"]:
+            rs = [r for r in rows if r["wheelbase_m"] == wb and r["h_star_m"] == hs]
+            if not rs:
+                continue
+            std = [_median([r["std"][i] if r["std"] else None for r in rs]) for i in range(3)]
+            out.append(
+                f"| {wb:g} | {hs:g} | {math.degrees(math.atan(wb / 2 / hs)):.0f}° | {len(rs)} "
+                f"| {sum(r['shape'] for r in rs)} | {sum(r['orientation_half'] for r in rs)} "
+                f"| {sum(not r['parts']['no_tip'] for r in rs)} "
+                f"| {sum(r['parts']['std'] for r in rs)} "
+                f"| {std[0]:.1f} / {std[1]:.1f} / {std[2]:.1f} "
+                f"| {_cell(_median([_finite(r['hs_std_beta']) for r in rs]))} |"
+            )
+    return "\n".join(out)
+
+
+def write_readme(path: Path, rows, grid: dict, page: Path | None) -> None:
+    """The map's summary between the tyre-map markers of ``path``: where the whole shape
+    and its orientation half hold, the table per wheel spacing and CM height, and a link
+    to the map's page ``page`` (STEM.md) when one is written."""
+    import os
+
+    n = len(rows)
+    where = sorted({(r["wheelbase_m"], r["h_star_m"], r["k_kn_m"], r["zeta"]) for r in rows
+                    if r["shape"]})  # fmt: skip
+    cells = "; ".join(f"b {b:g} m, h* {h:g} m, {k:g} kN/m, ζ {z:g}" for b, h, k, z in where)
+    head = (
+        f"Of {n} runs the whole shape holds in {sum(r['shape'] for r in rows)}"
+        f"{f' ({cells})' if cells else ''}, its orientation half in "
+        f"{sum(r['orientation_half'] for r in rows)}; per wheel spacing and CM height:"
+    )
+    body = textwrap.fill(head, width=116, break_on_hyphens=False)
+    body += "\n\n" + footprint_table(rows, grid)
+    if page is not None:
+        link = Path(os.path.relpath(page.resolve(), path.resolve().parent)).as_posix()
+        body += f"\n\nEvery cell of the map and why each part of the shape fails: [{link}]({link})."
     fill_block(path, MARK, body)
+
+
+def write_page(path: Path, text: str, rows) -> None:
+    """The whole map as a Markdown page: the paragraph (wrapped) and the table of cells."""
+    path.write_text(
+        "# Where Table 1's shape holds on physical tyres: every cell\n\n"
+        "<!-- Written by bench/bench_tyre_map.py (--out) from its runs: do not edit by hand. "
+        "-->\n\n" + textwrap.fill(text, width=88, break_on_hyphens=False) + "\n\n"
+        "Per CM height, wheel spacing b, heave damping ratio, speed, legs' acceleration limit "
+        "and crest (over the stiffnesses, seeds and plants): the runs, those with the whole "
+        "shape, with the std column within its tolerance and with a tip-over, the std "
+        "column's medians and the PFC's two ratios' medians.\n\n" + cell_table(rows) + "\n"
+    )
 
 
 def fill_block(path: Path, mark: tuple[str, str], body: str) -> None:
@@ -482,11 +542,12 @@ def rerun_map(recorded: dict, work: Path | None, quick: bool) -> list[dict]:
     return rows
 
 
-def write_map(rows: list[dict], grid: dict, args) -> None:
-    """The map's files (``--out``), its blocks (``--readme``, ``--summary``) and its
-    figures in bench/results."""
+def write_map(rows: list[dict], grid: dict, args, recorded: bool = True) -> None:
+    """The map's files (``--out``), its blocks (``--readme``, ``--summary``) and, when
+    ``recorded``, its figures in bench/results."""
     text = paragraph(rows, grid)
     print(text)
+    page = None
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         rec = {"grid": grid, "runs": rows, "paragraph": text}
@@ -494,11 +555,14 @@ def write_map(rows: list[dict], grid: dict, args) -> None:
         write_csv(rows, args.out.with_suffix(".csv"))
         figure(rows, grid["wheelbase_m"], grid["stiffness_kn_m"], grid["zeta"],
                args.out.with_suffix(".png"))  # fmt: skip
+        page = args.out.with_suffix(".md")
+        write_page(page, text, rows)
     if args.readme is not None:
-        write_readme(args.readme, text, rows)
+        write_readme(args.readme, rows, grid, page)
     if args.summary is not None:
         write_summary(args.summary, rows)
-    record_map(rows, args.quick)
+    if recorded:
+        record_map(rows, args.quick)
 
 
 def merged(recs: list[dict]) -> dict:
@@ -560,7 +624,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.from_json is not None:
         rec = merged([json.loads(p.read_text()) for p in args.from_json])
-        write_map(rec["runs"], rec["grid"], args)
+        write_map(rec["runs"], rec["grid"], args, recorded=len(args.from_json) > 1)
         return
     if args.rerun is not None:
         rec = json.loads(args.rerun.read_text())
@@ -624,20 +688,7 @@ def main() -> None:
     grid = {"wheelbase_m": bs, "h_star_m": hs, "stiffness_kn_m": ks, "zeta": zs,
             "speed_m_s": speeds, "a_max_m_s2": a_maxes, "crest_m": crests,
             "seeds": seeds, "plants": plants, "truth_seeds": truth_seeds}  # fmt: skip
-    text = paragraph(rows, grid)
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.with_suffix(".json").write_text(
-            json.dumps({"grid": grid, "runs": rows, "paragraph": text}, indent=1)
-        )
-        write_csv(rows, args.out.with_suffix(".csv"))
-        figure(rows, bs, ks, zs, args.out.with_suffix(".png"))
-    if args.readme is not None:
-        write_readme(args.readme, text, rows)
-    if args.summary is not None:
-        write_summary(args.summary, rows)
-    record_map(rows, args.quick)
+    write_map(rows, grid, args)
 
 
 if __name__ == "__main__":

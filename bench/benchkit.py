@@ -133,6 +133,39 @@ def prepared(run: Path, cfg, dataset: Path | None = None, quick: bool = False, *
     return run
 
 
+def add_doc_option(ap: argparse.ArgumentParser, default: str) -> None:
+    """``--doc PATH``: the Markdown file whose marked block the bench rewrites with its
+    table (``default`` names the file the bench's block is in)."""
+    ap.add_argument(
+        "--doc",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help=f"rewrite the bench's block between its markers in PATH (e.g. {default}); "
+        "never under --quick",
+    )
+
+
+def write_block(path: Path | None, name: str, body: str, quick: bool = False) -> None:
+    """``body`` between the markers ``<!-- NAME: begin -->`` and ``<!-- NAME: end -->`` of
+    the Markdown file ``path`` (nothing when ``path`` is None or under ``quick``: a quick
+    run's figures are checks, not measurements). A file without both markers is an
+    error, left as it was."""
+    if path is None:
+        return
+    if quick:
+        print(f"{path}: not written under --quick")
+        return
+    begin, end = f"<!-- {name}: begin -->", f"<!-- {name}: end -->"
+    text = path.read_text(encoding="utf-8")
+    i, j = text.find(begin), text.find(end)
+    if i < 0 or j < i:
+        raise SystemExit(f"{path}: no {begin} ... {end} block to fill")
+    out = text[: i + len(begin)] + "\n" + body.strip("\n") + "\n" + text[j:]
+    path.write_text(out, encoding="utf-8")
+    print(f"{path}: {name} block written")
+
+
 # ---------------------------------------------------------------------------------------
 # The figures a bench records: bench/results/<bench>.json, rendered into
 # docs/performance.md by bench/performance.py.
