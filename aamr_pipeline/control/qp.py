@@ -18,7 +18,7 @@ definite when J is rank-deficient). Two solvers, one interface and result:
   multiplier of its own). Its iterates stay feasible.
 - :func:`lsq_step_daqp`, the same problem handed to daqp (a dual active-set method in C),
   which the PFC uses: faster on the PFC's problems at the same accuracy
-  (bench/bench_qp.py, docs/control.md).
+  (bench/bench_qp.py, docs/decisions/0006-qp-solver.md).
 
 Constraints are numbered in one stacked list: 0..n-1 the upper bounds (x_j + s_j <=
 upper_j), n..2n-1 the lower bounds (-(x_j + s_j) <= -lower_j), then the rows of G.
