@@ -56,16 +56,16 @@ bench: system-deps $(STAMP)
 	$(PY) bench/bench_model.py
 	$(PY) bench/bench_pipeline.py
 	$(PY) bench/bench_simulate.py
-	$(PY) bench/bench_pfc_policies.py
+	$(PY) bench/bench_pfc_policies.py --doc docs/control.md
 	$(PY) bench/bench_pfc_nmpc.py
 	$(PY) bench/bench_qp.py
 	$(PY) bench/bench_cores.py
 	$(PY) bench/bench_batch.py
 	$(PY) bench/bench_startup.py
-	$(PY) bench/bench_table1.py
-	$(PY) bench/bench_stability_ceiling.py
+	$(PY) bench/bench_table1.py seeds --doc docs/control.md
+	$(PY) bench/bench_stability_ceiling.py --doc docs/control.md
 	$(PY) bench/bench_plane_noise.py
-	$(PY) bench/bench_table1.py sensitivity
+	$(PY) bench/bench_table1.py sensitivity --doc docs/control.md
 	$(PY) bench/bench_planes.py
 	$(PY) bench/bench_ground_online.py
 	$(PY) bench/bench_replay.py
