@@ -1,7 +1,7 @@
 """Scenarios: the worlds `aamr synth` can make.
 
 - ``soergel``: an orchard lane with tree rows and grass patches, driven at about
-  1.25 m/s; at about t = 7 s the left wheels climb a bank that crests sharply while the
+  1.5 m/s; at about t = 7 s the left wheels climb a bank that crests sharply while the
   right ones sink into a shallow hollow: the terrain roll under the footprint jumps to
   16 deg within about half a second (the event of the paper's Figs 6-9).
 - ``soergel-gentle``: the same lane with the earlier, gentler event: the bank rises
