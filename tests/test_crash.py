@@ -7,11 +7,11 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from tests import cli_server
 from tests.conftest import ROOT, aamr
 
 # Runs the CLI with every rename or removal of an entry of the run directory itself
@@ -51,12 +51,13 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
 
 
 def _killed_run(k: int, count: Path, run: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-c", WRAPPER, str(k), str(count), str(run), "run", *args],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+    """``aamr run ARGS`` under WRAPPER, forked from the tests' server (its libraries
+    loaded: the pipeline's modules call os.replace, shutil.rmtree and the others through
+    their modules, so the patches reach them)."""
+    wrapper = count.with_name("killed_run.py")
+    if not wrapper.exists():
+        wrapper.write_text(WRAPPER)
+    return cli_server.run_script(wrapper, [str(k), str(count), str(run), "run", *args], ROOT, ROOT)
 
 
 @pytest.fixture(scope="module")
