@@ -59,6 +59,7 @@ def test_recording_read_back(reported):
         assert {str(c).split("timeline:")[1].rstrip(")") for c in schema.index_columns()} == {
             "time",
             "distance",
+            "event",
         }
         entities = {
             str(c).split("Entity path: ")[1].split("\n")[0] for c in schema.component_columns()
@@ -204,15 +205,17 @@ def test_missing_stage_is_named(tmp_path):
     assert proc.returncode == 2 and "report/manifest.json: missing" in proc.stderr
 
 
-def _read_entities(rrd: Path, entities: list[str]) -> tuple[pd.DataFrame, set[tuple[str, str]]]:
-    """The rows of ``entities`` on the ``time`` timeline, and every (entity, archetype)
+def _read_entities(
+    rrd: Path, entities: list[str], index: str = "time"
+) -> tuple[pd.DataFrame, set[tuple[str, str]]]:
+    """The rows of ``entities`` on the ``index`` timeline, and every (entity, archetype)
     the recording holds."""
     rr = pytest.importorskip("rerun")
     pytest.importorskip("datafusion")
     with rr.server.Server(datasets={"run": [str(rrd)]}) as server:
         ds = server.client().get_dataset("run")
         held = {(c.entity_path, str(c.archetype)) for c in ds.schema().component_columns()}
-        df = ds.filter_contents(entities).reader(index="time").to_pandas()
+        df = ds.filter_contents(entities).reader(index=index).to_pandas()
     return df, held
 
 
@@ -319,6 +322,35 @@ def test_the_viewer_opens_on_the_event_and_one_time_range(reported):
         spans.add((round(t.min(), 1), round(t.max(), 1)))
     assert len(spans) == 1, spans
     assert spans == {(round(std.t.min() - t_ref, 1), round(std.t.max() - t_ref, 1))}
+
+
+def test_the_viewer_opens_on_the_event_timeline_with_the_rows_of_the_event(reported):
+    """The timeline the viewer opens on (its first time is where the cursor starts)
+    holds the event +- EVENT_WINDOW_S and nothing else: every series and robot there,
+    each row the one the ``time`` timeline holds at that time."""
+    from aamr_pipeline.report.blueprint import EVENT_TIMELINE, EVENT_WINDOW_S, find_event
+
+    run, _ = reported
+    ts = pd.read_parquet(run / "simulate" / "timeseries.parquet")
+    t_ref = float(pd.read_parquet(run / "ingest" / "trajectory.parquet").t.iloc[0])
+    names = list(ts.controller.unique())
+    event = find_event(ts, names, t_ref)
+    lo, hi = event.t - EVENT_WINDOW_S, event.t + EVENT_WINDOW_S
+    assert ts.t.min() - t_ref < lo and hi < ts.t.max() - t_ref  # within the simulation
+    entities = [f"/world/robot/{n}" for n in names] + [f"/plots/beta/{n}" for n in names]
+    rrd = run / "report" / "recording.rrd"
+    on_event, _ = _read_entities(rrd, entities, EVENT_TIMELINE)
+    on_time, _ = _read_entities(rrd, entities)
+    for e in entities:
+        col = f"{e}:Transform3D:translation" if "robot" in e else f"{e}:Scalars:scalars"
+        ev = on_event.dropna(subset=[col])
+        t = _seconds(ev[EVENT_TIMELINE])
+        step = 0.02 * (5 if "robot" in e else 1)  # the robot's rows are decimated
+        assert lo - 1e-6 <= t.min() <= lo + step and hi - step <= t.max() <= hi + 1e-6, e
+        full = on_time.dropna(subset=[col])
+        at = dict(zip(np.round(_seconds(full["time"]), 6), full[col], strict=True))
+        for ti, v in zip(np.round(t, 6), ev[col], strict=True):
+            np.testing.assert_allclose(np.asarray(list(v), float), np.asarray(list(at[ti]), float))
 
 
 def _free_port() -> int:

@@ -2,11 +2,13 @@
 
 Left: a tab per controller, each a 3D view of the terrain with that controller's robot
 and its coincident points only (the robots drive the same lane: drawn together they
-hide each other), its camera on the robot at the event; under it, Table 1. Right: the
-time series, one unit per panel, all on the simulated interval. The time panel loops
-over the event (std's beta minimum), highlighted as the time selection. A blueprint
-cannot place the time cursor: the viewer opens where its playback starts, and a click on
-the highlighted selection puts the cursor at the event.
+hide each other), its camera behind the robot at the event; under it, Table 1. Right:
+the time series, one unit per panel. The viewer opens on the ``event`` timeline, which
+holds the moving rows within the event (std's beta minimum) +- EVENT_WINDOW_S again
+(recording.py): a blueprint cannot place the time cursor, and the viewer starts at the
+active timeline's first time, so the robots are in frame when it opens. Every panel
+shows that window; the time panel loops over it. The ``time`` and ``distance``
+timelines hold the whole run.
 """
 
 from __future__ import annotations
@@ -30,13 +32,16 @@ PLOT_PANELS = (
     ("legs/d", "legs d (m): d1 thin, d2 thick", False),
     ("legs/u", "legs u (m/s): u1 thin, u2 thick", False),
 )
-EVENT_WINDOW_S = 1.5  # the time panel loops over the event +- this
-# The plots' time axis runs this far past the simulated interval (a fraction of it):
-# the legends, a third of a panel wide, sit in that margin, over no curve.
+EVENT_WINDOW_S = 1.5  # the event timeline holds the event +- this
+EVENT_TIMELINE = "event"
+# The plots' time axis runs this far past the event's window (a fraction of it): the
+# legends, a third of a panel wide, sit in that margin, over no curve.
 LEGEND_MARGIN = 0.5
 # Where the camera sits relative to the robot at the event, in its heading frame
-# (forward, left, up; m): behind and to the left, above, so that the bank's roll shows.
-EYE_OFFSET = (-2.6, 1.4, 1.3)
+# (forward, left, up; m): behind and to the left, above, so that the bank's roll shows,
+# and far enough behind that the robot is in frame from the window's start (some 2 m
+# behind the event at the sample's 1.5 m/s).
+EYE_OFFSET = (-5.0, 2.2, 2.0)
 
 
 @dataclass(frozen=True)
@@ -111,13 +116,18 @@ def _plot(origin: str, title: str, legend: bool, t0: float, t1: float):
     )
 
 
+def event_span(event: Event, t0: float, t1: float) -> tuple[float, float]:
+    """The event's window on ``time`` (s), within the simulated interval [t0, t1]."""
+    return max(t0, event.t - EVENT_WINDOW_S), min(t1, event.t + EVENT_WINDOW_S)
+
+
 def blueprint(controllers: list[str], event: Event, t0: float, t1: float):
     """The default blueprint; ``t0``, ``t1``: the simulated interval on ``time``."""
     import rerun.blueprint as rrb
 
+    lo, hi = event_span(event, t0, t1)
     robots = rrb.Tabs(*(robot_view(n, event) for n in controllers), active_tab=0)
-    plots = rrb.Grid(*(_plot(*panel, t0, t1) for panel in PLOT_PANELS), grid_columns=2)
-    lo, hi = max(t0, event.t - EVENT_WINDOW_S), min(t1, event.t + EVENT_WINDOW_S)
+    plots = rrb.Grid(*(_plot(*panel, lo, hi) for panel in PLOT_PANELS), grid_columns=2)
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -132,7 +142,7 @@ def blueprint(controllers: list[str], event: Event, t0: float, t1: float):
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(
             state="collapsed",
-            timeline="time",
+            timeline=EVENT_TIMELINE,
             play_state="playing",
             loop_mode="selection",
             time_selection=rrb.components.AbsoluteTimeRange(min=_seconds(lo), max=_seconds(hi)),

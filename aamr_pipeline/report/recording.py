@@ -8,12 +8,14 @@ trajectory, contacts, planes, the PFC's coincident points under ``world/coincide
 expressed in the body frame, sit under it.
 
 Timelines: ``time`` (seconds since the first INS record) and ``distance`` (travelled
-distance l in millimetres: Rerun's sequence timelines are integers).
+distance l in millimetres: Rerun's sequence timelines are integers) hold every row;
+``event`` (seconds, as ``time``) holds the moving rows within the event's window again,
+the timeline the viewer opens on (blueprint.py).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +26,7 @@ from ..errors import DataError
 from ..frames import euler_to_matrix
 from ..io import atomic_path
 from ..table1 import colour, display_name, ordered
-from .blueprint import blueprint, find_event
+from .blueprint import EVENT_TIMELINE, blueprint, event_span, find_event
 
 LABEL_COLOURS = {
     "ground": (150, 110, 70),
@@ -263,6 +265,25 @@ def _log_series(rec, data: ReportData, controllers, idx, logged: dict) -> None:
             logged[entity] = len(s)
 
 
+def _log_moving(rec, data: ReportData, controllers, idx, logged: dict, span=None) -> None:
+    """What moves: contacts and planes, robots, coincident points, series; ``span``
+    (t_lo, t_hi): only the rows within it (the coincident points' terrain ahead is
+    still the whole run's)."""
+    ts, planes = data.ts, data.planes
+    if span is not None:
+        ts, planes = ts[ts.t.between(*span)], planes[planes.t.between(*span)]
+    _log_terrain(rec, replace(data, planes=planes), idx, logged)
+    for n in controllers:
+        s = data.ts[data.ts.controller == n].reset_index(drop=True)
+        if span is not None:  # from a row the whole run's robots are drawn at
+            inside = np.flatnonzero(s.t.between(*span).to_numpy())
+            first = -(-inside[0] // ROBOT_EVERY) * ROBOT_EVERY
+            s = s.iloc[first : inside[-1] + 1].reset_index(drop=True)
+        _log_robot(rec, n, s, data.width_m, idx, logged)
+        _log_coincident(rec, n, s, data, idx, logged)
+    _log_series(rec, replace(data, ts=ts, planes=planes), controllers, idx, logged)
+
+
 def write_recording(data: ReportData, out: Path, summary_md: str, name: str) -> dict:
     """Write ``out``; returns what was logged (entity paths and row counts)."""
     import rerun as rr
@@ -275,6 +296,9 @@ def write_recording(data: ReportData, out: Path, summary_md: str, name: str) -> 
             rr.TimeColumn("distance", sequence=np.round(np.asarray(l) * 1000).astype(np.int64)),
         ]
 
+    def event_idx(t, l):
+        return [rr.TimeColumn(EVENT_TIMELINE, duration=np.asarray(t, float) - t_ref)]
+
     rec = _stream(name)
     if not rec.is_enabled():
         raise DataError(f"{out}: Rerun logging is disabled in this environment (RERUN=off?)")
@@ -282,16 +306,13 @@ def write_recording(data: ReportData, out: Path, summary_md: str, name: str) -> 
     event = find_event(data.ts, controllers, t_ref)
     t0, t1 = float(data.ts.t.min()) - t_ref, float(data.ts.t.max()) - t_ref
     layout = blueprint(controllers, event, t0, t1)
+    lo, hi = event_span(event, t0, t1)
     logged: dict[str, int] = {}
     with atomic_path(out) as tmp:
         rec.save(tmp, default_blueprint=layout)
         _log_scene(rec, data, summary_md, logged)
-        _log_terrain(rec, data, idx, logged)
-        for n in controllers:
-            s = data.ts[data.ts.controller == n].reset_index(drop=True)
-            _log_robot(rec, n, s, data.width_m, idx, logged)
-            _log_coincident(rec, n, s, data, idx, logged)
-        _log_series(rec, data, controllers, idx, logged)
+        _log_moving(rec, data, controllers, idx, logged)
+        _log_moving(rec, data, controllers, event_idx, {}, (lo + t_ref, hi + t_ref))
         rec.flush()
         rec.disconnect()
     return logged
