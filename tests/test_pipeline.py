@@ -55,17 +55,29 @@ def test_run_twice_skips_every_stage(small_native, tmp_path):
     assert forced.stderr.count("ran in") == 4
 
 
-def check_batch(out: Path, proc: subprocess.CompletedProcess) -> None:
+@pytest.fixture(scope="module")
+def two_lanes(batch_root, tmp_path_factory) -> Path:
+    """A good lane and the corrupt one: the batches on a scheduler of their own."""
+    root = tmp_path_factory.mktemp("batch2")
+    for name in ("lane-a", "lane-c"):
+        shutil.copytree(batch_root / name, root / name)
+    return root
+
+
+def check_batch(
+    out: Path, proc: subprocess.CompletedProcess, good: tuple[str, ...] = ("lane-a", "lane-b")
+) -> None:
     assert proc.returncode == 1, proc.stderr
-    assert "lane-c" in proc.stderr and "1 of 3 datasets failed" in proc.stderr
+    n = len(good) + 1
+    assert "lane-c" in proc.stderr and f"1 of {n} datasets failed" in proc.stderr
     assert "no INS records" in proc.stderr
-    for good in ("lane-a", "lane-b"):
-        assert (out / good / "report" / "recording.rrd").is_file()
+    for name in good:
+        assert (out / name / "report" / "recording.rrd").is_file()
     assert not (out / "lane-c" / "ingest").exists()
     rows = (out / "batch.csv").read_text().splitlines()
     assert rows[0].startswith("dataset,status,seconds,stages_run,error")
     status = {r.split(",")[0]: r.split(",")[1] for r in rows[1:]}
-    assert status == {"lane-a": "ok", "lane-b": "ok", "lane-c": "failed"}
+    assert status == {**dict.fromkeys(good, "ok"), "lane-c": "failed"}
 
 
 def test_batch_on_a_local_cluster(batch_root, tmp_path):
@@ -142,7 +154,7 @@ def _pki(folder: Path) -> dict[str, Path]:
 
 
 @pytest.mark.parametrize("protocol", ["tcp", "tls"])
-def test_batch_on_a_dask_scheduler_with_two_workers(batch_root, tmp_path, protocol):
+def test_batch_on_a_dask_scheduler_with_two_workers(two_lanes, tmp_path, protocol):
     """A scheduler and two workers started with Dask's own commands, plain or TLS (the
     client gives --tls-ca-file/--tls-cert/--tls-key; without them it is refused)."""
     dask = str(Path(sys.executable).parent / "dask")
@@ -180,13 +192,13 @@ def test_batch_on_a_dask_scheduler_with_two_workers(batch_root, tmp_path, protoc
         out = tmp_path / "runs"
         if protocol == "tls":
             plain = aamr(
-                "batch", str(batch_root), "--out", str(out), "--scheduler", address, check=False
+                "batch", str(two_lanes), "--out", str(out), "--scheduler", address, check=False
             )
             assert plain.returncode == 2 and "give the TLS files" in plain.stderr
             assert not out.exists()
         proc = aamr(
             "batch",
-            str(batch_root),
+            str(two_lanes),
             "--out",
             str(out),
             "--scheduler",
@@ -194,7 +206,7 @@ def test_batch_on_a_dask_scheduler_with_two_workers(batch_root, tmp_path, protoc
             *tls,
             check=False,
         )
-        check_batch(out, proc)
+        check_batch(out, proc, good=("lane-a",))
     finally:
         for p in procs[::-1]:
             p.terminate()
