@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -50,35 +49,6 @@ SLOWEST_FIRST = (
     "test_formats.py",
     "test_qp.py",
 )
-
-
-# The compiled kernels (numba, cache=True) made once before the test workers start: on a
-# fresh clone every worker, and every command they fork, would otherwise compile the same
-# kernels at once. The pipeline on the bundled sample cut down runs them all (registration,
-# ground, robot, PFC); where the cache is there already it costs a few seconds.
-WARM = """
-import sys, tempfile
-from pathlib import Path
-sys.path.insert(0, "bench")
-from benchkit import quick_sample
-from aamr_pipeline.config import load_named
-from aamr_pipeline.ingest.run import run_ingest
-from aamr_pipeline.model.run import run_model
-from aamr_pipeline.simulate.run import run_simulate
-with tempfile.TemporaryDirectory() as tmp:
-    ds = quick_sample(Path(tmp) / "sample")
-    cfg = load_named("aamr")
-    run_ingest(ds, Path(tmp) / "run", cfg)
-    run_model(Path(tmp) / "run", cfg)
-    run_simulate(Path(tmp) / "run", cfg, load_named("controllers"))
-"""
-
-
-def pytest_configure(config: pytest.Config) -> None:
-    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
-        return  # a worker, or no workers
-    env = os.environ | {"PYTHONPATH": str(ROOT)}
-    subprocess.run([sys.executable, "-c", WARM], cwd=ROOT, env=env, capture_output=True)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
