@@ -41,9 +41,11 @@ demo: system-deps $(STAMP)
 readme: demo
 	$(PY) docs/readme_table1.py $(DEMO_RUN) README.md
 
-# The test files run on two workers per core (pytest-xdist), each file on one worker: many
-# tests wait on the commands they start, and a second worker a core fills that time.
-TEST_WORKERS ?= $(shell python3 -c 'import os; print(2 * len(os.sched_getaffinity(0)))')
+# The test files run on one worker per core and one more (pytest-xdist), each file on one
+# worker: some tests wait on the commands they start (replays in real time, schedulers),
+# and the extra worker fills that time. The suite is bound by CPU: two workers per core
+# took longer on two cores, more processes sharing the machine's memory at once.
+TEST_WORKERS ?= $(shell python3 -c 'import os; print(len(os.sched_getaffinity(0)) + 1)')
 test: system-deps $(STAMP)
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile
 
